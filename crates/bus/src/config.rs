@@ -1,0 +1,266 @@
+//! Configuration, in one documented place for every service.
+//!
+//! A service's settings are one serde struct (its own section plus the shared
+//! `[bus]` section and `run_id`), filled in this order, later sources winning:
+//!
+//! 1. built-in defaults (the struct's `Default`);
+//! 2. a TOML file: `--config FILE` or `MAST_CONFIG=FILE`;
+//! 3. environment variables `MAST_<SECTION>__<KEY>`, e.g. `MAST_BUS__MODE=client`,
+//!    `MAST_SIM__NUM_ENVS=4` (values parse as TOML: `MAST_BUS__CONNECT='["tcp/h:7447"]'`);
+//! 4. command-line flags: the common ones below and `--set section.key=value`.
+//!
+//! A missing file, a type error or an unknown key stops start-up with a
+//! message naming the key and the source it came from.
+
+use clap::Args;
+use figment::providers::{Env, Format, Serialized, Toml};
+use figment::Figment;
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// Zenoh's roles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Talks to other peers directly and through routers (the default).
+    Peer,
+    /// Talks only through one router.
+    Client,
+    /// Routes for others (the launcher and compose run one).
+    Router,
+}
+
+impl Mode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        }
+    }
+}
+
+/// Default rendezvous endpoint: the router that `mast up` (or `mast router`) runs.
+pub const DEFAULT_ROUTER_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+
+/// The `[bus]` section: how a service joins Zenoh.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BusConfig {
+    /// Zenoh mode. Default `peer`.
+    pub mode: Mode,
+    /// Endpoints to listen on. Default none: a service only connects out.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to. Default `["tcp/127.0.0.1:7447"]`, the
+    /// launcher's router on loopback.
+    pub connect: Vec<String>,
+    /// Prefix of every key expression, so two systems can share a network.
+    /// Default `mast`.
+    pub namespace: String,
+    /// Multicast scouting. Default off: CI and containers lack multicast, and
+    /// explicit endpoints make the topology reproducible.
+    pub multicast_scouting: bool,
+    /// A Zenoh JSON5 config file to start from (access control, TLS, …);
+    /// the keys above are applied on top. Default none.
+    pub zenoh_config: Option<PathBuf>,
+}
+
+impl Default for BusConfig {
+    fn default() -> Self {
+        BusConfig {
+            mode: Mode::Peer,
+            listen: vec![],
+            connect: vec![DEFAULT_ROUTER_ENDPOINT.to_string()],
+            namespace: mast_msgs::keys::DEFAULT_NAMESPACE.to_string(),
+            multicast_scouting: false,
+            zenoh_config: None,
+        }
+    }
+}
+
+/// Flags every service binary accepts.
+#[derive(Debug, Clone, Default, Args)]
+pub struct CommonArgs {
+    /// TOML configuration file (sections `[bus]`, `[sim]`, …).
+    #[arg(long, env = "MAST_CONFIG", global = true)]
+    pub config: Option<PathBuf>,
+    /// Zenoh mode (overrides `bus.mode`).
+    #[arg(long, value_enum, global = true)]
+    pub mode: Option<Mode>,
+    /// Endpoint to listen on, repeatable (replaces `bus.listen`).
+    #[arg(long, global = true)]
+    pub listen: Vec<String>,
+    /// Endpoint to connect to, repeatable (replaces `bus.connect`).
+    #[arg(long, global = true)]
+    pub connect: Vec<String>,
+    /// Key-expression namespace (overrides `bus.namespace`).
+    #[arg(long, global = true)]
+    pub namespace: Option<String>,
+    /// Run id stamped on every message (overrides `run_id`).
+    #[arg(long, global = true)]
+    pub run_id: Option<String>,
+    /// Any setting as `section.key=value` (value parsed as TOML), repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE", global = true)]
+    pub set: Vec<String>,
+}
+
+/// A configuration that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config file {0} does not exist")]
+    MissingFile(PathBuf),
+    #[error("--set {0:?}: expected KEY=VALUE, e.g. --set sim.num_envs=4")]
+    BadOverride(String),
+    #[error("configuration: {0}")]
+    Invalid(String),
+}
+
+impl From<figment::Error> for ConfigError {
+    fn from(e: figment::Error) -> Self {
+        // figment's message names the key path and the source (file, env var
+        // or flag) of the bad value; keep every error of the chain.
+        let all: Vec<String> = e.into_iter().map(|e| e.to_string()).collect();
+        ConfigError::Invalid(all.join("; "))
+    }
+}
+
+/// Loads a service configuration `T` from defaults, file, environment and
+/// flags (see the module docs for the order).
+pub fn load<T>(args: &CommonArgs) -> Result<T, ConfigError>
+where
+    T: Serialize + DeserializeOwned + Default,
+{
+    let mut fig = Figment::from(Serialized::defaults(T::default()));
+    if let Some(path) = &args.config {
+        if !path.exists() {
+            return Err(ConfigError::MissingFile(path.clone()));
+        }
+        fig = fig.merge(Toml::file_exact(path));
+    }
+    fig = fig.merge(Env::prefixed("MAST_").ignore(&["config"]).split("__"));
+    for kv in &args.set {
+        let (key, value) = kv
+            .split_once('=')
+            .filter(|(k, _)| !k.trim().is_empty())
+            .ok_or_else(|| ConfigError::BadOverride(kv.clone()))?;
+        let value = parse_toml_value(value.trim());
+        fig = fig.merge(Serialized::global(key.trim(), value));
+    }
+    if let Some(mode) = args.mode {
+        fig = fig.merge(Serialized::global("bus.mode", mode));
+    }
+    if !args.listen.is_empty() {
+        fig = fig.merge(Serialized::global("bus.listen", &args.listen));
+    }
+    if !args.connect.is_empty() {
+        fig = fig.merge(Serialized::global("bus.connect", &args.connect));
+    }
+    if let Some(ns) = &args.namespace {
+        fig = fig.merge(Serialized::global("bus.namespace", ns));
+    }
+    if let Some(run) = &args.run_id {
+        fig = fig.merge(Serialized::global("run_id", run));
+    }
+    Ok(fig.extract()?)
+}
+
+/// A `--set` value as TOML (`4`, `true`, `[1, 2]`, `"x"`), else a bare string.
+fn parse_toml_value(s: &str) -> toml::Value {
+    toml::from_str::<toml::Table>(&format!("v = {s}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(s.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    #[serde(default)]
+    struct TestConfig {
+        run_id: String,
+        bus: BusConfig,
+        demo: Demo,
+    }
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    #[serde(deny_unknown_fields, default)]
+    struct Demo {
+        num_envs: u32,
+        name: String,
+    }
+
+    impl Default for Demo {
+        fn default() -> Self {
+            Demo {
+                num_envs: 1,
+                name: "a".into(),
+            }
+        }
+    }
+
+    impl Default for TestConfig {
+        fn default() -> Self {
+            TestConfig {
+                run_id: "r".into(),
+                bus: BusConfig::default(),
+                demo: Demo::default(),
+            }
+        }
+    }
+
+    // Environment variables are process-wide; one test covers every layer
+    // so no two tests race on them.
+    #[test]
+    fn layers_apply_in_documented_order_and_errors_name_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("m.toml");
+        std::fs::write(
+            &file,
+            "run_id = \"file\"\n[bus]\nmode = \"client\"\n[demo]\nnum_envs = 2\nname = \"file\"\n[other]\nx = 1\n",
+        )
+        .unwrap();
+        let mut args = CommonArgs {
+            config: Some(file.clone()),
+            ..Default::default()
+        };
+        let c: TestConfig = load(&args).unwrap();
+        assert_eq!((c.run_id.as_str(), c.bus.mode, c.demo.num_envs), ("file", Mode::Client, 2));
+        assert_eq!(c.bus.connect, vec![DEFAULT_ROUTER_ENDPOINT.to_string()]);
+
+        std::env::set_var("MAST_DEMO__NUM_ENVS", "3");
+        std::env::set_var("MAST_DEMO__NAME", "env");
+        let c: TestConfig = load(&args).unwrap();
+        assert_eq!((c.demo.num_envs, c.demo.name.as_str()), (3, "env"));
+
+        args.set = vec!["demo.num_envs=4".into()];
+        args.mode = Some(Mode::Router);
+        args.connect = vec!["tcp/127.0.0.1:9".into()];
+        args.run_id = Some("flag".into());
+        let c: TestConfig = load(&args).unwrap();
+        assert_eq!(c.demo.num_envs, 4);
+        assert_eq!(c.demo.name, "env");
+        assert_eq!(c.bus.mode, Mode::Router);
+        assert_eq!(c.bus.connect, vec!["tcp/127.0.0.1:9".to_string()]);
+        assert_eq!(c.run_id, "flag");
+
+        std::env::set_var("MAST_DEMO__NUM_ENVS", "many");
+        args.set.clear();
+        let err = load::<TestConfig>(&args).unwrap_err().to_string();
+        assert!(err.to_lowercase().contains("num_envs") && err.contains("MAST_"), "{err}");
+        std::env::remove_var("MAST_DEMO__NUM_ENVS");
+        std::env::remove_var("MAST_DEMO__NAME");
+
+        std::fs::write(&file, "[demo]\nnum_env = 2\n").unwrap();
+        let err = load::<TestConfig>(&args).unwrap_err().to_string();
+        assert!(err.contains("num_env"), "{err}");
+
+        args.config = Some(dir.path().join("absent.toml"));
+        assert!(matches!(load::<TestConfig>(&args), Err(ConfigError::MissingFile(_))));
+
+        args.config = None;
+        args.set = vec!["novalue".into()];
+        assert!(matches!(load::<TestConfig>(&args), Err(ConfigError::BadOverride(_))));
+    }
+}

@@ -1,0 +1,25 @@
+//! What every service shares to sit on the bus: the layered configuration
+//! ([`config`]), opening a Zenoh session from it ([`session`]), typed
+//! publishing with the right encoding ([`publish`]), counting and logging bad
+//! input once per kind ([`Rejects`]), and log set-up ([`init_logging`]).
+
+pub mod config;
+pub mod rejects;
+pub mod session;
+
+pub use config::{BusConfig, CommonArgs, ConfigError, Mode};
+pub use rejects::Rejects;
+pub use session::{encoding_of, open_session, publish, BusError};
+
+/// Sets up `tracing` output for a service: `RUST_LOG` (default `info`, with
+/// Zenoh's own chatter at `warn`) to stderr.
+pub fn init_logging() {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_target(false)
+        .with_writer(std::io::stderr)
+        .try_init();
+}

@@ -1,0 +1,158 @@
+//! Every Zenoh key expression of the system, in one place.
+//!
+//! All keys live under a namespace prefix (default `mast`) so that two
+//! systems can share one Zenoh network. `{env}` is the environment index as a
+//! decimal number.
+//!
+//! | key | publisher | message |
+//! | --- | --- | --- |
+//! | `{ns}/sim/{env}/obs` | sim | [`Observation`](crate::Observation) |
+//! | `{ns}/sim/{env}/scene` | sim (queryable) | [`SceneInfo`](crate::SceneInfo) |
+//! | `{ns}/mapper/{env}/map` | mapper | (mapper issue) |
+//! | `{ns}/policy/{env}/action` | policy | [`ActionMsg`](crate::ActionMsg) |
+//! | `{ns}/trainer/weights` | trainer | (trainer issue) |
+//! | `{ns}/{service}/status` | every service | [`Status`](crate::Status) |
+
+/// Default namespace prefix.
+pub const DEFAULT_NAMESPACE: &str = "mast";
+
+/// A namespace that cannot prefix key expressions.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("invalid namespace `{namespace}`: {reason}")]
+pub struct KeyError {
+    pub namespace: String,
+    pub reason: &'static str,
+}
+
+/// Builds the key expressions of one namespace.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    ns: String,
+}
+
+impl Default for Keys {
+    fn default() -> Self {
+        Keys {
+            ns: DEFAULT_NAMESPACE.to_string(),
+        }
+    }
+}
+
+impl Keys {
+    /// Keys under `namespace` (one or more `/`-separated chunks, no wildcards).
+    pub fn new(namespace: &str) -> Result<Self, KeyError> {
+        let bad = |reason| KeyError {
+            namespace: namespace.to_string(),
+            reason,
+        };
+        if namespace.is_empty() {
+            return Err(bad("it is empty"));
+        }
+        if namespace.starts_with('/') || namespace.ends_with('/') || namespace.contains("//") {
+            return Err(bad("it has an empty chunk (leading, trailing or double '/')"));
+        }
+        if namespace.chars().any(|c| matches!(c, '*' | '$' | '?' | '#')) {
+            return Err(bad("it holds a wildcard or reserved character (* $ ? #)"));
+        }
+        if namespace.chars().any(|c| c.is_whitespace() || c.is_control()) {
+            return Err(bad("it holds whitespace"));
+        }
+        Ok(Keys {
+            ns: namespace.to_string(),
+        })
+    }
+
+    /// The namespace prefix.
+    pub fn namespace(&self) -> &str {
+        &self.ns
+    }
+
+    /// `{ns}/sim/{env}/obs`: one env's observations.
+    pub fn obs(&self, env: u32) -> String {
+        format!("{}/sim/{env}/obs", self.ns)
+    }
+
+    /// `{ns}/sim/*/obs`: every env's observations.
+    pub fn obs_all(&self) -> String {
+        format!("{}/sim/*/obs", self.ns)
+    }
+
+    /// `{ns}/sim/{env}/scene`: the queryable that answers an env's scene and episode.
+    pub fn scene(&self, env: u32) -> String {
+        format!("{}/sim/{env}/scene", self.ns)
+    }
+
+    /// `{ns}/sim/*/scene`: every env's scene queryable.
+    pub fn scene_all(&self) -> String {
+        format!("{}/sim/*/scene", self.ns)
+    }
+
+    /// `{ns}/mapper/{env}/map`: one env's egocentric maps.
+    pub fn map(&self, env: u32) -> String {
+        format!("{}/mapper/{env}/map", self.ns)
+    }
+
+    /// `{ns}/policy/{env}/action`: the action for one env.
+    pub fn action(&self, env: u32) -> String {
+        format!("{}/policy/{env}/action", self.ns)
+    }
+
+    /// `{ns}/policy/*/action`: actions for every env.
+    pub fn action_all(&self) -> String {
+        format!("{}/policy/*/action", self.ns)
+    }
+
+    /// `{ns}/trainer/weights`: new policy weights.
+    pub fn weights(&self) -> String {
+        format!("{}/trainer/weights", self.ns)
+    }
+
+    /// `{ns}/{service}/status`: a service's periodic status.
+    pub fn status(&self, service: &str) -> String {
+        format!("{}/{service}/status", self.ns)
+    }
+
+    /// `{ns}/*/status`: every service's status.
+    pub fn status_all(&self) -> String {
+        format!("{}/*/status", self.ns)
+    }
+
+    /// The env index in a key of the form `{ns}/{service}/{env}/...`, if the
+    /// key has that form.
+    pub fn env_of(&self, key: &str) -> Option<u32> {
+        let rest = key.strip_prefix(&self.ns)?.strip_prefix('/')?;
+        let mut chunks = rest.split('/');
+        chunks.next()?;
+        chunks.next()?.parse().ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_carry_the_namespace() {
+        let k = Keys::new("lab/a").unwrap();
+        assert_eq!(k.obs(3), "lab/a/sim/3/obs");
+        assert_eq!(k.action(0), "lab/a/policy/0/action");
+        assert_eq!(k.status("sim"), "lab/a/sim/status");
+        assert_eq!(Keys::default().weights(), "mast/trainer/weights");
+    }
+
+    #[test]
+    fn env_is_parsed_back() {
+        let k = Keys::default();
+        assert_eq!(k.env_of(&k.obs(17)), Some(17));
+        assert_eq!(k.env_of(&k.action(2)), Some(2));
+        assert_eq!(k.env_of("other/sim/1/obs"), None);
+        assert_eq!(k.env_of("mast/sim/x/obs"), None);
+    }
+
+    #[test]
+    fn bad_namespaces_are_refused() {
+        for ns in ["", "/mast", "mast/", "a//b", "ma*st", "a b", "$x"] {
+            assert!(Keys::new(ns).is_err(), "{ns:?} accepted");
+        }
+    }
+}

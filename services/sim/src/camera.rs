@@ -1,0 +1,403 @@
+//! The agent's camera: pinhole geometry and the RGB, depth and semantic
+//! images, all three from one ray per pixel.
+//!
+//! Camera axes are OpenCV's (x right, y down, z forward). Ray directions are
+//! built with a z component of 1, so the ray parameter of a hit *is* the
+//! z-depth along the optical axis (what Habitat's depth sensor reports).
+//! RGB is shaded from per-class albedo with a per-object tint, a procedural
+//! surface texture and two lights, so it is informative without being a copy
+//! of the labels (porcelain, wood and fabric classes share colours).
+
+use crate::world::World;
+use mast_msgs::mpcat40 as c;
+use mast_msgs::{CameraInfo, Pose};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Camera settings (the `[sim.camera]` config section).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraSpec {
+    /// Image width, pixels. Default 128.
+    pub width: u32,
+    /// Image height, pixels. Default 128.
+    pub height: u32,
+    /// Horizontal field of view, degrees. Default 90 (Habitat PointNav).
+    pub hfov_deg: f32,
+    /// Optical centre above the agent's base, metres. Default 1.25.
+    pub mount_height: f32,
+    /// Depth is clipped to this, metres. Default 10.
+    pub max_depth: f32,
+}
+
+impl Default for CameraSpec {
+    fn default() -> Self {
+        CameraSpec {
+            width: 128,
+            height: 128,
+            hfov_deg: 90.0,
+            mount_height: 1.25,
+            max_depth: 10.0,
+        }
+    }
+}
+
+impl CameraSpec {
+    /// A square camera of `size` pixels with the other defaults.
+    pub fn square(size: u32) -> Self {
+        CameraSpec {
+            width: size,
+            height: size,
+            ..Default::default()
+        }
+    }
+
+    /// Pinhole intrinsics: square pixels, principal point at the centre.
+    pub fn info(&self) -> CameraInfo {
+        let fx = self.width as f32 / 2.0 / (self.hfov_deg.to_radians() / 2.0).tan();
+        CameraInfo {
+            width: self.width,
+            height: self.height,
+            fx,
+            fy: fx,
+            cx: self.width as f32 / 2.0,
+            cy: self.height as f32 / 2.0,
+            mount_height: self.mount_height,
+            max_depth: self.max_depth,
+        }
+    }
+
+    /// Checks the settings; the message names the bad key.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(1..=4096).contains(&self.width) || !(1..=4096).contains(&self.height) {
+            return Err(format!(
+                "sim.camera.width/height must be in 1..=4096, got {}x{}",
+                self.width, self.height
+            ));
+        }
+        if !(self.hfov_deg > 1.0 && self.hfov_deg < 179.0) {
+            return Err(format!("sim.camera.hfov_deg must be in (1, 179), got {}", self.hfov_deg));
+        }
+        if !(self.max_depth > 0.0 && self.max_depth.is_finite()) {
+            return Err(format!("sim.camera.max_depth must be > 0, got {}", self.max_depth));
+        }
+        if !(self.mount_height >= 0.0 && self.mount_height.is_finite()) {
+            return Err(format!(
+                "sim.camera.mount_height must be >= 0, got {}",
+                self.mount_height
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The camera's axes and centre in the world for an agent pose: `(centre,
+/// right, down, forward)`.
+pub fn camera_frame(pose: &Pose, mount_height: f32) -> ([f32; 3], [f32; 3], [f32; 3], [f32; 3]) {
+    let (s, co) = pose.yaw.sin_cos();
+    let centre = [
+        pose.position[0],
+        pose.position[1] + mount_height,
+        pose.position[2],
+    ];
+    let forward = [-s, 0.0, -co];
+    let right = [co, 0.0, -s];
+    let down = [0.0, -1.0, 0.0];
+    (centre, right, down, forward)
+}
+
+/// `camera_to_world` as a row-major 4×4 matrix (columns: the camera's x, y,
+/// z axes and centre in world coordinates).
+pub fn camera_to_world(pose: &Pose, mount_height: f32) -> [[f32; 4]; 4] {
+    let (o, x, y, z) = camera_frame(pose, mount_height);
+    [
+        [x[0], y[0], z[0], o[0]],
+        [x[1], y[1], z[1], o[1]],
+        [x[2], y[2], z[2], o[2]],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
+/// One view: `[H, W, 3]` sRGB, `[H, W]` z-depth (m), `[H, W]` class ids.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+    pub depth: Vec<f32>,
+    pub semantic: Vec<u8>,
+}
+
+/// Rays are cast this far (in z-depth) so RGB and semantics see past the
+/// depth clip, as a real camera does.
+const FAR: f32 = 1000.0;
+
+/// Renders the view from `pose`, rows in parallel on rayon's current pool.
+pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
+    let info = spec.info();
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    let mut frame = Frame {
+        width: spec.width,
+        height: spec.height,
+        rgb: vec![0; w * h * 3],
+        depth: vec![0.0; w * h],
+        semantic: vec![0; w * h],
+    };
+    let (o, right, down, fwd) = camera_frame(pose, spec.mount_height);
+    frame
+        .rgb
+        .par_chunks_mut(w * 3)
+        .zip(frame.depth.par_chunks_mut(w))
+        .zip(frame.semantic.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(v, ((rgb, depth), sem))| {
+            let y = (v as f32 + 0.5 - info.cy) / info.fy;
+            for u in 0..w {
+                let x = (u as f32 + 0.5 - info.cx) / info.fx;
+                let dir = [
+                    right[0] * x + down[0] * y + fwd[0],
+                    right[1] * x + down[1] * y + fwd[1],
+                    right[2] * x + down[2] * y + fwd[2],
+                ];
+                match world.cast(o, dir, FAR) {
+                    Some(hit) => {
+                        depth[u] = hit.t.min(spec.max_depth);
+                        let class = world.class_of(hit.object);
+                        sem[u] = class;
+                        let p = [o[0] + dir[0] * hit.t, o[1] + dir[1] * hit.t, o[2] + dir[2] * hit.t];
+                        let col = shade(class, hit.object, p, hit.normal, dir, hit.t);
+                        rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
+                    }
+                    None => {
+                        depth[u] = spec.max_depth;
+                        sem[u] = c::VOID;
+                        rgb[u * 3..u * 3 + 3].copy_from_slice(&[0, 0, 0]);
+                    }
+                }
+            }
+        });
+    frame
+}
+
+/// Linear-light albedo of a class: what the surface is made of, not its
+/// label colour. Several classes share a material on purpose.
+fn albedo(class: u8) -> [f32; 3] {
+    const WOOD: [f32; 3] = [0.42, 0.27, 0.15];
+    const LIGHT_WOOD: [f32; 3] = [0.62, 0.46, 0.30];
+    const PORCELAIN: [f32; 3] = [0.86, 0.86, 0.84];
+    const PAINT: [f32; 3] = [0.78, 0.76, 0.70];
+    const FABRIC: [f32; 3] = [0.45, 0.42, 0.50];
+    const METAL: [f32; 3] = [0.70, 0.71, 0.73];
+    match class {
+        c::WALL => PAINT,
+        c::FLOOR => LIGHT_WOOD,
+        c::CEILING => [0.88, 0.88, 0.86],
+        c::CHAIR | c::TABLE | c::CHEST_OF_DRAWERS | c::SHELVING | c::STOOL => WOOD,
+        c::DOOR => [0.55, 0.40, 0.26],
+        c::CABINET | c::COUNTER => [0.60, 0.58, 0.54],
+        c::PICTURE => [0.55, 0.35, 0.30],
+        c::CUSHION | c::SOFA | c::CURTAIN | c::TOWEL | c::CLOTHES | c::SEATING => FABRIC,
+        c::BED => [0.80, 0.78, 0.74],
+        c::WINDOW => [0.75, 0.85, 0.95],
+        c::PLANT => [0.20, 0.42, 0.16],
+        c::SINK | c::TOILET | c::BATHTUB | c::SHOWER => PORCELAIN,
+        c::MIRROR => [0.72, 0.76, 0.80],
+        c::TV_MONITOR => [0.05, 0.05, 0.06],
+        c::APPLIANCES => METAL,
+        c::LIGHTING => [1.0, 0.96, 0.86],
+        c::STAIRS | c::RAILING | c::BEAM | c::COLUMN => LIGHT_WOOD,
+        _ => [0.5, 0.5, 0.5],
+    }
+}
+
+/// 32-bit integer hash (for tints and textures).
+#[inline]
+fn hash(mut x: u32) -> u32 {
+    x ^= x >> 16;
+    x = x.wrapping_mul(0x7feb_352d);
+    x ^= x >> 15;
+    x = x.wrapping_mul(0x846c_a68b);
+    x ^ (x >> 16)
+}
+
+#[inline]
+fn cell_noise(p: [f32; 3], freq: f32, seed: u32) -> f32 {
+    let q = p.map(|v| (v * freq).floor() as i32 as u32);
+    let h = hash(q[0] ^ hash(q[1] ^ hash(q[2] ^ seed)));
+    (h & 0xffff) as f32 / 65535.0
+}
+
+/// Shades one hit: albedo × tint × texture × lighting, then sRGB.
+#[inline]
+fn shade(class: u8, object: u32, p: [f32; 3], n: [f32; 3], dir: [f32; 3], t: f32) -> [u8; 3] {
+    let base = albedo(class);
+    let th = hash(object.wrapping_mul(2654435761).wrapping_add(class as u32));
+    let tint = [0, 8, 16].map(|s| 0.85 + 0.3 * ((th >> s) & 0xff) as f32 / 255.0);
+    let texture = match class {
+        // Planks along x, each with its own shade.
+        c::FLOOR => 0.8 + 0.35 * cell_noise([p[0] * 0.25, 0.0, p[2]], 6.7, 11),
+        c::TABLE | c::CHAIR | c::DOOR | c::CHEST_OF_DRAWERS | c::SHELVING => {
+            0.85 + 0.25 * cell_noise([p[0], p[1] * 8.0, p[2]], 3.0, 5)
+        }
+        c::SOFA | c::CUSHION | c::CURTAIN | c::TOWEL | c::BED => 0.85 + 0.3 * cell_noise(p, 40.0, 7),
+        c::WALL | c::CEILING => 0.93 + 0.1 * cell_noise(p, 2.0, 3),
+        _ => 0.92 + 0.16 * cell_noise(p, 10.0, 13),
+    };
+    let emissive = matches!(class, c::LIGHTING | c::WINDOW);
+    let light = if emissive {
+        1.0
+    } else {
+        const KEY: [f32; 3] = [0.371, 0.743, 0.557];
+        let len = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+        let head = -(n[0] * dir[0] + n[1] * dir[1] + n[2] * dir[2]) / len;
+        let key = (n[0] * KEY[0] + n[1] * KEY[1] + n[2] * KEY[2]).max(0.0);
+        (0.30 + 0.45 * key + 0.35 * head.max(0.0)) / (1.0 + 0.04 * t)
+    };
+    let mut out = [0u8; 3];
+    for k in 0..3 {
+        let lin = (base[k] * tint[k] * texture * light).clamp(0.0, 1.0);
+        out[k] = (lin.powf(1.0 / 2.2) * 255.0 + 0.5) as u8;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mast_scene::{ObjectShape, Scene, SceneObject};
+
+    fn boxed(class: u8, min: [f32; 3], max: [f32; 3]) -> SceneObject {
+        SceneObject {
+            class,
+            shape: ObjectShape::Box { min, max },
+        }
+    }
+
+    /// A closed 4 m × 3 m × 6 m box room: floor y=0, ceiling y=3, walls at
+    /// x=±2 and z=±3 (each a 0.1 m slab outside the room).
+    fn box_room() -> Scene {
+        Scene {
+            name: "box".into(),
+            rooms: vec![],
+            objects: vec![
+                boxed(c::FLOOR, [-2.1, -0.1, -3.1], [2.1, 0.0, 3.1]),
+                boxed(c::CEILING, [-2.1, 3.0, -3.1], [2.1, 3.1, 3.1]),
+                boxed(c::WALL, [-2.1, 0.0, -3.1], [-2.0, 3.0, 3.1]),
+                boxed(c::WALL, [2.0, 0.0, -3.1], [2.1, 3.0, 3.1]),
+                boxed(c::WINDOW, [-2.0, 0.0, -3.1], [2.0, 3.0, -3.0]),
+                boxed(c::DOOR, [-2.0, 0.0, 3.0], [2.0, 3.0, 3.1]),
+            ],
+        }
+    }
+
+    /// Depth of every pixel of a box room, in closed form: the z-depth is
+    /// the smallest positive distance, along the pixel's ray with z = 1, to
+    /// the six planes.
+    #[test]
+    fn depth_of_every_pixel_in_a_box_room_matches_closed_form() {
+        let world = World::new(&box_room());
+        for (size, yaw, pos) in [
+            (64u32, 0.0f32, [0.0f32, 0.0, 0.0]),
+            (128, 0.7, [0.5, 0.0, -1.0]),
+            (32, -2.5, [-1.2, 0.0, 2.0]),
+        ] {
+            let mut spec = CameraSpec::square(size);
+            spec.max_depth = 100.0;
+            let pose = Pose { position: pos, yaw };
+            let f = render(&world, &spec, &pose);
+            let info = spec.info();
+            let (o, r, d, fw) = camera_frame(&pose, spec.mount_height);
+            let planes = [
+                (0usize, -2.0f32, c::WALL),
+                (0, 2.0, c::WALL),
+                (1, 0.0, c::FLOOR),
+                (1, 3.0, c::CEILING),
+                (2, -3.0, c::WINDOW),
+                (2, 3.0, c::DOOR),
+            ];
+            for v in 0..size as usize {
+                for u in 0..size as usize {
+                    let x = (u as f32 + 0.5 - info.cx) / info.fx;
+                    let y = (v as f32 + 0.5 - info.cy) / info.fy;
+                    let dir = [0, 1, 2].map(|k| r[k] * x + d[k] * y + fw[k]);
+                    let (t, class) = planes
+                        .iter()
+                        .filter_map(|&(axis, at, cls)| {
+                            let t = (at - o[axis]) / dir[axis];
+                            (t > 0.0).then_some((t, cls))
+                        })
+                        .min_by(|a, b| a.0.total_cmp(&b.0))
+                        .unwrap();
+                    let i = v * size as usize + u;
+                    assert!(
+                        (f.depth[i] - t).abs() < 1e-4 * t.max(1.0),
+                        "pixel ({u},{v}) depth {} expected {t}",
+                        f.depth[i]
+                    );
+                    // Away from the room's edges the class is the plane's.
+                    let second = planes
+                        .iter()
+                        .filter_map(|&(axis, at, _)| {
+                            let tt = (at - o[axis]) / dir[axis];
+                            (tt > t + 1e-3).then_some(tt)
+                        })
+                        .fold(f32::INFINITY, f32::min);
+                    if second - t > 0.05 {
+                        assert_eq!(f.semantic[i], class, "pixel ({u},{v})");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn depth_is_clipped_and_rgb_is_not_the_label_colour() {
+        let world = World::new(&box_room());
+        let spec = CameraSpec {
+            max_depth: 2.5,
+            ..CameraSpec::square(64)
+        };
+        let f = render(
+            &world,
+            &spec,
+            &Pose {
+                position: [0.0, 0.0, 2.5],
+                yaw: 0.0,
+            },
+        );
+        assert!(f.depth.iter().all(|&d| d > 0.0 && d <= 2.5));
+        assert!(f.depth.iter().any(|&d| d == 2.5));
+        // The window far ahead is still labelled though beyond the clip.
+        assert_eq!(f.semantic[32 * 64 + 32], c::WINDOW);
+        // RGB varies within one class (texture, lighting) ...
+        let floor_px: Vec<[u8; 3]> = (0..64 * 64)
+            .filter(|&i| f.semantic[i] == c::FLOOR)
+            .map(|i| [f.rgb[3 * i], f.rgb[3 * i + 1], f.rgb[3 * i + 2]])
+            .collect();
+        assert!(floor_px.len() > 100);
+        let distinct: std::collections::BTreeSet<_> = floor_px.iter().collect();
+        assert!(distinct.len() > 20, "floor has only {} colours", distinct.len());
+        // ... and is not the mpcat40 display colour.
+        let label = c::CLASSES[c::FLOOR as usize].color;
+        assert!(floor_px.iter().all(|p| *p != label));
+    }
+
+    #[test]
+    fn camera_to_world_is_opencv_axes_at_mount_height() {
+        let m = camera_to_world(
+            &Pose {
+                position: [1.0, 0.0, 2.0],
+                yaw: std::f32::consts::FRAC_PI_2,
+            },
+            1.25,
+        );
+        // Turned left by 90°: forward (camera z) is world -X, right is -Z.
+        let col = |j: usize| [m[0][j], m[1][j], m[2][j]];
+        let near = |a: [f32; 3], b: [f32; 3]| (0..3).all(|k| (a[k] - b[k]).abs() < 1e-6);
+        assert!(near(col(2), [-1.0, 0.0, 0.0]));
+        assert!(near(col(0), [0.0, 0.0, -1.0]));
+        assert!(near(col(1), [0.0, -1.0, 0.0]));
+        assert!(near(col(3), [1.0, 1.25, 2.0]));
+        assert_eq!(CameraSpec::square(128).info().fx, 64.0);
+    }
+}

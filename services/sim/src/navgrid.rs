@@ -1,0 +1,523 @@
+//! The navigation grid and geodesic distances.
+//!
+//! Like Habitat's navmesh (5 cm cells, agent radius 0.1 m), the grid says
+//! where the agent's *centre* may be: a cell is navigable when there is floor
+//! under it and no solid within the agent's radius between the step height
+//! and the agent's height. Geodesic distances are shortest paths on the grid
+//! with 16 neighbours (orthogonal, diagonal and knight moves, each allowed only
+//! when the cells its segment crosses are navigable), which over-estimates a
+//! straight-line distance by at most 2.8 % (8-neighbour grids: 8.2 %).
+
+use crate::world::World;
+use mast_scene::{ObjectShape, Scene};
+use parry3d::math::{Isometry, Vector};
+use parry3d::query::intersection_test;
+use parry3d::shape::{Cuboid, TriMesh};
+use serde::{Deserialize, Serialize};
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+/// Grid settings (the `[sim.nav]` config section).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NavParams {
+    /// Cell side, metres. Default 0.05 (Habitat's navmesh cell).
+    pub cell_size: f32,
+    /// Agent cylinder radius, metres. Default 0.1.
+    pub agent_radius: f32,
+    /// Agent cylinder height, metres. Default 1.5.
+    pub agent_height: f32,
+    /// Solids lower than this above the floor do not block (rugs, sills),
+    /// metres. Default 0.1.
+    pub step_height: f32,
+}
+
+impl Default for NavParams {
+    fn default() -> Self {
+        NavParams {
+            cell_size: 0.05,
+            agent_radius: 0.1,
+            agent_height: 1.5,
+            step_height: 0.1,
+        }
+    }
+}
+
+/// Which cells of the floor the agent's centre may occupy. Row `i` runs
+/// along z, column `j` along x; cell `(i, j)` covers
+/// `x ∈ origin.x + [j, j+1)·cell`, `z ∈ origin.z + [i, i+1)·cell`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NavGrid {
+    pub origin: [f32; 2],
+    pub cell: f32,
+    pub width: usize,
+    pub depth: usize,
+    navigable: Vec<bool>,
+    /// Connected component ("island") of each navigable cell, `u32::MAX` elsewhere.
+    island: Vec<u32>,
+    island_sizes: Vec<usize>,
+}
+
+/// The 16 moves: `(di, dj, cost in cells, cells the segment also crosses)`.
+const MOVES: [(i32, i32, f32, [(i32, i32); 2]); 16] = {
+    const S2: f32 = std::f32::consts::SQRT_2;
+    const S5: f32 = 2.236_068;
+    [
+        (0, 1, 1.0, [(0, 1), (0, 1)]),
+        (0, -1, 1.0, [(0, -1), (0, -1)]),
+        (1, 0, 1.0, [(1, 0), (1, 0)]),
+        (-1, 0, 1.0, [(-1, 0), (-1, 0)]),
+        (1, 1, S2, [(1, 0), (0, 1)]),
+        (1, -1, S2, [(1, 0), (0, -1)]),
+        (-1, 1, S2, [(-1, 0), (0, 1)]),
+        (-1, -1, S2, [(-1, 0), (0, -1)]),
+        (1, 2, S5, [(0, 1), (1, 1)]),
+        (1, -2, S5, [(0, -1), (1, -1)]),
+        (-1, 2, S5, [(0, 1), (-1, 1)]),
+        (-1, -2, S5, [(0, -1), (-1, -1)]),
+        (2, 1, S5, [(1, 0), (1, 1)]),
+        (2, -1, S5, [(1, 0), (1, -1)]),
+        (-2, 1, S5, [(-1, 0), (-1, 1)]),
+        (-2, -1, S5, [(-1, 0), (-1, -1)]),
+    ]
+};
+
+impl NavGrid {
+    /// Builds the grid of `scene` (whose ray-cast `world` is given).
+    ///
+    /// Obstacles: a box object blocks the cells its footprint overlaps when
+    /// it spans any height in `[step_height, agent_height]`; a mesh object
+    /// blocks a cell when its surface crosses that cell's column of the same
+    /// height band (parry intersection test). Blocked cells are dilated by
+    /// the agent radius. Floor: a downward ray from the step height must hit
+    /// a surface no lower than `step_height` below the floor.
+    pub fn build(scene: &Scene, world: &World, p: &NavParams) -> NavGrid {
+        let Some((lo, hi)) = scene.bounds() else {
+            return NavGrid::from_mask([0.0, 0.0], p.cell_size, 0, 0, vec![]);
+        };
+        let cell = p.cell_size;
+        let origin = [lo[0], lo[2]];
+        let width = ((hi[0] - lo[0]) / cell).ceil().max(1.0) as usize;
+        let depth = ((hi[2] - lo[2]) / cell).ceil().max(1.0) as usize;
+        let mut blocked = vec![false; width * depth];
+        let (band_lo, band_hi) = (p.step_height, p.agent_height);
+        let span = |a: f32, b: f32, o: f32, n: usize| {
+            let first = (((a - o) / cell).floor().max(0.0) as usize).min(n);
+            let last = (((b - o) / cell).ceil().max(0.0) as usize).min(n);
+            first..last
+        };
+        for obj in &scene.objects {
+            let (bmin, bmax) = obj.shape.bounds();
+            if bmax[1] <= band_lo || bmin[1] >= band_hi {
+                continue;
+            }
+            let cols = span(bmin[0], bmax[0], origin[0], width);
+            let rows = span(bmin[2], bmax[2], origin[1], depth);
+            match &obj.shape {
+                ObjectShape::Box { .. } => {
+                    for i in rows.clone() {
+                        for j in cols.clone() {
+                            blocked[i * width + j] = true;
+                        }
+                    }
+                }
+                ObjectShape::Mesh {
+                    vertices,
+                    triangles,
+                } => {
+                    if triangles.is_empty() {
+                        continue;
+                    }
+                    let pts = vertices.iter().map(|v| (*v).into()).collect();
+                    let mesh = TriMesh::new(pts, triangles.clone());
+                    let half = (band_hi - band_lo) / 2.0;
+                    let column = Cuboid::new(Vector::new(cell / 2.0, half, cell / 2.0));
+                    for i in rows.clone() {
+                        for j in cols.clone() {
+                            let at = Isometry::translation(
+                                origin[0] + (j as f32 + 0.5) * cell,
+                                band_lo + half,
+                                origin[1] + (i as f32 + 0.5) * cell,
+                            );
+                            if intersection_test(&at, &column, &Isometry::identity(), &mesh)
+                                .unwrap_or(false)
+                            {
+                                blocked[i * width + j] = true;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // Dilate by the agent radius (cell-centre distance).
+        let r = (p.agent_radius / cell).round() as i32;
+        let disk: Vec<(i32, i32)> = (-r..=r)
+            .flat_map(|di| (-r..=r).map(move |dj| (di, dj)))
+            .filter(|(di, dj)| di * di + dj * dj <= r * r)
+            .collect();
+        let mut navigable = vec![false; width * depth];
+        for i in 0..depth {
+            for j in 0..width {
+                let free = disk.iter().all(|(di, dj)| {
+                    let (ii, jj) = (i as i32 + di, j as i32 + dj);
+                    ii >= 0
+                        && jj >= 0
+                        && (ii as usize) < depth
+                        && (jj as usize) < width
+                        && !blocked[ii as usize * width + jj as usize]
+                });
+                if !free {
+                    continue;
+                }
+                let x = origin[0] + (j as f32 + 0.5) * cell;
+                let z = origin[1] + (i as f32 + 0.5) * cell;
+                let floor = world.cast([x, band_lo, z], [0.0, -1.0, 0.0], 2.0 * band_lo);
+                navigable[i * width + j] = floor.is_some();
+            }
+        }
+        NavGrid::from_mask(origin, cell, width, depth, navigable)
+    }
+
+    /// A grid from an explicit mask (row-major, `depth` rows of `width`).
+    pub fn from_mask(
+        origin: [f32; 2],
+        cell: f32,
+        width: usize,
+        depth: usize,
+        navigable: Vec<bool>,
+    ) -> NavGrid {
+        assert_eq!(navigable.len(), width * depth, "mask size");
+        let mut grid = NavGrid {
+            origin,
+            cell,
+            width,
+            depth,
+            navigable,
+            island: vec![u32::MAX; width * depth],
+            island_sizes: vec![],
+        };
+        grid.label_islands();
+        grid
+    }
+
+    /// Islands are 4-connected components: every allowed move (diagonal and
+    /// knight moves included) stays inside one.
+    fn label_islands(&mut self) {
+        let mut stack = Vec::new();
+        for start in 0..self.navigable.len() {
+            if !self.navigable[start] || self.island[start] != u32::MAX {
+                continue;
+            }
+            let id = self.island_sizes.len() as u32;
+            let mut size = 0;
+            self.island[start] = id;
+            stack.push(start);
+            while let Some(k) = stack.pop() {
+                size += 1;
+                let (i, j) = (k / self.width, k % self.width);
+                for (di, dj) in [(0i32, 1i32), (0, -1), (1, 0), (-1, 0)] {
+                    if let Some(n) = self.index(i as i32 + di, j as i32 + dj) {
+                        if self.navigable[n] && self.island[n] == u32::MAX {
+                            self.island[n] = id;
+                            stack.push(n);
+                        }
+                    }
+                }
+            }
+            self.island_sizes.push(size);
+        }
+    }
+
+    #[inline]
+    fn index(&self, i: i32, j: i32) -> Option<usize> {
+        (i >= 0 && j >= 0 && (i as usize) < self.depth && (j as usize) < self.width)
+            .then(|| i as usize * self.width + j as usize)
+    }
+
+    /// The cell `(row, column)` holding world point `(x, z)`, if inside the grid.
+    pub fn cell_of(&self, x: f32, z: f32) -> Option<(usize, usize)> {
+        let j = ((x - self.origin[0]) / self.cell).floor();
+        let i = ((z - self.origin[1]) / self.cell).floor();
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.depth && (j as usize) < self.width)
+            .then_some((i as usize, j as usize))
+    }
+
+    /// World `(x, z)` of the centre of cell `(i, j)`.
+    pub fn centre(&self, i: usize, j: usize) -> (f32, f32) {
+        (
+            self.origin[0] + (j as f32 + 0.5) * self.cell,
+            self.origin[1] + (i as f32 + 0.5) * self.cell,
+        )
+    }
+
+    /// Whether cell `(i, j)` is navigable.
+    pub fn is_navigable(&self, i: usize, j: usize) -> bool {
+        self.navigable[i * self.width + j]
+    }
+
+    /// Whether world point `(x, z)` lies in a navigable cell.
+    pub fn is_navigable_point(&self, x: f32, z: f32) -> bool {
+        self.cell_of(x, z).is_some_and(|(i, j)| self.is_navigable(i, j))
+    }
+
+    /// The island of cell `(i, j)`, if navigable.
+    pub fn island_of(&self, i: usize, j: usize) -> Option<u32> {
+        let id = self.island[i * self.width + j];
+        (id != u32::MAX).then_some(id)
+    }
+
+    /// Cell count of each island.
+    pub fn island_sizes(&self) -> &[usize] {
+        &self.island_sizes
+    }
+
+    /// Number of navigable cells.
+    pub fn navigable_count(&self) -> usize {
+        self.island_sizes.iter().sum()
+    }
+
+    /// The mask, row-major, 1 navigable and 0 not.
+    pub fn mask_bytes(&self) -> Vec<u8> {
+        self.navigable.iter().map(|&b| b as u8).collect()
+    }
+
+    /// Geodesic distances from every cell to the cell holding `(x, z)`.
+    pub fn geodesic_field(&self, x: f32, z: f32) -> GeodesicField {
+        let mut dist = vec![f32::INFINITY; self.width * self.depth];
+        if let Some((i, j)) = self.cell_of(x, z).filter(|&(i, j)| self.is_navigable(i, j)) {
+            self.dijkstra(i * self.width + j, &mut dist);
+        }
+        GeodesicField {
+            grid_width: self.width,
+            distances: dist,
+        }
+    }
+
+    fn dijkstra(&self, source: usize, dist: &mut [f32]) {
+        #[derive(PartialEq)]
+        struct Entry(f32, usize);
+        impl Eq for Entry {}
+        impl Ord for Entry {
+            fn cmp(&self, o: &Self) -> Ordering {
+                o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
+            }
+        }
+        impl PartialOrd for Entry {
+            fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+                Some(self.cmp(o))
+            }
+        }
+        let mut heap = BinaryHeap::new();
+        dist[source] = 0.0;
+        heap.push(Entry(0.0, source));
+        while let Some(Entry(d, k)) = heap.pop() {
+            if d > dist[k] {
+                continue;
+            }
+            let (i, j) = ((k / self.width) as i32, (k % self.width) as i32);
+            for &(di, dj, cost, via) in &MOVES {
+                let Some(n) = self.index(i + di, j + dj) else { continue };
+                if !self.navigable[n] {
+                    continue;
+                }
+                let crossable = via.iter().all(|&(vi, vj)| {
+                    self.index(i + vi, j + vj).is_some_and(|v| self.navigable[v])
+                });
+                if !crossable {
+                    continue;
+                }
+                let nd = d + cost * self.cell;
+                if nd < dist[n] {
+                    dist[n] = nd;
+                    heap.push(Entry(nd, n));
+                }
+            }
+        }
+    }
+}
+
+/// Geodesic distance to one point from every cell of a [`NavGrid`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct GeodesicField {
+    grid_width: usize,
+    distances: Vec<f32>,
+}
+
+impl GeodesicField {
+    /// Distance from the centre of cell `(i, j)`; `+inf` if unreachable.
+    pub fn at_cell(&self, i: usize, j: usize) -> f32 {
+        self.distances[i * self.grid_width + j]
+    }
+
+    /// Distance from world point `(x, z)`: the best over the point's cell
+    /// and its 8 neighbours of (cell distance + straight offset to the cell
+    /// centre). `+inf` off the grid or where the goal is unreachable.
+    pub fn at_point(&self, grid: &NavGrid, x: f32, z: f32) -> f32 {
+        let Some((i, j)) = grid.cell_of(x, z) else {
+            return f32::INFINITY;
+        };
+        let mut best = f32::INFINITY;
+        for di in -1..=1 {
+            for dj in -1..=1 {
+                if let Some(k) = grid.index(i as i32 + di, j as i32 + dj) {
+                    let d = self.distances[k];
+                    if d.is_finite() {
+                        let (cx, cz) = grid.centre(k / grid.width, k % grid.width);
+                        best = best.min(d + ((x - cx).powi(2) + (z - cz).powi(2)).sqrt());
+                    }
+                }
+            }
+        }
+        best
+    }
+
+    /// All distances, row-major like the grid.
+    pub fn distances(&self) -> &[f32] {
+        &self.distances
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mast_msgs::mpcat40 as c;
+    use mast_scene::SceneObject;
+    use proptest::prelude::*;
+
+    fn grid_from(rows: &[&str]) -> NavGrid {
+        let depth = rows.len();
+        let width = rows[0].len();
+        let mask = rows.iter().flat_map(|r| r.chars().map(|ch| ch == '.')).collect();
+        NavGrid::from_mask([0.0, 0.0], 1.0, width, depth, mask)
+    }
+
+    /// Bellman-Ford over the same 16-neighbour graph: the reference.
+    fn brute_force(g: &NavGrid, source: usize) -> Vec<f32> {
+        let n = g.width * g.depth;
+        let mut d = vec![f32::INFINITY; n];
+        d[source] = 0.0;
+        for _ in 0..n {
+            let mut changed = false;
+            for k in 0..n {
+                if !g.navigable[k] || !d[k].is_finite() {
+                    continue;
+                }
+                let (i, j) = ((k / g.width) as i32, (k % g.width) as i32);
+                for &(di, dj, cost, via) in &MOVES {
+                    let ok = g.index(i + di, j + dj).is_some_and(|t| g.navigable[t])
+                        && via.iter().all(|&(a, b)| g.index(i + a, j + b).is_some_and(|t| g.navigable[t]));
+                    if ok {
+                        let t = g.index(i + di, j + dj).unwrap();
+                        if d[k] + cost < d[t] - 1e-6 {
+                            d[t] = d[k] + cost;
+                            changed = true;
+                        }
+                    }
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        d
+    }
+
+    #[test]
+    fn geodesic_matches_hand_computed_paths() {
+        let g = grid_from(&[
+            ".....",
+            ".###.",
+            ".#...",
+            ".#.#.",
+            "...#.",
+        ]);
+        let f = g.geodesic_field(0.5, 0.5);
+        assert_eq!(f.at_cell(0, 0), 0.0);
+        assert!((f.at_cell(0, 4) - 4.0).abs() < 1e-6);
+        // Around the wall: down the left column, then right; no corner cutting.
+        assert!((f.at_cell(4, 2) - 6.0).abs() < 1e-5, "{}", f.at_cell(4, 2));
+        assert!((f.at_cell(2, 2) - 8.0).abs() < 1e-5, "{}", f.at_cell(2, 2));
+        // Knight moves shorten open diagonals.
+        let open = grid_from(&["....", "....", "...."]);
+        let f = open.geodesic_field(0.5, 0.5);
+        assert!((f.at_cell(2, 1) - 5f32.sqrt()).abs() < 1e-5);
+        // Unreachable islands stay infinite.
+        let split = grid_from(&["..#..", "..#.."]);
+        assert!(split.geodesic_field(0.5, 0.5).at_cell(0, 4).is_infinite());
+        assert_eq!(split.island_sizes(), &[4, 4]);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn dijkstra_equals_brute_force(mask in proptest::collection::vec(proptest::bool::weighted(0.75), 64), src in 0usize..64) {
+            let mut mask = mask;
+            mask[src] = true;
+            let g = NavGrid::from_mask([0.0, 0.0], 1.0, 8, 8, mask);
+            let (x, z) = g.centre(src / 8, src % 8);
+            let fast = g.geodesic_field(x, z);
+            let slow = brute_force(&g, src);
+            for k in 0..64 {
+                let (a, b) = (fast.distances()[k], slow[k]);
+                prop_assert!((a.is_infinite() && b.is_infinite()) || (a - b).abs() < 1e-4, "cell {k}: {a} vs {b}");
+                // Finite distance <=> same island.
+                let same = g.island[k] != u32::MAX && g.island[k] == g.island[src];
+                prop_assert_eq!(a.is_finite(), same);
+            }
+        }
+    }
+
+    #[test]
+    fn a_wall_blocks_cells_within_the_agent_radius_and_floor_is_required() {
+        let obj = |class, min, max| SceneObject {
+            class,
+            shape: ObjectShape::Box { min, max },
+        };
+        // 2 m × 2 m floor; a wall across x at z ∈ [0.95, 1.05] leaving a gap x > 1.5.
+        let scene = Scene {
+            objects: vec![
+                obj(c::FLOOR, [0.0, -0.1, 0.0], [2.0, 0.0, 2.0]),
+                obj(c::WALL, [0.0, 0.0, 0.95], [1.5, 2.5, 1.05]),
+                // A picture above the agent's height blocks nothing.
+                obj(c::PICTURE, [0.2, 1.6, 0.3], [0.8, 2.0, 0.35]),
+            ],
+            ..Default::default()
+        };
+        let world = World::new(&scene);
+        let g = NavGrid::build(&scene, &world, &NavParams::default());
+        assert_eq!((g.width, g.depth), (40, 40));
+        // Centres within 0.1 m of the wall are blocked, farther ones free.
+        assert!(!g.is_navigable_point(0.5, 1.0));
+        assert!(!g.is_navigable_point(0.5, 0.88));
+        assert!(g.is_navigable_point(0.5, 0.80));
+        assert!(g.is_navigable_point(0.5, 0.32));
+        // Beyond the grid counts as solid: the border is blocked too.
+        assert!(!g.is_navigable_point(0.03, 0.5));
+        assert!(g.is_navigable_point(0.13, 0.5));
+        // One island: around the wall's end.
+        assert_eq!(g.island_sizes().len(), 1);
+        let f = g.geodesic_field(0.5, 0.5);
+        let d = f.at_point(&g, 0.5, 1.5);
+        // Must go round the wall end at x≈1.6: ≥ 2·sqrt(1.1² + 0.5²).
+        assert!(d > 2.0 * (1.1f32.powi(2) + 0.5f32.powi(2)).sqrt() - 0.05, "{d}");
+        assert!(d < 2.7, "{d}");
+        // The same scene as meshes gives the same grid.
+        let meshes = Scene {
+            objects: scene
+                .objects
+                .iter()
+                .map(|o| {
+                    let (vertices, triangles) = o.shape.to_triangles();
+                    SceneObject {
+                        class: o.class,
+                        shape: ObjectShape::Mesh { vertices, triangles },
+                    }
+                })
+                .collect(),
+            ..Default::default()
+        };
+        let gm = NavGrid::build(&meshes, &World::new(&meshes), &NavParams::default());
+        let differ = (0..g.navigable.len()).filter(|&k| g.navigable[k] != gm.navigable[k]).count();
+        assert!(differ <= 2 * 40, "{differ} cells differ between box and mesh grids");
+    }
+}

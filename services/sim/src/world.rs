@@ -1,0 +1,421 @@
+//! The ray-cast world: a scene's solids in a parry3d [`Qbvh`], cast against
+//! with one ray per pixel.
+//!
+//! Leaves are primitives, not parry shapes: an axis-aligned box (the
+//! generator's objects) is one leaf tested with a slab test, a mesh object
+//! contributes one leaf per triangle (Möller–Trumbore). The traversal is a
+//! front-to-back walk of the 4-wide tree with a fixed-size stack and parry's
+//! SIMD box test, so a ray never allocates and never goes through a `dyn
+//! Shape` call; the nearest hit wins. This is what gets the simulator past
+//! the ~3 M rays/s of a plain `TriMesh::cast_local_ray` loop (see
+//! `mast-sim bench`).
+
+use mast_msgs::mpcat40::ClassId;
+use mast_scene::{ObjectShape, Scene};
+use parry3d::bounding_volume::Aabb;
+use parry3d::math::{Point, SimdReal, Vector};
+use parry3d::partitioning::Qbvh;
+use parry3d::query::{Ray, SimdRay};
+use parry3d::simba::simd::{SimdBool as _, SimdValue};
+
+/// The nearest surface a ray hit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    /// Ray parameter of the hit: distance in units of the ray direction's length.
+    pub t: f32,
+    /// Unit surface normal, turned to face the ray's origin.
+    pub normal: [f32; 3],
+    /// Index of the hit object in the scene.
+    pub object: u32,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Primitive {
+    Box {
+        min: [f32; 3],
+        max: [f32; 3],
+        object: u32,
+    },
+    Triangle {
+        a: [f32; 3],
+        e1: [f32; 3],
+        e2: [f32; 3],
+        normal: [f32; 3],
+        object: u32,
+    },
+}
+
+/// A scene ready for ray casting.
+pub struct World {
+    qbvh: Qbvh<u32>,
+    prims: Vec<Primitive>,
+    classes: Vec<ClassId>,
+}
+
+/// Deepest traversal stack: 3 pending siblings per level of a 4-ary tree
+/// holding up to millions of leaves, with room to spare.
+const STACK: usize = 96;
+
+impl World {
+    /// Builds the world of `scene`. Degenerate triangles are skipped.
+    pub fn new(scene: &Scene) -> World {
+        let mut prims = Vec::new();
+        let mut classes = Vec::with_capacity(scene.objects.len());
+        for (i, obj) in scene.objects.iter().enumerate() {
+            let object = i as u32;
+            classes.push(obj.class);
+            match &obj.shape {
+                ObjectShape::Box { min, max } => prims.push(Primitive::Box {
+                    min: *min,
+                    max: *max,
+                    object,
+                }),
+                ObjectShape::Mesh {
+                    vertices,
+                    triangles,
+                } => {
+                    for t in triangles {
+                        let [a, b, c] = t.map(|k| vertices[k as usize]);
+                        let e1 = sub(b, a);
+                        let e2 = sub(c, a);
+                        let n = cross(e1, e2);
+                        let len = dot(n, n).sqrt();
+                        if len > 1e-12 {
+                            prims.push(Primitive::Triangle {
+                                a,
+                                e1,
+                                e2,
+                                normal: [n[0] / len, n[1] / len, n[2] / len],
+                                object,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        let mut qbvh = Qbvh::new();
+        let leaves = prims.iter().enumerate().map(|(i, p)| (i as u32, aabb_of(p)));
+        qbvh.clear_and_rebuild(leaves, 0.0);
+        World {
+            qbvh,
+            prims,
+            classes,
+        }
+    }
+
+    /// Number of leaf primitives (boxes and triangles).
+    pub fn primitive_count(&self) -> usize {
+        self.prims.len()
+    }
+
+    /// Class of object `object`.
+    pub fn class_of(&self, object: u32) -> ClassId {
+        self.classes[object as usize]
+    }
+
+    /// Casts a ray from `origin` along `dir` (any length) up to parameter
+    /// `max_t`; returns the nearest hit. A ray starting inside a box hits it
+    /// at `t = 0`.
+    #[inline]
+    pub fn cast(&self, origin: [f32; 3], dir: [f32; 3], max_t: f32) -> Option<Hit> {
+        let nodes = self.qbvh.raw_nodes();
+        let proxies = self.qbvh.raw_proxies();
+        if nodes.is_empty() || proxies.is_empty() {
+            return None;
+        }
+        let inv = dir.map(|d| 1.0 / d);
+        let ray = Ray::new(Point::from(origin), Vector::from(dir));
+        let simd_ray = SimdRay::splat(ray);
+        let mut best_t = max_t;
+        let mut best: Option<(u32, [f32; 3])> = None;
+        let mut stack = [(0u32, 0.0f32); STACK];
+        let mut top = 1usize;
+        while top > 0 {
+            top -= 1;
+            let (node_id, entry_t) = stack[top];
+            if entry_t >= best_t {
+                continue;
+            }
+            let node = &nodes[node_id as usize];
+            let (hit, tmin) = node
+                .simd_aabb
+                .cast_local_ray(&simd_ray, SimdReal::splat(best_t));
+            let mask = hit.bitmask();
+            if mask == 0 {
+                continue;
+            }
+            let tmins: [f32; 4] = tmin.into();
+            if node.is_leaf() {
+                for lane in 0..4 {
+                    if mask & (1 << lane) == 0 || tmins[lane] >= best_t {
+                        continue;
+                    }
+                    let Some(proxy) = proxies.get(node.children[lane] as usize) else {
+                        continue;
+                    };
+                    let prim = &self.prims[proxy.data as usize];
+                    if let Some((t, n, obj)) = intersect(prim, origin, dir, inv, best_t) {
+                        best_t = t;
+                        best = Some((obj, n));
+                    }
+                }
+            } else {
+                // Push far children first so the nearest is popped next.
+                let mut order = [0usize, 1, 2, 3];
+                order.sort_unstable_by(|&a, &b| tmins[b].total_cmp(&tmins[a]));
+                for lane in order {
+                    if mask & (1 << lane) != 0
+                        && tmins[lane] < best_t
+                        && node.children[lane] != u32::MAX
+                        && top < STACK
+                    {
+                        stack[top] = (node.children[lane], tmins[lane]);
+                        top += 1;
+                    }
+                }
+            }
+        }
+        best.map(|(object, n)| {
+            // Face the normal towards the ray origin.
+            let n = if dot(n, dir) > 0.0 { n.map(|c| -c) } else { n };
+            Hit {
+                t: best_t,
+                normal: n,
+                object,
+            }
+        })
+    }
+}
+
+fn aabb_of(p: &Primitive) -> Aabb {
+    match *p {
+        Primitive::Box { min, max, .. } => Aabb::new(Point::from(min), Point::from(max)),
+        Primitive::Triangle { a, e1, e2, .. } => {
+            let b = add(a, e1);
+            let c = add(a, e2);
+            let lo = [0, 1, 2].map(|k| a[k].min(b[k]).min(c[k]));
+            let hi = [0, 1, 2].map(|k| a[k].max(b[k]).max(c[k]));
+            Aabb::new(Point::from(lo), Point::from(hi))
+        }
+    }
+}
+
+/// Exact ray/primitive test, `(t, normal, object)` of a hit with `t < max_t`.
+#[inline]
+fn intersect(
+    p: &Primitive,
+    o: [f32; 3],
+    d: [f32; 3],
+    inv: [f32; 3],
+    max_t: f32,
+) -> Option<(f32, [f32; 3], u32)> {
+    match *p {
+        Primitive::Box { min, max, object } => {
+            let mut t0 = 0.0f32;
+            let mut t1 = max_t;
+            let mut axis = usize::MAX;
+            let mut sign = 0.0;
+            for k in 0..3 {
+                let (mut lo, mut hi) = ((min[k] - o[k]) * inv[k], (max[k] - o[k]) * inv[k]);
+                let mut s = -1.0;
+                if lo > hi {
+                    std::mem::swap(&mut lo, &mut hi);
+                    s = 1.0;
+                }
+                // NaN (origin on a slab with a zero direction) keeps the bounds.
+                if lo > t0 {
+                    t0 = lo;
+                    axis = k;
+                    sign = s;
+                }
+                if hi < t1 {
+                    t1 = hi;
+                }
+                if t0 > t1 {
+                    return None;
+                }
+            }
+            let mut n = [0.0; 3];
+            if axis == usize::MAX {
+                // Origin inside the box.
+                return Some((0.0, [0.0, 1.0, 0.0], object));
+            }
+            n[axis] = sign;
+            (t0 < max_t).then_some((t0, n, object))
+        }
+        Primitive::Triangle {
+            a,
+            e1,
+            e2,
+            normal,
+            object,
+        } => {
+            let pvec = cross(d, e2);
+            let det = dot(e1, pvec);
+            if det.abs() < 1e-12 {
+                return None;
+            }
+            let inv_det = 1.0 / det;
+            let tvec = sub(o, a);
+            let u = dot(tvec, pvec) * inv_det;
+            if !(0.0..=1.0).contains(&u) {
+                return None;
+            }
+            let qvec = cross(tvec, e1);
+            let v = dot(d, qvec) * inv_det;
+            if v < 0.0 || u + v > 1.0 {
+                return None;
+            }
+            let t = dot(e2, qvec) * inv_det;
+            (t >= 0.0 && t < max_t).then_some((t, normal, object))
+        }
+    }
+}
+
+#[inline]
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline]
+fn add(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline]
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline]
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mast_scene::SceneObject;
+
+    fn boxed(class: ClassId, min: [f32; 3], max: [f32; 3]) -> SceneObject {
+        SceneObject {
+            class,
+            shape: ObjectShape::Box { min, max },
+        }
+    }
+
+    fn as_mesh(o: &SceneObject) -> SceneObject {
+        let (vertices, triangles) = o.shape.to_triangles();
+        SceneObject {
+            class: o.class,
+            shape: ObjectShape::Mesh {
+                vertices,
+                triangles,
+            },
+        }
+    }
+
+    #[test]
+    fn nearest_of_several_boxes_wins_and_normals_face_the_ray() {
+        let scene = Scene {
+            name: "t".into(),
+            rooms: vec![],
+            objects: vec![
+                boxed(1, [-1.0, -1.0, -5.0], [1.0, 1.0, -4.0]),
+                boxed(5, [-1.0, -1.0, -3.0], [1.0, 1.0, -2.0]),
+                boxed(3, [5.0, -1.0, -3.0], [6.0, 1.0, -2.0]),
+            ],
+        };
+        let w = World::new(&scene);
+        let h = w.cast([0.0, 0.0, 0.0], [0.0, 0.0, -1.0], 100.0).unwrap();
+        assert_eq!((h.object, w.class_of(h.object)), (1, 5));
+        assert!((h.t - 2.0).abs() < 1e-6);
+        assert_eq!(h.normal, [0.0, 0.0, 1.0]);
+        // A direction of length 2 halves the parameter.
+        let h = w.cast([0.0, 0.0, 0.0], [0.0, 0.0, -2.0], 100.0).unwrap();
+        assert!((h.t - 1.0).abs() < 1e-6);
+        assert!(w.cast([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], 100.0).is_none());
+        assert!(w.cast([0.0, 0.0, 0.0], [0.0, 0.0, -1.0], 1.5).is_none());
+    }
+
+    #[test]
+    fn boxes_and_their_meshes_give_the_same_hits() {
+        let objs = vec![
+            boxed(1, [-3.0, 0.0, -3.0], [3.0, 0.1, 3.0]),
+            boxed(5, [-0.5, 0.0, -2.0], [0.5, 0.8, -1.5]),
+            boxed(3, [1.0, 0.0, 0.5], [1.4, 1.2, 0.9]),
+        ];
+        let boxes = World::new(&Scene {
+            objects: objs.clone(),
+            ..Default::default()
+        });
+        let meshes = World::new(&Scene {
+            objects: objs.iter().map(as_mesh).collect(),
+            ..Default::default()
+        });
+        assert_eq!(meshes.primitive_count(), 36);
+        let (mut hits, mut same_normal) = (0, 0);
+        for i in 0..40 {
+            for j in 0..40 {
+                let dir = [
+                    (i as f32 - 19.5) / 10.0,
+                    -1.0 + j as f32 / 50.0,
+                    -0.7 + (j as f32 * 0.37).sin(),
+                ];
+                let o = [0.1, 1.3, 0.2];
+                let a = boxes.cast(o, dir, 50.0);
+                let b = meshes.cast(o, dir, 50.0);
+                match (a, b) {
+                    (Some(a), Some(b)) => {
+                        hits += 1;
+                        assert!((a.t - b.t).abs() < 1e-4, "{a:?} vs {b:?}");
+                        assert_eq!(a.object, b.object);
+                        // On an edge either face's normal is right.
+                        if (0..3).all(|k| (a.normal[k] - b.normal[k]).abs() < 1e-4) {
+                            same_normal += 1;
+                        }
+                    }
+                    (None, None) => {}
+                    other => panic!("box and mesh disagree: {other:?} for {dir:?}"),
+                }
+            }
+        }
+        assert!(hits > 800, "only {hits} hits");
+        assert!(same_normal * 100 >= hits * 99, "{same_normal} of {hits} normals agree");
+    }
+
+    #[test]
+    fn agrees_with_brute_force_over_many_boxes() {
+        // 200 pseudo-random boxes: the BVH walk must find the same nearest
+        // hit as testing every primitive.
+        let mut s = 1u64;
+        let mut rnd = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 40) as f32) / (1u64 << 24) as f32
+        };
+        let objects: Vec<_> = (0..200)
+            .map(|i| {
+                let c = [rnd() * 20.0 - 10.0, rnd() * 4.0, rnd() * 20.0 - 10.0];
+                let h = [rnd() * 0.8 + 0.05, rnd() * 0.8 + 0.05, rnd() * 0.8 + 0.05];
+                boxed((i % 40) as u8, [c[0] - h[0], c[1] - h[1], c[2] - h[2]], [c[0] + h[0], c[1] + h[1], c[2] + h[2]])
+            })
+            .collect();
+        let w = World::new(&Scene {
+            objects,
+            ..Default::default()
+        });
+        for _ in 0..2000 {
+            let o = [rnd() * 24.0 - 12.0, rnd() * 4.0, rnd() * 24.0 - 12.0];
+            let d = [rnd() - 0.5, rnd() - 0.5, rnd() - 0.5];
+            let inv = d.map(|x| 1.0 / x);
+            let brute = w
+                .prims
+                .iter()
+                .filter_map(|p| intersect(p, o, d, inv, 100.0))
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let fast = w.cast(o, d, 100.0);
+            assert_eq!(brute.map(|b| b.2), fast.map(|f| f.object), "ray {o:?} {d:?}");
+        }
+    }
+}
