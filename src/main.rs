@@ -1,1 +1,143 @@
-fn main(){}
+//! `mast`: bring the system up, run a router, or run the oracle agent.
+
+use clap::{Parser, Subcommand};
+use mast::launcher::{self, UpOptions};
+use mast::oracle::OracleParams;
+use mast_bus::config::DEFAULT_ROUTER_ENDPOINT;
+use mast_bus::CommonArgs;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "mast",
+    version,
+    about = "MaAST visual-navigation services over Zenoh"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Start the router and every built service as local processes.
+    Up {
+        /// Leave a service out so another implementation can take its place (repeatable).
+        #[arg(long)]
+        without: Vec<String>,
+        /// Also run a built-in agent in the policy's place: `oracle`.
+        #[arg(long)]
+        agent: Option<String>,
+        /// Stop after this many finished episodes and print Success/SPL.
+        #[arg(long)]
+        episodes: Option<u64>,
+        /// Endpoint the router listens on.
+        #[arg(long, default_value = DEFAULT_ROUTER_ENDPOINT)]
+        router: String,
+        /// Configuration file passed to every service.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Run id stamped on every message.
+        #[arg(long, default_value = "run-0")]
+        run_id: String,
+        /// Key-expression namespace.
+        #[arg(long, default_value = "mast")]
+        namespace: String,
+        /// Setting passed to every service as `--set KEY=VALUE` (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+    },
+    /// Run only the Zenoh router (to start services one by one).
+    Router {
+        #[arg(long, default_value = DEFAULT_ROUTER_ENDPOINT)]
+        listen: String,
+    },
+    /// Run the oracle agent: geodesic shortest path, then STOP.
+    Oracle {
+        #[command(flatten)]
+        common: CommonArgs,
+        /// Exit after this many finished episodes.
+        #[arg(long)]
+        episodes: Option<u64>,
+    },
+}
+
+#[derive(Debug, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+struct AgentConfig {
+    run_id: String,
+    bus: mast_bus::BusConfig,
+}
+
+fn main() -> ExitCode {
+    mast_bus::init_logging();
+    let cli = Cli::parse();
+    let rt = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("mast: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = rt.block_on(async {
+        match cli.command {
+            Command::Up {
+                without,
+                agent,
+                episodes,
+                router,
+                config,
+                run_id,
+                namespace,
+                set,
+            } => {
+                let mut child_args = vec![
+                    "--run-id".to_string(),
+                    run_id,
+                    "--namespace".into(),
+                    namespace.clone(),
+                ];
+                if let Some(c) = config {
+                    anyhow::ensure!(c.exists(), "--config {}: no such file", c.display());
+                    child_args.push("--config".into());
+                    child_args.push(c.display().to_string());
+                }
+                for s in set {
+                    child_args.push("--set".into());
+                    child_args.push(s);
+                }
+                launcher::up(UpOptions {
+                    router,
+                    without,
+                    agent,
+                    episodes,
+                    child_args,
+                    namespace,
+                })
+                .await
+            }
+            Command::Router { listen } => launcher::router_only(&listen).await,
+            Command::Oracle { common, episodes } => {
+                let cfg: AgentConfig = mast_bus::config::load(&common)?;
+                mast::agent::run(
+                    cfg.bus,
+                    OracleParams::default(),
+                    episodes,
+                    mast_bus::shutdown_signal(),
+                )
+                .await?;
+                Ok(())
+            }
+        }
+    });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mast: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

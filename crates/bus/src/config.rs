@@ -43,13 +43,19 @@ impl Mode {
 /// Default rendezvous endpoint: the router that `mast up` (or `mast router`) runs.
 pub const DEFAULT_ROUTER_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
+/// Default listen endpoint of a peer: any free loopback port.
+pub const DEFAULT_PEER_LISTEN: &str = "tcp/127.0.0.1:0";
+
 /// The `[bus]` section: how a service joins Zenoh.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BusConfig {
     /// Zenoh mode. Default `peer`.
     pub mode: Mode,
-    /// Endpoints to listen on. Default none: a service only connects out.
+    /// Endpoints to listen on. Default `["tcp/127.0.0.1:0"]`: an ephemeral
+    /// loopback port, so that peers introduced by the router's gossip open
+    /// direct links to each other (Zenoh peers exchange data over their own
+    /// links; a peer that listens nowhere is reachable by no other peer).
     pub listen: Vec<String>,
     /// Endpoints to connect to. Default `["tcp/127.0.0.1:7447"]`, the
     /// launcher's router on loopback.
@@ -69,7 +75,7 @@ impl Default for BusConfig {
     fn default() -> Self {
         BusConfig {
             mode: Mode::Peer,
-            listen: vec![],
+            listen: vec![DEFAULT_PEER_LISTEN.to_string()],
             connect: vec![DEFAULT_ROUTER_ENDPOINT.to_string()],
             namespace: mast_msgs::keys::DEFAULT_NAMESPACE.to_string(),
             multicast_scouting: false,
@@ -226,7 +232,10 @@ mod tests {
             ..Default::default()
         };
         let c: TestConfig = load(&args).unwrap();
-        assert_eq!((c.run_id.as_str(), c.bus.mode, c.demo.num_envs), ("file", Mode::Client, 2));
+        assert_eq!(
+            (c.run_id.as_str(), c.bus.mode, c.demo.num_envs),
+            ("file", Mode::Client, 2)
+        );
         assert_eq!(c.bus.connect, vec![DEFAULT_ROUTER_ENDPOINT.to_string()]);
 
         std::env::set_var("MAST_DEMO__NUM_ENVS", "3");
@@ -248,7 +257,10 @@ mod tests {
         std::env::set_var("MAST_DEMO__NUM_ENVS", "many");
         args.set.clear();
         let err = load::<TestConfig>(&args).unwrap_err().to_string();
-        assert!(err.to_lowercase().contains("num_envs") && err.contains("MAST_"), "{err}");
+        assert!(
+            err.to_lowercase().contains("num_envs") && err.contains("MAST_"),
+            "{err}"
+        );
         std::env::remove_var("MAST_DEMO__NUM_ENVS");
         std::env::remove_var("MAST_DEMO__NAME");
 
@@ -257,10 +269,16 @@ mod tests {
         assert!(err.contains("num_env"), "{err}");
 
         args.config = Some(dir.path().join("absent.toml"));
-        assert!(matches!(load::<TestConfig>(&args), Err(ConfigError::MissingFile(_))));
+        assert!(matches!(
+            load::<TestConfig>(&args),
+            Err(ConfigError::MissingFile(_))
+        ));
 
         args.config = None;
         args.set = vec!["novalue".into()];
-        assert!(matches!(load::<TestConfig>(&args), Err(ConfigError::BadOverride(_))));
+        assert!(matches!(
+            load::<TestConfig>(&args),
+            Err(ConfigError::BadOverride(_))
+        ));
     }
 }

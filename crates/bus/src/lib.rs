@@ -11,6 +11,30 @@ pub use config::{BusConfig, CommonArgs, ConfigError, Mode};
 pub use rejects::Rejects;
 pub use session::{encoding_of, open_session, publish, BusError};
 
+/// Resolves on Ctrl-C (SIGINT) or SIGTERM (what `docker stop` and `mast up`
+/// send), whichever comes first.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
 /// Sets up `tracing` output for a service: `RUST_LOG` (default `info`, with
 /// Zenoh's own chatter at `warn`) to stderr.
 pub fn init_logging() {
@@ -20,6 +44,7 @@ pub fn init_logging() {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_target(false)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_writer(std::io::stderr)
         .try_init();
 }

@@ -31,7 +31,11 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, BusError> {
     set(&mut cfg, "mode", &bus.mode.as_str())?;
     set(&mut cfg, "listen/endpoints", &bus.listen)?;
     set(&mut cfg, "connect/endpoints", &bus.connect)?;
-    set(&mut cfg, "scouting/multicast/enabled", &bus.multicast_scouting)?;
+    set(
+        &mut cfg,
+        "scouting/multicast/enabled",
+        &bus.multicast_scouting,
+    )?;
     Ok(cfg)
 }
 

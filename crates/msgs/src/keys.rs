@@ -8,6 +8,7 @@
 //! | --- | --- | --- |
 //! | `{ns}/sim/{env}/obs` | sim | [`Observation`](crate::Observation) |
 //! | `{ns}/sim/{env}/scene` | sim (queryable) | [`SceneInfo`](crate::SceneInfo) |
+//! | `{ns}/sim/{env}/episode` | sim | [`EpisodeEnd`](crate::EpisodeEnd) |
 //! | `{ns}/mapper/{env}/map` | mapper | (mapper issue) |
 //! | `{ns}/policy/{env}/action` | policy | [`ActionMsg`](crate::ActionMsg) |
 //! | `{ns}/trainer/weights` | trainer | (trainer issue) |
@@ -49,12 +50,20 @@ impl Keys {
             return Err(bad("it is empty"));
         }
         if namespace.starts_with('/') || namespace.ends_with('/') || namespace.contains("//") {
-            return Err(bad("it has an empty chunk (leading, trailing or double '/')"));
+            return Err(bad(
+                "it has an empty chunk (leading, trailing or double '/')",
+            ));
         }
-        if namespace.chars().any(|c| matches!(c, '*' | '$' | '?' | '#')) {
+        if namespace
+            .chars()
+            .any(|c| matches!(c, '*' | '$' | '?' | '#'))
+        {
             return Err(bad("it holds a wildcard or reserved character (* $ ? #)"));
         }
-        if namespace.chars().any(|c| c.is_whitespace() || c.is_control()) {
+        if namespace
+            .chars()
+            .any(|c| c.is_whitespace() || c.is_control())
+        {
             return Err(bad("it holds whitespace"));
         }
         Ok(Keys {
@@ -85,6 +94,16 @@ impl Keys {
     /// `{ns}/sim/*/scene`: every env's scene queryable.
     pub fn scene_all(&self) -> String {
         format!("{}/sim/*/scene", self.ns)
+    }
+
+    /// `{ns}/sim/{env}/episode`: one env's finished-episode reports.
+    pub fn episode_end(&self, env: u32) -> String {
+        format!("{}/sim/{env}/episode", self.ns)
+    }
+
+    /// `{ns}/sim/*/episode`: every env's finished-episode reports.
+    pub fn episode_end_all(&self) -> String {
+        format!("{}/sim/*/episode", self.ns)
     }
 
     /// `{ns}/mapper/{env}/map`: one env's egocentric maps.

@@ -50,7 +50,10 @@ pub trait Message: Serialize + DeserializeOwned {
 pub enum DecodeError {
     /// Not CBOR, or CBOR of another shape than the expected message.
     #[error("malformed {schema} payload: {reason}")]
-    Malformed { schema: &'static str, reason: String },
+    Malformed {
+        schema: &'static str,
+        reason: String,
+    },
     /// Well-formed, but of another protocol version.
     #[error("{schema} has protocol version {found}, this build speaks {expected}")]
     Version {
@@ -112,7 +115,8 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
             expected: PROTOCOL_VERSION,
         });
     }
-    msg.validate().map_err(|e| DecodeError::Invalid(e, M::NAME))?;
+    msg.validate()
+        .map_err(|e| DecodeError::Invalid(e, M::NAME))?;
     Ok(msg)
 }
 

@@ -210,10 +210,15 @@ impl Message for Observation {
         }
         let finite = [c.fx, c.fy, c.cx, c.cy, c.mount_height, c.max_depth];
         if finite.iter().any(|v| !v.is_finite()) || c.fx <= 0.0 || c.fy <= 0.0 {
-            return Err(InvalidMessage::new("camera", "non-finite or non-positive intrinsics"));
+            return Err(InvalidMessage::new(
+                "camera",
+                "non-finite or non-positive intrinsics",
+            ));
         }
-        self.rgb.check_image("rgb", c.height, c.width, 3, DType::U8)?;
-        self.depth.check_image("depth", c.height, c.width, 1, DType::F32)?;
+        self.rgb
+            .check_image("rgb", c.height, c.width, 3, DType::U8)?;
+        self.depth
+            .check_image("depth", c.height, c.width, 1, DType::F32)?;
         self.semantic
             .check_image("semantic", c.height, c.width, 1, DType::U8)?;
         let p = &self.pose;
@@ -227,6 +232,23 @@ impl Message for Observation {
             return Err(InvalidMessage::new("metrics", "present iff done"));
         }
         Ok(())
+    }
+}
+
+/// Sent once per finished episode on `{ns}/sim/{env}/episode`: a small
+/// message for loggers, evaluators and launchers that do not want images.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeEnd {
+    /// Header of the episode's final observation.
+    pub header: Header,
+    pub episode: EpisodeRef,
+    pub metrics: EpisodeMetrics,
+}
+
+impl Message for EpisodeEnd {
+    const NAME: &'static str = "mast.EpisodeEnd";
+    fn version(&self) -> u16 {
+        self.header.version
     }
 }
 
@@ -275,7 +297,10 @@ impl Message for ActionMsg {
         }
         if let Some(b) = &self.behaviour {
             if !b.log_prob.is_finite() || !b.value.is_finite() {
-                return Err(InvalidMessage::new("behaviour", "non-finite log_prob or value"));
+                return Err(InvalidMessage::new(
+                    "behaviour",
+                    "non-finite log_prob or value",
+                ));
             }
             b.recurrent_state
                 .check()
@@ -368,10 +393,16 @@ impl Message for SceneInfo {
     fn validate(&self) -> Result<(), InvalidMessage> {
         let shape = [self.nav.depth, self.nav.width];
         if self.nav.navigable.shape != shape || self.nav.navigable.dtype != DType::U8 {
-            return Err(InvalidMessage::new("nav.navigable", "shape or dtype mismatch"));
+            return Err(InvalidMessage::new(
+                "nav.navigable",
+                "shape or dtype mismatch",
+            ));
         }
         if self.geodesic_to_goal.shape != shape || self.geodesic_to_goal.dtype != DType::F32 {
-            return Err(InvalidMessage::new("geodesic_to_goal", "shape or dtype mismatch"));
+            return Err(InvalidMessage::new(
+                "geodesic_to_goal",
+                "shape or dtype mismatch",
+            ));
         }
         self.nav
             .navigable
@@ -436,8 +467,18 @@ mod tests {
         // Images are CBOR byte strings (major type 2), not arrays of numbers.
         let v = crate::decode_value(&bytes).unwrap();
         let map = v.as_map().unwrap();
-        let rgb = &map.iter().find(|(k, _)| k.as_text() == Some("rgb")).unwrap().1;
-        let data = &rgb.as_map().unwrap().iter().find(|(k, _)| k.as_text() == Some("data")).unwrap().1;
+        let rgb = &map
+            .iter()
+            .find(|(k, _)| k.as_text() == Some("rgb"))
+            .unwrap()
+            .1;
+        let data = &rgb
+            .as_map()
+            .unwrap()
+            .iter()
+            .find(|(k, _)| k.as_text() == Some("data"))
+            .unwrap()
+            .1;
         assert_eq!(data.as_bytes().unwrap().len(), 4 * 3 * 3);
     }
 
@@ -451,10 +492,16 @@ mod tests {
         ));
         let mut bad = observation(4, 3);
         bad.pose.yaw = f32::NAN;
-        assert!(matches!(decode::<Observation>(&encode(&bad)), Err(DecodeError::Invalid(..))));
+        assert!(matches!(
+            decode::<Observation>(&encode(&bad)),
+            Err(DecodeError::Invalid(..))
+        ));
         let mut bad = observation(4, 3);
         bad.done = true;
-        assert!(matches!(decode::<Observation>(&encode(&bad)), Err(DecodeError::Invalid(..))));
+        assert!(matches!(
+            decode::<Observation>(&encode(&bad)),
+            Err(DecodeError::Invalid(..))
+        ));
         let mut old = observation(4, 3);
         old.header.version = 0;
         let err = decode::<Observation>(&encode(&old)).unwrap_err();
@@ -467,7 +514,10 @@ mod tests {
             action: 1,
             behaviour: None,
         };
-        assert_eq!(decode::<Observation>(&encode(&act)).unwrap_err().kind(), "malformed");
+        assert_eq!(
+            decode::<Observation>(&encode(&act)).unwrap_err().kind(),
+            "malformed"
+        );
     }
 
     #[test]
@@ -482,9 +532,15 @@ mod tests {
                 recurrent_state: Tensor::from_f32(vec![4], &[0.0; 4]),
             }),
         };
-        assert_eq!(decode::<ActionMsg>(&encode(&a)).unwrap().action(), Some(Action::TurnRight));
+        assert_eq!(
+            decode::<ActionMsg>(&encode(&a)).unwrap().action(),
+            Some(Action::TurnRight)
+        );
         a.action = 4;
-        assert_eq!(decode::<ActionMsg>(&encode(&a)).unwrap_err().kind(), "invalid");
+        assert_eq!(
+            decode::<ActionMsg>(&encode(&a)).unwrap_err().kind(),
+            "invalid"
+        );
     }
 
     #[test]

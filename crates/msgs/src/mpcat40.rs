@@ -109,48 +109,216 @@ pub const UNLABELED: ClassId = 41;
 
 /// The whole table, indexed by class id.
 pub const CLASSES: [ClassInfo; NUM_CLASSES] = [
-    ClassInfo { id: 0, name: "void", color: [255, 255, 255] },
-    ClassInfo { id: 1, name: "wall", color: [174, 199, 232] },
-    ClassInfo { id: 2, name: "floor", color: [112, 128, 144] },
-    ClassInfo { id: 3, name: "chair", color: [152, 223, 138] },
-    ClassInfo { id: 4, name: "door", color: [197, 176, 213] },
-    ClassInfo { id: 5, name: "table", color: [255, 127, 14] },
-    ClassInfo { id: 6, name: "picture", color: [214, 39, 40] },
-    ClassInfo { id: 7, name: "cabinet", color: [31, 119, 180] },
-    ClassInfo { id: 8, name: "cushion", color: [188, 189, 34] },
-    ClassInfo { id: 9, name: "window", color: [255, 152, 150] },
-    ClassInfo { id: 10, name: "sofa", color: [44, 160, 44] },
-    ClassInfo { id: 11, name: "bed", color: [227, 119, 194] },
-    ClassInfo { id: 12, name: "curtain", color: [222, 158, 214] },
-    ClassInfo { id: 13, name: "chest_of_drawers", color: [148, 103, 189] },
-    ClassInfo { id: 14, name: "plant", color: [140, 162, 82] },
-    ClassInfo { id: 15, name: "sink", color: [132, 60, 57] },
-    ClassInfo { id: 16, name: "stairs", color: [158, 218, 229] },
-    ClassInfo { id: 17, name: "ceiling", color: [156, 158, 222] },
-    ClassInfo { id: 18, name: "toilet", color: [231, 150, 156] },
-    ClassInfo { id: 19, name: "stool", color: [99, 121, 57] },
-    ClassInfo { id: 20, name: "towel", color: [140, 86, 75] },
-    ClassInfo { id: 21, name: "mirror", color: [219, 219, 141] },
-    ClassInfo { id: 22, name: "tv_monitor", color: [214, 97, 107] },
-    ClassInfo { id: 23, name: "shower", color: [206, 219, 156] },
-    ClassInfo { id: 24, name: "column", color: [231, 186, 82] },
-    ClassInfo { id: 25, name: "bathtub", color: [57, 59, 121] },
-    ClassInfo { id: 26, name: "counter", color: [165, 81, 148] },
-    ClassInfo { id: 27, name: "fireplace", color: [173, 73, 74] },
-    ClassInfo { id: 28, name: "lighting", color: [181, 207, 107] },
-    ClassInfo { id: 29, name: "beam", color: [82, 84, 163] },
-    ClassInfo { id: 30, name: "railing", color: [189, 158, 57] },
-    ClassInfo { id: 31, name: "shelving", color: [196, 156, 148] },
-    ClassInfo { id: 32, name: "blinds", color: [247, 182, 210] },
-    ClassInfo { id: 33, name: "gym_equipment", color: [107, 110, 207] },
-    ClassInfo { id: 34, name: "seating", color: [255, 187, 120] },
-    ClassInfo { id: 35, name: "board_panel", color: [199, 199, 199] },
-    ClassInfo { id: 36, name: "furniture", color: [140, 109, 49] },
-    ClassInfo { id: 37, name: "appliances", color: [231, 203, 148] },
-    ClassInfo { id: 38, name: "clothes", color: [206, 109, 189] },
-    ClassInfo { id: 39, name: "objects", color: [23, 190, 207] },
-    ClassInfo { id: 40, name: "misc", color: [127, 127, 127] },
-    ClassInfo { id: 41, name: "unlabeled", color: [0, 0, 0] },
+    ClassInfo {
+        id: 0,
+        name: "void",
+        color: [255, 255, 255],
+    },
+    ClassInfo {
+        id: 1,
+        name: "wall",
+        color: [174, 199, 232],
+    },
+    ClassInfo {
+        id: 2,
+        name: "floor",
+        color: [112, 128, 144],
+    },
+    ClassInfo {
+        id: 3,
+        name: "chair",
+        color: [152, 223, 138],
+    },
+    ClassInfo {
+        id: 4,
+        name: "door",
+        color: [197, 176, 213],
+    },
+    ClassInfo {
+        id: 5,
+        name: "table",
+        color: [255, 127, 14],
+    },
+    ClassInfo {
+        id: 6,
+        name: "picture",
+        color: [214, 39, 40],
+    },
+    ClassInfo {
+        id: 7,
+        name: "cabinet",
+        color: [31, 119, 180],
+    },
+    ClassInfo {
+        id: 8,
+        name: "cushion",
+        color: [188, 189, 34],
+    },
+    ClassInfo {
+        id: 9,
+        name: "window",
+        color: [255, 152, 150],
+    },
+    ClassInfo {
+        id: 10,
+        name: "sofa",
+        color: [44, 160, 44],
+    },
+    ClassInfo {
+        id: 11,
+        name: "bed",
+        color: [227, 119, 194],
+    },
+    ClassInfo {
+        id: 12,
+        name: "curtain",
+        color: [222, 158, 214],
+    },
+    ClassInfo {
+        id: 13,
+        name: "chest_of_drawers",
+        color: [148, 103, 189],
+    },
+    ClassInfo {
+        id: 14,
+        name: "plant",
+        color: [140, 162, 82],
+    },
+    ClassInfo {
+        id: 15,
+        name: "sink",
+        color: [132, 60, 57],
+    },
+    ClassInfo {
+        id: 16,
+        name: "stairs",
+        color: [158, 218, 229],
+    },
+    ClassInfo {
+        id: 17,
+        name: "ceiling",
+        color: [156, 158, 222],
+    },
+    ClassInfo {
+        id: 18,
+        name: "toilet",
+        color: [231, 150, 156],
+    },
+    ClassInfo {
+        id: 19,
+        name: "stool",
+        color: [99, 121, 57],
+    },
+    ClassInfo {
+        id: 20,
+        name: "towel",
+        color: [140, 86, 75],
+    },
+    ClassInfo {
+        id: 21,
+        name: "mirror",
+        color: [219, 219, 141],
+    },
+    ClassInfo {
+        id: 22,
+        name: "tv_monitor",
+        color: [214, 97, 107],
+    },
+    ClassInfo {
+        id: 23,
+        name: "shower",
+        color: [206, 219, 156],
+    },
+    ClassInfo {
+        id: 24,
+        name: "column",
+        color: [231, 186, 82],
+    },
+    ClassInfo {
+        id: 25,
+        name: "bathtub",
+        color: [57, 59, 121],
+    },
+    ClassInfo {
+        id: 26,
+        name: "counter",
+        color: [165, 81, 148],
+    },
+    ClassInfo {
+        id: 27,
+        name: "fireplace",
+        color: [173, 73, 74],
+    },
+    ClassInfo {
+        id: 28,
+        name: "lighting",
+        color: [181, 207, 107],
+    },
+    ClassInfo {
+        id: 29,
+        name: "beam",
+        color: [82, 84, 163],
+    },
+    ClassInfo {
+        id: 30,
+        name: "railing",
+        color: [189, 158, 57],
+    },
+    ClassInfo {
+        id: 31,
+        name: "shelving",
+        color: [196, 156, 148],
+    },
+    ClassInfo {
+        id: 32,
+        name: "blinds",
+        color: [247, 182, 210],
+    },
+    ClassInfo {
+        id: 33,
+        name: "gym_equipment",
+        color: [107, 110, 207],
+    },
+    ClassInfo {
+        id: 34,
+        name: "seating",
+        color: [255, 187, 120],
+    },
+    ClassInfo {
+        id: 35,
+        name: "board_panel",
+        color: [199, 199, 199],
+    },
+    ClassInfo {
+        id: 36,
+        name: "furniture",
+        color: [140, 109, 49],
+    },
+    ClassInfo {
+        id: 37,
+        name: "appliances",
+        color: [231, 203, 148],
+    },
+    ClassInfo {
+        id: 38,
+        name: "clothes",
+        color: [206, 109, 189],
+    },
+    ClassInfo {
+        id: 39,
+        name: "objects",
+        color: [23, 190, 207],
+    },
+    ClassInfo {
+        id: 40,
+        name: "misc",
+        color: [127, 127, 127],
+    },
+    ClassInfo {
+        id: 41,
+        name: "unlabeled",
+        color: [0, 0, 0],
+    },
 ];
 
 /// The class called `name` (exact mpcat40 spelling), if any.
@@ -181,7 +349,10 @@ mod tests {
             let info = CLASSES[i];
             assert_eq!(cols[0].parse::<usize>().unwrap(), info.id as usize);
             assert_eq!(cols[1], info.name);
-            let hex = format!("#{:02x}{:02x}{:02x}", info.color[0], info.color[1], info.color[2]);
+            let hex = format!(
+                "#{:02x}{:02x}{:02x}",
+                info.color[0], info.color[1], info.color[2]
+            );
             assert_eq!(cols[2], hex);
             rows += 1;
         }

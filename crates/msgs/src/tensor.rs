@@ -44,7 +44,9 @@ pub struct Tensor {
 pub enum TensorError {
     #[error("dtype is {found:?}, expected {expected:?}")]
     DType { found: DType, expected: DType },
-    #[error("shape {found:?} has {elements} elements but the data holds {bytes} bytes of {dtype:?}")]
+    #[error(
+        "shape {found:?} has {elements} elements but the data holds {bytes} bytes of {dtype:?}"
+    )]
     Length {
         found: Vec<u32>,
         elements: usize,
@@ -170,7 +172,14 @@ mod tests {
     #[test]
     fn length_mismatch_is_reported() {
         let t = Tensor::from_u8(vec![2, 3, 1], vec![0; 5]);
-        assert!(matches!(t.check(), Err(TensorError::Length { elements: 6, bytes: 5, .. })));
+        assert!(matches!(
+            t.check(),
+            Err(TensorError::Length {
+                elements: 6,
+                bytes: 5,
+                ..
+            })
+        ));
         let err = t.check_image("rgb", 2, 3, 1, DType::U8).unwrap_err();
         assert_eq!(err.field, "rgb");
         let ok = Tensor::from_u8(vec![2, 3, 1], vec![0; 6]);

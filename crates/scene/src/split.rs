@@ -85,7 +85,10 @@ mod tests {
         let mut seen = HashSet::new();
         for split in Split::ALL {
             for k in 0..10_000 {
-                assert!(seen.insert(split.house_seed(k)), "{split} house {k} repeats a seed");
+                assert!(
+                    seen.insert(split.house_seed(k)),
+                    "{split} house {k} repeats a seed"
+                );
             }
         }
     }

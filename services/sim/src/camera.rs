@@ -76,10 +76,16 @@ impl CameraSpec {
             ));
         }
         if !(self.hfov_deg > 1.0 && self.hfov_deg < 179.0) {
-            return Err(format!("sim.camera.hfov_deg must be in (1, 179), got {}", self.hfov_deg));
+            return Err(format!(
+                "sim.camera.hfov_deg must be in (1, 179), got {}",
+                self.hfov_deg
+            ));
         }
         if !(self.max_depth > 0.0 && self.max_depth.is_finite()) {
-            return Err(format!("sim.camera.max_depth must be > 0, got {}", self.max_depth));
+            return Err(format!(
+                "sim.camera.max_depth must be > 0, got {}",
+                self.max_depth
+            ));
         }
         if !(self.mount_height >= 0.0 && self.mount_height.is_finite()) {
             return Err(format!(
@@ -152,6 +158,7 @@ pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
         .enumerate()
         .for_each(|(v, ((rgb, depth), sem))| {
             let y = (v as f32 + 0.5 - info.cy) / info.fy;
+            let mut hint = None;
             for u in 0..w {
                 let x = (u as f32 + 0.5 - info.cx) / info.fx;
                 let dir = [
@@ -159,12 +166,17 @@ pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
                     right[1] * x + down[1] * y + fwd[1],
                     right[2] * x + down[2] * y + fwd[2],
                 ];
-                match world.cast(o, dir, FAR) {
+                match world.cast_hinted(o, dir, FAR, hint) {
                     Some(hit) => {
+                        hint = Some(hit.primitive);
                         depth[u] = hit.t.min(spec.max_depth);
                         let class = world.class_of(hit.object);
                         sem[u] = class;
-                        let p = [o[0] + dir[0] * hit.t, o[1] + dir[1] * hit.t, o[2] + dir[2] * hit.t];
+                        let p = [
+                            o[0] + dir[0] * hit.t,
+                            o[1] + dir[1] * hit.t,
+                            o[2] + dir[2] * hit.t,
+                        ];
                         let col = shade(class, hit.object, p, hit.normal, dir, hit.t);
                         rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
                     }
@@ -239,7 +251,9 @@ fn shade(class: u8, object: u32, p: [f32; 3], n: [f32; 3], dir: [f32; 3], t: f32
         c::TABLE | c::CHAIR | c::DOOR | c::CHEST_OF_DRAWERS | c::SHELVING => {
             0.85 + 0.25 * cell_noise([p[0], p[1] * 8.0, p[2]], 3.0, 5)
         }
-        c::SOFA | c::CUSHION | c::CURTAIN | c::TOWEL | c::BED => 0.85 + 0.3 * cell_noise(p, 40.0, 7),
+        c::SOFA | c::CUSHION | c::CURTAIN | c::TOWEL | c::BED => {
+            0.85 + 0.3 * cell_noise(p, 40.0, 7)
+        }
         c::WALL | c::CEILING => 0.93 + 0.1 * cell_noise(p, 2.0, 3),
         _ => 0.92 + 0.16 * cell_noise(p, 10.0, 13),
     };
@@ -256,10 +270,24 @@ fn shade(class: u8, object: u32, p: [f32; 3], n: [f32; 3], dir: [f32; 3], t: f32
     let mut out = [0u8; 3];
     for k in 0..3 {
         let lin = (base[k] * tint[k] * texture * light).clamp(0.0, 1.0);
-        out[k] = (lin.powf(1.0 / 2.2) * 255.0 + 0.5) as u8;
+        out[k] = SRGB[(lin * (SRGB_STEPS - 1) as f32 + 0.5) as usize];
     }
     out
 }
+
+/// Entries of the linear-to-sRGB table: fine enough that neighbouring
+/// entries differ by at most one 8-bit level.
+const SRGB_STEPS: usize = 4096;
+
+/// Linear light in `[0, 1]` (in `SRGB_STEPS` steps) to 8-bit gamma 2.2.
+static SRGB: std::sync::LazyLock<[u8; SRGB_STEPS]> = std::sync::LazyLock::new(|| {
+    let mut t = [0u8; SRGB_STEPS];
+    for (i, v) in t.iter_mut().enumerate() {
+        let lin = i as f32 / (SRGB_STEPS - 1) as f32;
+        *v = (lin.powf(1.0 / 2.2) * 255.0 + 0.5) as u8;
+    }
+    t
+});
 
 #[cfg(test)]
 mod tests {
@@ -376,7 +404,11 @@ mod tests {
             .collect();
         assert!(floor_px.len() > 100);
         let distinct: std::collections::BTreeSet<_> = floor_px.iter().collect();
-        assert!(distinct.len() > 20, "floor has only {} colours", distinct.len());
+        assert!(
+            distinct.len() > 20,
+            "floor has only {} colours",
+            distinct.len()
+        );
         // ... and is not the mpcat40 display colour.
         let label = c::CLASSES[c::FLOOR as usize].color;
         assert!(floor_px.iter().all(|p| *p != label));

@@ -1,6 +1,10 @@
 //! The simulator service: ray-cast sensors over generated or loaded houses,
 //! and Habitat's PointNav v1 task.
 
-pub mod world;
 pub mod camera;
 pub mod navgrid;
+pub mod service;
+pub mod simulator;
+pub mod task;
+pub mod tools;
+pub mod world;

@@ -1,1 +1,140 @@
-fn main(){}
+//! `mast-sim`: the simulator service and its tools.
+
+use clap::{Parser, Subcommand};
+use mast_bus::CommonArgs;
+use mast_scene::split::Split;
+use mast_sim::service::{self, SimServiceConfig};
+use mast_sim::tools;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "mast-sim",
+    version,
+    about = "Ray-cast indoor simulator running PointNav episodes over Zenoh"
+)]
+struct Cli {
+    #[command(flatten)]
+    common: CommonArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the service (the default).
+    Serve,
+    /// Write a house as binary glTF (metres, Y up, one node per object named by class).
+    ExportScene {
+        #[arg(long, default_value = "val")]
+        split: Split,
+        #[arg(long, default_value_t = 0)]
+        house: u32,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Render one view: rgb.png, depth.png (16-bit mm), semantic.png, camera.json.
+    Render {
+        #[arg(long, default_value = "val")]
+        split: Split,
+        #[arg(long, default_value_t = 0)]
+        house: u32,
+        /// Agent base position and yaw: X,Y,Z,YAW (metres, radians).
+        #[arg(long, allow_hyphen_values = true)]
+        pose: String,
+        #[arg(long, default_value_t = 128)]
+        size: u32,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write episodes as JSON lines (house, start, yaw, goal, geodesic distance).
+    Episodes {
+        #[arg(long, default_value = "val")]
+        split: Split,
+        #[arg(long, default_value_t = 10)]
+        count: u32,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Measure rays/s per core and frames/s on 1 and all cores.
+    Bench {
+        /// Val houses to render in.
+        #[arg(long, default_value_t = 4)]
+        houses: u32,
+        /// Image sizes (square).
+        #[arg(long, value_delimiter = ',', default_value = "64,128")]
+        sizes: Vec<u32>,
+        /// Seconds per measurement.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// Also write the rows as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    mast_bus::init_logging();
+    let cli = Cli::parse();
+    let cfg: SimServiceConfig = match mast_bus::config::load(&cli.common) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("mast-sim: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Err(e) = cfg.sim.validate() {
+        eprintln!("mast-sim: {e}");
+        return ExitCode::from(2);
+    }
+    let result: Result<(), String> = match cli.command.unwrap_or(Command::Serve) {
+        Command::Serve => serve(cfg),
+        Command::ExportScene { split, house, out } => {
+            tools::export_scene(&cfg.sim, split, house, &out).map_err(|e| e.to_string())
+        }
+        Command::Render {
+            split,
+            house,
+            pose,
+            size,
+            out,
+        } => tools::parse_pose(&pose)
+            .and_then(|p| tools::render_view(&cfg.sim, split, house, p, size, &out))
+            .map_err(|e| e.to_string()),
+        Command::Episodes { split, count, out } => {
+            tools::list_episodes(&cfg.sim, split, count, &out).map_err(|e| e.to_string())
+        }
+        Command::Bench {
+            houses,
+            sizes,
+            seconds,
+            json,
+        } => tools::bench(&cfg.sim, houses, &sizes, seconds)
+            .map_err(|e| e.to_string())
+            .and_then(|rows| {
+                tools::print_bench(&rows);
+                match json {
+                    Some(p) => std::fs::write(&p, serde_json::to_string_pretty(&rows).unwrap())
+                        .map_err(|e| format!("{}: {e}", p.display())),
+                    None => Ok(()),
+                }
+            }),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mast-sim: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn serve(cfg: SimServiceConfig) -> Result<(), String> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| e.to_string())?;
+    rt.block_on(service::run(cfg, mast_bus::shutdown_signal()))
+        .map_err(|e| e.to_string())
+}

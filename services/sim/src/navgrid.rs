@@ -257,7 +257,8 @@ impl NavGrid {
 
     /// Whether world point `(x, z)` lies in a navigable cell.
     pub fn is_navigable_point(&self, x: f32, z: f32) -> bool {
-        self.cell_of(x, z).is_some_and(|(i, j)| self.is_navigable(i, j))
+        self.cell_of(x, z)
+            .is_some_and(|(i, j)| self.is_navigable(i, j))
     }
 
     /// The island of cell `(i, j)`, if navigable.
@@ -316,12 +317,15 @@ impl NavGrid {
             }
             let (i, j) = ((k / self.width) as i32, (k % self.width) as i32);
             for &(di, dj, cost, via) in &MOVES {
-                let Some(n) = self.index(i + di, j + dj) else { continue };
+                let Some(n) = self.index(i + di, j + dj) else {
+                    continue;
+                };
                 if !self.navigable[n] {
                     continue;
                 }
                 let crossable = via.iter().all(|&(vi, vj)| {
-                    self.index(i + vi, j + vj).is_some_and(|v| self.navigable[v])
+                    self.index(i + vi, j + vj)
+                        .is_some_and(|v| self.navigable[v])
                 });
                 if !crossable {
                     continue;
@@ -387,7 +391,10 @@ mod tests {
     fn grid_from(rows: &[&str]) -> NavGrid {
         let depth = rows.len();
         let width = rows[0].len();
-        let mask = rows.iter().flat_map(|r| r.chars().map(|ch| ch == '.')).collect();
+        let mask = rows
+            .iter()
+            .flat_map(|r| r.chars().map(|ch| ch == '.'))
+            .collect();
         NavGrid::from_mask([0.0, 0.0], 1.0, width, depth, mask)
     }
 
@@ -405,7 +412,9 @@ mod tests {
                 let (i, j) = ((k / g.width) as i32, (k % g.width) as i32);
                 for &(di, dj, cost, via) in &MOVES {
                     let ok = g.index(i + di, j + dj).is_some_and(|t| g.navigable[t])
-                        && via.iter().all(|&(a, b)| g.index(i + a, j + b).is_some_and(|t| g.navigable[t]));
+                        && via
+                            .iter()
+                            .all(|&(a, b)| g.index(i + a, j + b).is_some_and(|t| g.navigable[t]));
                     if ok {
                         let t = g.index(i + di, j + dj).unwrap();
                         if d[k] + cost < d[t] - 1e-6 {
@@ -424,13 +433,7 @@ mod tests {
 
     #[test]
     fn geodesic_matches_hand_computed_paths() {
-        let g = grid_from(&[
-            ".....",
-            ".###.",
-            ".#...",
-            ".#.#.",
-            "...#.",
-        ]);
+        let g = grid_from(&[".....", ".###.", ".#...", ".#.#.", "...#."]);
         let f = g.geodesic_field(0.5, 0.5);
         assert_eq!(f.at_cell(0, 0), 0.0);
         assert!((f.at_cell(0, 4) - 4.0).abs() < 1e-6);
@@ -499,7 +502,10 @@ mod tests {
         let f = g.geodesic_field(0.5, 0.5);
         let d = f.at_point(&g, 0.5, 1.5);
         // Must go round the wall end at x≈1.6: ≥ 2·sqrt(1.1² + 0.5²).
-        assert!(d > 2.0 * (1.1f32.powi(2) + 0.5f32.powi(2)).sqrt() - 0.05, "{d}");
+        assert!(
+            d > 2.0 * (1.1f32.powi(2) + 0.5f32.powi(2)).sqrt() - 0.05,
+            "{d}"
+        );
         assert!(d < 2.7, "{d}");
         // The same scene as meshes gives the same grid.
         let meshes = Scene {
@@ -510,14 +516,22 @@ mod tests {
                     let (vertices, triangles) = o.shape.to_triangles();
                     SceneObject {
                         class: o.class,
-                        shape: ObjectShape::Mesh { vertices, triangles },
+                        shape: ObjectShape::Mesh {
+                            vertices,
+                            triangles,
+                        },
                     }
                 })
                 .collect(),
             ..Default::default()
         };
         let gm = NavGrid::build(&meshes, &World::new(&meshes), &NavParams::default());
-        let differ = (0..g.navigable.len()).filter(|&k| g.navigable[k] != gm.navigable[k]).count();
-        assert!(differ <= 2 * 40, "{differ} cells differ between box and mesh grids");
+        let differ = (0..g.navigable.len())
+            .filter(|&k| g.navigable[k] != gm.navigable[k])
+            .count();
+        assert!(
+            differ <= 2 * 40,
+            "{differ} cells differ between box and mesh grids"
+        );
     }
 }

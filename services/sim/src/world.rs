@@ -4,19 +4,18 @@
 //! Leaves are primitives, not parry shapes: an axis-aligned box (the
 //! generator's objects) is one leaf tested with a slab test, a mesh object
 //! contributes one leaf per triangle (Möller–Trumbore). The traversal is a
-//! front-to-back walk of the 4-wide tree with a fixed-size stack and parry's
-//! SIMD box test, so a ray never allocates and never goes through a `dyn
+//! front-to-back walk of the 4-wide tree with a fixed-size stack and a 4-lane
+//! SIMD slab test on the node boxes (inverse direction computed once per ray), so a ray never allocates and never goes through a `dyn
 //! Shape` call; the nearest hit wins. This is what gets the simulator past
 //! the ~3 M rays/s of a plain `TriMesh::cast_local_ray` loop (see
 //! `mast-sim bench`).
 
 use mast_msgs::mpcat40::ClassId;
 use mast_scene::{ObjectShape, Scene};
-use parry3d::bounding_volume::Aabb;
-use parry3d::math::{Point, SimdReal, Vector};
+use parry3d::bounding_volume::{Aabb, SimdAabb};
+use parry3d::math::{Point, SimdReal};
 use parry3d::partitioning::Qbvh;
-use parry3d::query::{Ray, SimdRay};
-use parry3d::simba::simd::{SimdBool as _, SimdValue};
+use parry3d::simba::simd::{SimdBool as _, SimdPartialOrd, SimdValue};
 
 /// The nearest surface a ray hit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -27,6 +26,8 @@ pub struct Hit {
     pub normal: [f32; 3],
     /// Index of the hit object in the scene.
     pub object: u32,
+    /// Index of the hit leaf primitive, a good `hint` for the next ray.
+    pub primitive: u32,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -52,6 +53,18 @@ pub struct World {
     classes: Vec<ClassId>,
 }
 
+/// Longest side of a box leaf, metres (see [`World::new`]).
+const CHUNK: f32 = 1.0;
+
+#[inline]
+fn lerp(a: f32, b: f32, f: f32) -> f32 {
+    if f == 0.0 {
+        a
+    } else {
+        a + (b - a) * f
+    }
+}
+
 /// Deepest traversal stack: 3 pending siblings per level of a 4-ary tree
 /// holding up to millions of leaves, with room to spare.
 const STACK: usize = 96;
@@ -65,11 +78,35 @@ impl World {
             let object = i as u32;
             classes.push(obj.class);
             match &obj.shape {
-                ObjectShape::Box { min, max } => prims.push(Primitive::Box {
-                    min: *min,
-                    max: *max,
-                    object,
-                }),
+                ObjectShape::Box { min, max } => {
+                    // Long slabs (floors, ceilings, outer walls) are cut into
+                    // pieces of at most CHUNK metres: they tile the same
+                    // volume, so hits are unchanged, but the tree's boxes get
+                    // tight and a ray skips what lies behind its first hit.
+                    let pieces =
+                        [0, 1, 2].map(|k| ((max[k] - min[k]) / CHUNK).ceil().max(1.0) as usize);
+                    for a in 0..pieces[0] {
+                        for b in 0..pieces[1] {
+                            for c in 0..pieces[2] {
+                                let at = [a, b, c];
+                                let lo = [0, 1, 2]
+                                    .map(|k| lerp(min[k], max[k], at[k] as f32 / pieces[k] as f32));
+                                let hi = [0, 1, 2].map(|k| {
+                                    if at[k] + 1 == pieces[k] {
+                                        max[k]
+                                    } else {
+                                        lerp(min[k], max[k], (at[k] + 1) as f32 / pieces[k] as f32)
+                                    }
+                                });
+                                prims.push(Primitive::Box {
+                                    min: lo,
+                                    max: hi,
+                                    object,
+                                });
+                            }
+                        }
+                    }
+                }
                 ObjectShape::Mesh {
                     vertices,
                     triangles,
@@ -94,7 +131,10 @@ impl World {
             }
         }
         let mut qbvh = Qbvh::new();
-        let leaves = prims.iter().enumerate().map(|(i, p)| (i as u32, aabb_of(p)));
+        let leaves = prims
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (i as u32, aabb_of(p)));
         qbvh.clear_and_rebuild(leaves, 0.0);
         World {
             qbvh,
@@ -118,16 +158,38 @@ impl World {
     /// at `t = 0`.
     #[inline]
     pub fn cast(&self, origin: [f32; 3], dir: [f32; 3], max_t: f32) -> Option<Hit> {
+        self.cast_hinted(origin, dir, max_t, None)
+    }
+
+    /// [`cast`](Self::cast), testing primitive `hint` first (e.g. what the
+    /// neighbouring pixel hit). The result is the same; a good hint bounds
+    /// the search early so the walk skips everything behind it.
+    #[inline]
+    pub fn cast_hinted(
+        &self,
+        origin: [f32; 3],
+        dir: [f32; 3],
+        max_t: f32,
+        hint: Option<u32>,
+    ) -> Option<Hit> {
         let nodes = self.qbvh.raw_nodes();
         let proxies = self.qbvh.raw_proxies();
         if nodes.is_empty() || proxies.is_empty() {
             return None;
         }
+        // No exact zeros: a tiny component keeps every slab product finite.
+        let dir = dir.map(|d| if d == 0.0 { 1e-20 } else { d });
         let inv = dir.map(|d| 1.0 / d);
-        let ray = Ray::new(Point::from(origin), Vector::from(dir));
-        let simd_ray = SimdRay::splat(ray);
         let mut best_t = max_t;
-        let mut best: Option<(u32, [f32; 3])> = None;
+        let mut best: Option<u32> = None;
+        if let Some(p) = hint.filter(|&p| (p as usize) < self.prims.len()) {
+            if let Some((t, _, _)) = intersect(&self.prims[p as usize], origin, dir, inv, best_t) {
+                best_t = t;
+                best = Some(p);
+            }
+        }
+        let o4 = origin.map(SimdReal::splat);
+        let inv4 = inv.map(SimdReal::splat);
         let mut stack = [(0u32, 0.0f32); STACK];
         let mut top = 1usize;
         while top > 0 {
@@ -137,10 +199,7 @@ impl World {
                 continue;
             }
             let node = &nodes[node_id as usize];
-            let (hit, tmin) = node
-                .simd_aabb
-                .cast_local_ray(&simd_ray, SimdReal::splat(best_t));
-            let mask = hit.bitmask();
+            let (mask, tmin) = slab4(&node.simd_aabb, &o4, &inv4, best_t);
             if mask == 0 {
                 continue;
             }
@@ -153,38 +212,87 @@ impl World {
                     let Some(proxy) = proxies.get(node.children[lane] as usize) else {
                         continue;
                     };
-                    let prim = &self.prims[proxy.data as usize];
-                    if let Some((t, n, obj)) = intersect(prim, origin, dir, inv, best_t) {
-                        best_t = t;
-                        best = Some((obj, n));
+                    match &self.prims[proxy.data as usize] {
+                        // A box leaf's tree box is the box itself: the slab
+                        // test above already gave its exact entry.
+                        Primitive::Box { .. } => {
+                            best_t = tmins[lane];
+                            best = Some(proxy.data);
+                        }
+                        tri => {
+                            if let Some((t, _, _)) = intersect(tri, origin, dir, inv, best_t) {
+                                best_t = t;
+                                best = Some(proxy.data);
+                            }
+                        }
                     }
                 }
             } else {
-                // Push far children first so the nearest is popped next.
-                let mut order = [0usize, 1, 2, 3];
-                order.sort_unstable_by(|&a, &b| tmins[b].total_cmp(&tmins[a]));
-                for lane in order {
+                // Push far children first so the nearest is popped next:
+                // insert each into the sorted run at the top of the stack.
+                let base = top;
+                for lane in 0..4 {
                     if mask & (1 << lane) != 0
                         && tmins[lane] < best_t
                         && node.children[lane] != u32::MAX
                         && top < STACK
                     {
-                        stack[top] = (node.children[lane], tmins[lane]);
+                        let entry = (node.children[lane], tmins[lane]);
+                        let mut k = top;
+                        while k > base && stack[k - 1].1 < entry.1 {
+                            stack[k] = stack[k - 1];
+                            k -= 1;
+                        }
+                        stack[k] = entry;
                         top += 1;
                     }
                 }
             }
         }
-        best.map(|(object, n)| {
-            // Face the normal towards the ray origin.
-            let n = if dot(n, dir) > 0.0 { n.map(|c| -c) } else { n };
-            Hit {
-                t: best_t,
-                normal: n,
-                object,
-            }
+        let primitive = best?;
+        // The normal of the winner only: one exact test more per ray.
+        let prim = &self.prims[primitive as usize];
+        let (n, object) = match intersect(prim, origin, dir, inv, f32::INFINITY) {
+            Some((_, n, object)) => (n, object),
+            None => (normal_of(prim), object_of(prim)),
+        };
+        // Face the normal towards the ray origin.
+        let n = if dot(n, dir) > 0.0 { n.map(|c| -c) } else { n };
+        Some(Hit {
+            t: best_t,
+            normal: n,
+            object,
+            primitive,
         })
     }
+}
+
+fn object_of(p: &Primitive) -> u32 {
+    match *p {
+        Primitive::Box { object, .. } | Primitive::Triangle { object, .. } => object,
+    }
+}
+
+fn normal_of(p: &Primitive) -> [f32; 3] {
+    match *p {
+        Primitive::Box { .. } => [0.0, 1.0, 0.0],
+        Primitive::Triangle { normal, .. } => normal,
+    }
+}
+
+/// Ray against the 4 boxes of a tree node: a bitmask of the boxes hit
+/// before `max_t` and their entry parameters (0 when the origin is inside).
+#[inline(always)]
+fn slab4(b: &SimdAabb, o: &[SimdReal; 3], inv: &[SimdReal; 3], max_t: f32) -> (u64, SimdReal) {
+    let mut near = SimdReal::splat(0.0);
+    let mut far = SimdReal::splat(max_t);
+    for k in 0..3 {
+        let t1 = (b.mins[k] - o[k]) * inv[k];
+        let t2 = (b.maxs[k] - o[k]) * inv[k];
+        near = near.simd_max(t1.simd_min(t2));
+        far = far.simd_min(t1.simd_max(t2));
+    }
+    (near.simd_le(far).bitmask(), near)
 }
 
 fn aabb_of(p: &Primitive) -> Aabb {
@@ -382,7 +490,10 @@ mod tests {
             }
         }
         assert!(hits > 800, "only {hits} hits");
-        assert!(same_normal * 100 >= hits * 99, "{same_normal} of {hits} normals agree");
+        assert!(
+            same_normal * 100 >= hits * 99,
+            "{same_normal} of {hits} normals agree"
+        );
     }
 
     #[test]
@@ -391,14 +502,20 @@ mod tests {
         // hit as testing every primitive.
         let mut s = 1u64;
         let mut rnd = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 40) as f32) / (1u64 << 24) as f32
         };
         let objects: Vec<_> = (0..200)
             .map(|i| {
                 let c = [rnd() * 20.0 - 10.0, rnd() * 4.0, rnd() * 20.0 - 10.0];
                 let h = [rnd() * 0.8 + 0.05, rnd() * 0.8 + 0.05, rnd() * 0.8 + 0.05];
-                boxed((i % 40) as u8, [c[0] - h[0], c[1] - h[1], c[2] - h[2]], [c[0] + h[0], c[1] + h[1], c[2] + h[2]])
+                boxed(
+                    (i % 40) as u8,
+                    [c[0] - h[0], c[1] - h[1], c[2] - h[2]],
+                    [c[0] + h[0], c[1] + h[1], c[2] + h[2]],
+                )
             })
             .collect();
         let w = World::new(&Scene {
@@ -415,7 +532,17 @@ mod tests {
                 .filter_map(|p| intersect(p, o, d, inv, 100.0))
                 .min_by(|a, b| a.0.total_cmp(&b.0));
             let fast = w.cast(o, d, 100.0);
-            assert_eq!(brute.map(|b| b.2), fast.map(|f| f.object), "ray {o:?} {d:?}");
+            assert_eq!(
+                brute.map(|b| b.2),
+                fast.map(|f| f.object),
+                "ray {o:?} {d:?}"
+            );
+            // Any hint, good or bad, gives the same answer.
+            let hinted = w.cast_hinted(o, d, 100.0, Some((rnd() * 200.0) as u32));
+            assert_eq!(
+                fast.map(|f| (f.object, f.t)),
+                hinted.map(|f| (f.object, f.t))
+            );
         }
     }
 }

@@ -1,0 +1,358 @@
+//! `mast-sim` on the bus: publishes every env's observation, waits for that
+//! env's action for the same step, steps, and publishes the next one.
+//!
+//! The sim owns time. It never invents an action: an env whose action is
+//! late is only warned about, and its last observation is published again
+//! (byte-identical, so receivers that de-duplicate on the header see it
+//! once) — which also covers services that subscribe after the first
+//! publication. Actions for another run, env, episode or step are dropped
+//! and counted, as are malformed ones; nothing a peer sends stops the loop.
+
+use crate::simulator::{SimConfig, SimError, Simulator};
+use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
+use mast_msgs::{
+    decode, encode, ActionMsg, EpisodeEnd, Keys, Observation, SceneInfo, Status, PROTOCOL_VERSION,
+};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+use tokio::sync::mpsc;
+
+/// Everything `mast-sim` reads from its configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SimServiceConfig {
+    /// Stamped on every message; actions for another run are dropped.
+    /// Default `run-0`.
+    pub run_id: String,
+    pub bus: BusConfig,
+    pub sim: SimConfig,
+}
+
+impl Default for SimServiceConfig {
+    fn default() -> Self {
+        SimServiceConfig {
+            run_id: "run-0".into(),
+            bus: BusConfig::default(),
+            sim: SimConfig::default(),
+        }
+    }
+}
+
+/// Why the service stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("invalid config: {0}")]
+    Config(String),
+}
+
+enum Inbound {
+    Action(Vec<u8>, String),
+    Query(zenoh::query::Query),
+}
+
+/// Incoming messages wait here; a flood beyond this is dropped and counted.
+const INBOX: usize = 8192;
+
+/// Runs the service until `shutdown` resolves.
+pub async fn run(
+    cfg: SimServiceConfig,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), ServiceError> {
+    let keys = Keys::new(&cfg.bus.namespace)
+        .map_err(|e| ServiceError::Config(format!("bus.namespace: {e}")))?;
+    let run_id = cfg.run_id.clone();
+    tracing::info!(
+        "building {} envs ({} split, {} houses, {}x{} camera) ...",
+        cfg.sim.num_envs,
+        cfg.sim.split,
+        cfg.sim.houses,
+        cfg.sim.camera.width,
+        cfg.sim.camera.height
+    );
+    let sim_cfg = cfg.sim.clone();
+    let rid = run_id.clone();
+    let mut sim = tokio::task::spawn_blocking(move || Simulator::new(sim_cfg, &rid))
+        .await
+        .expect("simulator construction panicked")?;
+    let session = mast_bus::open_session(&cfg.bus).await?;
+    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
+
+    let (tx, mut rx) = mpsc::channel::<Inbound>(INBOX);
+    let rejects = std::sync::Arc::new(Rejects::new());
+    let action_tx = tx.clone();
+    let rj = rejects.clone();
+    let _actions = session
+        .declare_subscriber(keys.action_all())
+        .callback(move |sample| {
+            let bytes = sample.payload().to_bytes().into_owned();
+            if action_tx
+                .try_send(Inbound::Action(bytes, sample.key_expr().to_string()))
+                .is_err()
+            {
+                rj.reject("action/overflow", &"inbox full");
+            }
+        })
+        .await
+        .map_err(zerr)?;
+    let query_tx = tx.clone();
+    let rj = rejects.clone();
+    let _scenes = session
+        .declare_queryable(keys.scene_all())
+        .callback(move |query| {
+            if query_tx.try_send(Inbound::Query(query)).is_err() {
+                rj.reject("query/overflow", &"inbox full");
+            }
+        })
+        .await
+        .map_err(zerr)?;
+    drop(tx);
+    let mut publishers = Vec::new();
+    for env in 0..sim.num_envs() {
+        publishers.push(
+            session
+                .declare_publisher(keys.obs(env))
+                .encoding(encoding_of::<Observation>())
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    let mut episode_pubs = Vec::new();
+    for env in 0..sim.num_envs() {
+        episode_pubs.push(
+            session
+                .declare_publisher(keys.episode_end(env))
+                .encoding(encoding_of::<EpisodeEnd>())
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    let status_key = keys.status("sim");
+
+    // Last published observation of each env, kept for re-sending.
+    let mut last: Vec<Vec<u8>> = vec![Vec::new(); sim.num_envs() as usize];
+    let mut since: Vec<Instant> = vec![Instant::now(); sim.num_envs() as usize];
+    let mut counters: BTreeMap<String, u64> = BTreeMap::new();
+    let mut stats = EpisodeStats::default();
+
+    let first = tokio::task::block_in_place(|| sim.observe_all());
+    for obs in first {
+        send(&publishers, &mut last, &mut since, obs).await?;
+    }
+    tracing::info!("serving {} envs on {}", sim.num_envs(), keys.obs_all());
+
+    let timeout = Duration::from_millis(cfg.sim.action_timeout_ms.max(1));
+    let mut tick = tokio::time::interval(Duration::from_millis(cfg.sim.status_period_ms.max(50)));
+    let mut resend = tokio::time::interval(timeout.min(Duration::from_millis(250)));
+    let started = Instant::now();
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            msg = rx.recv() => {
+                let Some(first) = msg else { break };
+                // Take everything that has arrived, so ready envs step together.
+                let mut batch = vec![first];
+                while let Ok(m) = rx.try_recv() {
+                    batch.push(m);
+                }
+                let mut actions: Vec<(u32, mast_msgs::Action)> = Vec::new();
+                for m in batch {
+                    match m {
+                        Inbound::Query(q) => answer_query(&sim, &keys, q, &rejects).await,
+                        Inbound::Action(bytes, key) => {
+                            if let Some(a) = accept_action(&sim, &keys, &bytes, &key, &rejects) {
+                                if actions.iter().any(|(e, _)| *e == a.0) {
+                                    rejects.reject("action/duplicate", &format!("second action for env {} in one batch", a.0));
+                                } else {
+                                    actions.push(a);
+                                }
+                            }
+                        }
+                    }
+                }
+                if actions.is_empty() {
+                    continue;
+                }
+                *counters.entry("steps".into()).or_default() += actions.len() as u64;
+                let out = tokio::task::block_in_place(|| sim.step(&actions))?;
+                for obs in out {
+                    if let Some(m) = &obs.metrics {
+                        stats.add(m);
+                        *counters.entry("episodes".into()).or_default() += 1;
+                        let end = EpisodeEnd { header: obs.header.clone(), episode: obs.episode.clone(), metrics: *m };
+                        tracing::info!(
+                            "env {} episode {} ({}/house-{} #{}): success {} SPL {:.3} in {} steps",
+                            end.header.env_id, end.header.episode_id, end.episode.split, end.episode.house,
+                            end.episode.index, m.success, m.spl, m.steps
+                        );
+                        episode_pubs[end.header.env_id as usize].put(encode(&end)).await.map_err(zerr)?;
+                    }
+                    send(&publishers, &mut last, &mut since, obs).await?;
+                }
+            }
+            _ = resend.tick() => {
+                for env in 0..sim.num_envs() as usize {
+                    let waited = since[env].elapsed();
+                    if waited >= timeout && !last[env].is_empty() {
+                        let (episode, step) = sim.pending(env as u32);
+                        tracing::warn!("env {env}: no action for episode {episode} step {step} after {:.1} s; publishing the observation again", waited.as_secs_f32());
+                        publishers[env].put(last[env].clone()).await.map_err(zerr)?;
+                        since[env] = Instant::now();
+                        *counters.entry("resent".into()).or_default() += 1;
+                    }
+                }
+            }
+            _ = tick.tick() => {
+                let steps = counters.get("steps").copied().unwrap_or(0);
+                let mut all = counters.clone();
+                for (k, v) in rejects.snapshot() {
+                    all.insert(format!("dropped/{k}"), v);
+                }
+                let detail = format!(
+                    "{steps} steps ({:.1}/s), {} episodes, success {:.2}, SPL {:.2}",
+                    steps as f64 / started.elapsed().as_secs_f64().max(1e-9),
+                    stats.episodes, stats.success(), stats.spl()
+                );
+                let status = Status {
+                    version: PROTOCOL_VERSION,
+                    service: "sim".into(),
+                    run_id: run_id.clone(),
+                    state: "running".into(),
+                    detail,
+                    counters: all,
+                };
+                mast_bus::publish(&session, &status_key, &status).await?;
+            }
+        }
+    }
+    tracing::info!(
+        "stopping: {} episodes, success {:.2}, SPL {:.2}",
+        stats.episodes,
+        stats.success(),
+        stats.spl()
+    );
+    let status = Status {
+        version: PROTOCOL_VERSION,
+        service: "sim".into(),
+        run_id,
+        state: "stopping".into(),
+        detail: "shutting down".into(),
+        counters,
+    };
+    let _ = mast_bus::publish(&session, &status_key, &status).await;
+    let _ = session.close().await;
+    Ok(())
+}
+
+async fn send(
+    publishers: &[zenoh::pubsub::Publisher<'static>],
+    last: &mut [Vec<u8>],
+    since: &mut [Instant],
+    obs: Observation,
+) -> Result<(), ServiceError> {
+    let env = obs.header.env_id as usize;
+    let bytes = encode(&obs);
+    publishers[env]
+        .put(bytes.clone())
+        .await
+        .map_err(|e| BusError::Zenoh(e.to_string()))?;
+    // A final observation expects no action: keep waiting on the next one.
+    last[env] = bytes;
+    since[env] = Instant::now();
+    Ok(())
+}
+
+/// Checks an action against what its env waits for; `Some((env, action))` if
+/// it applies now.
+fn accept_action(
+    sim: &Simulator,
+    keys: &Keys,
+    bytes: &[u8],
+    key: &str,
+    rejects: &Rejects,
+) -> Option<(u32, mast_msgs::Action)> {
+    let msg: ActionMsg = match decode(bytes) {
+        Ok(m) => m,
+        Err(e) => {
+            rejects.reject(&format!("action/{}", e.kind()), &format!("{key}: {e}"));
+            return None;
+        }
+    };
+    let h = &msg.header;
+    if keys.env_of(key) != Some(h.env_id) {
+        rejects.reject(
+            "action/key-mismatch",
+            &format!("{key} carries env {}", h.env_id),
+        );
+        return None;
+    }
+    if h.run_id != sim.run_id() {
+        rejects.reject(
+            "action/foreign-run",
+            &format!("run {:?}, serving {:?}", h.run_id, sim.run_id()),
+        );
+        return None;
+    }
+    if h.env_id >= sim.num_envs() {
+        rejects.reject(
+            "action/unknown-env",
+            &format!("env {} of {}", h.env_id, sim.num_envs()),
+        );
+        return None;
+    }
+    let (episode, step) = sim.pending(h.env_id);
+    if (h.episode_id, h.step) != (episode, step) {
+        rejects.reject(
+            "action/stale",
+            &format!(
+                "env {}: action for episode {} step {}, waiting for episode {episode} step {step}",
+                h.env_id, h.episode_id, h.step
+            ),
+        );
+        return None;
+    }
+    Some((h.env_id, msg.action()?))
+}
+
+async fn answer_query(sim: &Simulator, keys: &Keys, query: zenoh::query::Query, rejects: &Rejects) {
+    let key = query.key_expr().to_string();
+    let Some(env) = keys.env_of(&key).filter(|&e| e < sim.num_envs()) else {
+        rejects.reject("query/unknown-env", &key);
+        let _ = query.reply_err(format!("no env at {key}")).await;
+        return;
+    };
+    let info = tokio::task::block_in_place(|| sim.scene_info(env));
+    if let Err(e) = query
+        .reply(key, encode(&info))
+        .encoding(encoding_of::<SceneInfo>())
+        .await
+    {
+        tracing::warn!("scene query reply failed: {e}");
+    }
+}
+
+#[derive(Default)]
+struct EpisodeStats {
+    episodes: u64,
+    successes: u64,
+    spl_sum: f64,
+}
+
+impl EpisodeStats {
+    fn add(&mut self, m: &mast_msgs::EpisodeMetrics) {
+        self.episodes += 1;
+        self.successes += m.success as u64;
+        self.spl_sum += m.spl as f64;
+    }
+    fn success(&self) -> f64 {
+        self.successes as f64 / self.episodes.max(1) as f64
+    }
+    fn spl(&self) -> f64 {
+        self.spl_sum / self.episodes.max(1) as f64
+    }
+}

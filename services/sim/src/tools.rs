@@ -1,0 +1,435 @@
+//! The `mast-sim` tools: export a house as glTF, render one view to PNGs,
+//! list episodes, and benchmark the renderer.
+
+use crate::camera::{self, CameraSpec};
+use crate::simulator::{House, SimConfig, SimError};
+use mast_msgs::Pose;
+use mast_scene::split::Split;
+use parry3d::math::{Point, Vector};
+use parry3d::query::{Ray, RayCast};
+use parry3d::shape::TriMesh;
+use serde::Serialize;
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+/// A tool that failed; the message names the file or argument.
+#[derive(Debug, thiserror::Error)]
+pub enum ToolError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: PNG encoding failed: {msg}")]
+    Png { path: String, msg: String },
+    #[error("{0}")]
+    Arg(String),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> ToolError + '_ {
+    move |source| ToolError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// Builds house `house` of `split` (or the configured scene file).
+pub fn load_house(cfg: &SimConfig, split: Split, house: u32) -> Result<House, ToolError> {
+    match &cfg.scene_file {
+        Some(path) => {
+            let scene = mast_scene::io::load_scene(path).map_err(SimError::from)?;
+            Ok(House::new(scene, "file".into(), 0, &cfg.nav))
+        }
+        None => Ok(House::generated(split, house, &cfg.house, &cfg.nav)),
+    }
+}
+
+/// `export-scene`: the house as binary glTF.
+pub fn export_scene(
+    cfg: &SimConfig,
+    split: Split,
+    house: u32,
+    out: &Path,
+) -> Result<(), ToolError> {
+    let house = load_house(cfg, split, house)?;
+    mast_scene::io::export_glb(&house.scene, out).map_err(SimError::from)?;
+    eprintln!(
+        "wrote {} ({} objects, {})",
+        out.display(),
+        house.scene.objects.len(),
+        house.scene.name
+    );
+    Ok(())
+}
+
+/// Parses `X,Y,Z,YAW` (metres, radians).
+pub fn parse_pose(s: &str) -> Result<Pose, ToolError> {
+    let v: Result<Vec<f32>, _> = s.split(',').map(|p| p.trim().parse::<f32>()).collect();
+    match v {
+        Ok(v) if v.len() == 4 && v.iter().all(|x| x.is_finite()) => Ok(Pose {
+            position: [v[0], v[1], v[2]],
+            yaw: v[3],
+        }),
+        _ => Err(ToolError::Arg(format!(
+            "--pose {s:?}: expected X,Y,Z,YAW (four finite numbers, metres and radians)"
+        ))),
+    }
+}
+
+#[derive(Serialize)]
+struct CameraJson {
+    width: u32,
+    height: u32,
+    fx: f32,
+    fy: f32,
+    cx: f32,
+    cy: f32,
+    camera_to_world: [[f32; 4]; 4],
+    pose: [f32; 4],
+    scene: String,
+}
+
+/// `render`: one view as `rgb.png`, `depth.png` (16-bit millimetres of
+/// z-depth), `semantic.png` (8-bit class ids) and `camera.json`.
+pub fn render_view(
+    cfg: &SimConfig,
+    split: Split,
+    house: u32,
+    pose: Pose,
+    size: u32,
+    out: &Path,
+) -> Result<(), ToolError> {
+    let house = load_house(cfg, split, house)?;
+    let spec = CameraSpec {
+        width: size,
+        height: size,
+        ..cfg.camera.clone()
+    };
+    spec.validate().map_err(ToolError::Arg)?;
+    std::fs::create_dir_all(out).map_err(io_err(out))?;
+    let frame = camera::render(&house.world, &spec, &pose);
+    let mm: Vec<u8> = frame
+        .depth
+        .iter()
+        .flat_map(|d| ((d * 1000.0).round().clamp(0.0, 65535.0) as u16).to_be_bytes())
+        .collect();
+    write_png(
+        &out.join("rgb.png"),
+        size,
+        size,
+        png::ColorType::Rgb,
+        png::BitDepth::Eight,
+        &frame.rgb,
+    )?;
+    write_png(
+        &out.join("depth.png"),
+        size,
+        size,
+        png::ColorType::Grayscale,
+        png::BitDepth::Sixteen,
+        &mm,
+    )?;
+    write_png(
+        &out.join("semantic.png"),
+        size,
+        size,
+        png::ColorType::Grayscale,
+        png::BitDepth::Eight,
+        &frame.semantic,
+    )?;
+    let info = spec.info();
+    let json = CameraJson {
+        width: info.width,
+        height: info.height,
+        fx: info.fx,
+        fy: info.fy,
+        cx: info.cx,
+        cy: info.cy,
+        camera_to_world: camera::camera_to_world(&pose, spec.mount_height),
+        pose: [
+            pose.position[0],
+            pose.position[1],
+            pose.position[2],
+            pose.yaw,
+        ],
+        scene: house.scene.name.clone(),
+    };
+    let path = out.join("camera.json");
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&json).expect("plain data serialises"),
+    )
+    .map_err(io_err(&path))?;
+    eprintln!(
+        "wrote {}/{{rgb,depth,semantic}}.png and camera.json",
+        out.display()
+    );
+    Ok(())
+}
+
+fn write_png(
+    path: &Path,
+    w: u32,
+    h: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) -> Result<(), ToolError> {
+    let file = std::fs::File::create(path).map_err(io_err(path))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+    enc.set_color(color);
+    enc.set_depth(depth);
+    let png_err = |e: png::EncodingError| ToolError::Png {
+        path: path.display().to_string(),
+        msg: e.to_string(),
+    };
+    let mut writer = enc.write_header().map_err(png_err)?;
+    writer.write_image_data(data).map_err(png_err)?;
+    writer.finish().map_err(png_err)
+}
+
+#[derive(Serialize)]
+struct EpisodeLine {
+    split: String,
+    house: u32,
+    index: u32,
+    scene: String,
+    start: [f32; 3],
+    start_yaw: f32,
+    goal: [f32; 3],
+    geodesic_distance: f32,
+    euclidean_distance: f32,
+}
+
+/// `episodes`: the first `count` episodes of the schedule over
+/// `cfg.houses` houses of `split` (house `g mod houses`, index `g div houses`).
+pub fn list_episodes(
+    cfg: &SimConfig,
+    split: Split,
+    count: u32,
+    out: &Path,
+) -> Result<(), ToolError> {
+    let file = std::fs::File::create(out).map_err(io_err(out))?;
+    let mut w = std::io::BufWriter::new(file);
+    let houses = if cfg.scene_file.is_some() {
+        1
+    } else {
+        cfg.houses
+    };
+    let mut built: Vec<Option<House>> = (0..houses).map(|_| None).collect();
+    for g in 0..count {
+        let h = g % houses;
+        if built[h as usize].is_none() {
+            built[h as usize] = Some(load_house(cfg, split, cfg.first_house + h)?);
+        }
+        let house = built[h as usize].as_ref().expect("built above");
+        let e = house.episode(g / houses, &cfg.task)?;
+        let line = EpisodeLine {
+            split: e.reference.split.clone(),
+            house: e.reference.house,
+            index: e.reference.index,
+            scene: house.scene.name.clone(),
+            start: e.start,
+            start_yaw: e.start_yaw,
+            goal: e.goal,
+            geodesic_distance: e.geodesic_distance,
+            euclidean_distance: e.euclidean_distance,
+        };
+        writeln!(
+            w,
+            "{}",
+            serde_json::to_string(&line).expect("plain data serialises")
+        )
+        .map_err(io_err(out))?;
+    }
+    w.flush().map_err(io_err(out))?;
+    eprintln!("wrote {count} episodes to {}", out.display());
+    Ok(())
+}
+
+/// One row of the benchmark table.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchRow {
+    pub what: String,
+    pub size: u32,
+    pub threads: usize,
+    pub frames_per_s: f64,
+    pub rays_per_s: f64,
+    pub rays_per_s_per_core: f64,
+}
+
+/// `bench`: rays/s and frames/s on `houses` val houses, at each size, on 1
+/// thread and on all cores; plus a plain parry `TriMesh` ray loop over the
+/// same houses as the reference.
+pub fn bench(
+    cfg: &SimConfig,
+    houses: u32,
+    sizes: &[u32],
+    seconds: f64,
+) -> Result<Vec<BenchRow>, ToolError> {
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    eprintln!("building {houses} val houses ...");
+    let built: Vec<House> = (0..houses)
+        .map(|h| House::generated(Split::Val, h, &cfg.house, &cfg.nav))
+        .collect();
+    let mut poses = Vec::new();
+    for (hi, h) in built.iter().enumerate() {
+        for k in 0..4 {
+            let e = h.episode(k, &cfg.task)?;
+            for turn in 0..4 {
+                poses.push((
+                    hi,
+                    Pose {
+                        position: e.start,
+                        yaw: e.start_yaw + turn as f32 * std::f32::consts::FRAC_PI_2,
+                    },
+                ));
+            }
+        }
+    }
+    let tris: usize = built.iter().map(|h| h.world.primitive_count()).sum();
+    eprintln!(
+        "{} poses; {} primitives per house on average",
+        poses.len(),
+        tris / built.len().max(1)
+    );
+    let mut rows = Vec::new();
+    for &size in sizes {
+        let spec = CameraSpec {
+            width: size,
+            height: size,
+            ..cfg.camera.clone()
+        };
+        for threads in [1, cores] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .map_err(|e| ToolError::Arg(e.to_string()))?;
+            // Frames across envs in parallel, as the service steps them.
+            let (frames, secs) = pool.install(|| {
+                use rayon::prelude::*;
+                let start = Instant::now();
+                let mut frames = 0usize;
+                while start.elapsed().as_secs_f64() < seconds {
+                    let chunk = poses.len();
+                    let n: usize = poses
+                        .par_iter()
+                        .map(|(h, p)| {
+                            let f = camera::render(&built[*h].world, &spec, p);
+                            std::hint::black_box(&f.rgb);
+                            1
+                        })
+                        .sum();
+                    debug_assert_eq!(n, chunk);
+                    frames += n;
+                }
+                (frames, start.elapsed().as_secs_f64())
+            });
+            let rays = frames as f64 * (size * size) as f64;
+            rows.push(BenchRow {
+                what: "render (rgb+depth+semantic)".into(),
+                size,
+                threads,
+                frames_per_s: frames as f64 / secs,
+                rays_per_s: rays / secs,
+                rays_per_s_per_core: rays / secs / threads as f64,
+            });
+        }
+        // The ray walk alone (hit, class, normal; no shading), one core.
+        let info = spec.info();
+        let start = Instant::now();
+        let mut rays = 0usize;
+        while start.elapsed().as_secs_f64() < seconds {
+            for (h, pose) in &poses {
+                let (o, r, d, f) = camera::camera_frame(pose, spec.mount_height);
+                for v in 0..size {
+                    let y = (v as f32 + 0.5 - info.cy) / info.fy;
+                    let mut hint = None;
+                    for u in 0..size {
+                        let x = (u as f32 + 0.5 - info.cx) / info.fx;
+                        let dir = [0, 1, 2].map(|k| r[k] * x + d[k] * y + f[k]);
+                        let hit = built[*h].world.cast_hinted(o, dir, 1000.0, hint);
+                        hint = hit.map(|h| h.primitive);
+                        std::hint::black_box(hit);
+                    }
+                }
+                rays += (size * size) as usize;
+            }
+        }
+        let secs = start.elapsed().as_secs_f64();
+        rows.push(BenchRow {
+            what: "ray walk only (hit, class, normal)".into(),
+            size,
+            threads: 1,
+            frames_per_s: rays as f64 / (size * size) as f64 / secs,
+            rays_per_s: rays as f64 / secs,
+            rays_per_s_per_core: rays as f64 / secs,
+        });
+        // Reference: parry's TriMesh ray cast, one core, same rays.
+        let meshes: Vec<TriMesh> = built.iter().map(|h| trimesh_of(h)).collect();
+        let start = Instant::now();
+        let mut rays = 0usize;
+        while start.elapsed().as_secs_f64() < seconds {
+            for (h, pose) in &poses {
+                let (o, r, d, f) = camera::camera_frame(pose, spec.mount_height);
+                for v in 0..size {
+                    let y = (v as f32 + 0.5 - info.cy) / info.fy;
+                    for u in 0..size {
+                        let x = (u as f32 + 0.5 - info.cx) / info.fx;
+                        let dir = [0, 1, 2].map(|k| r[k] * x + d[k] * y + f[k]);
+                        let ray = Ray::new(Point::from(o), Vector::from(dir));
+                        std::hint::black_box(
+                            meshes[*h].cast_local_ray_and_get_normal(&ray, 1000.0, false),
+                        );
+                    }
+                }
+                rays += (size * size) as usize;
+            }
+        }
+        let secs = start.elapsed().as_secs_f64();
+        rows.push(BenchRow {
+            what: "reference: parry TriMesh cast_local_ray".into(),
+            size,
+            threads: 1,
+            frames_per_s: rays as f64 / (size * size) as f64 / secs,
+            rays_per_s: rays as f64 / secs,
+            rays_per_s_per_core: rays as f64 / secs,
+        });
+    }
+    Ok(rows)
+}
+
+fn trimesh_of(h: &House) -> TriMesh {
+    let mut verts = Vec::new();
+    let mut idx = Vec::new();
+    for o in &h.scene.objects {
+        let (v, t) = o.shape.to_triangles();
+        let base = verts.len() as u32;
+        verts.extend(v.into_iter().map(Point::from));
+        idx.extend(t.into_iter().map(|t| t.map(|k| k + base)));
+    }
+    TriMesh::new(verts, idx)
+}
+
+/// Prints benchmark rows as a table.
+pub fn print_bench(rows: &[BenchRow]) {
+    println!("| what | size | threads | frames/s | Mrays/s | Mrays/s per core |");
+    println!("| --- | --- | --- | --- | --- | --- |");
+    for r in rows {
+        println!(
+            "| {} | {}² | {} | {:.1} | {:.2} | {:.2} |",
+            r.what,
+            r.size,
+            r.threads,
+            r.frames_per_s,
+            r.rays_per_s / 1e6,
+            r.rays_per_s_per_core / 1e6
+        );
+    }
+}

@@ -1,0 +1,118 @@
+//! `mast oracle`: the oracle agent as a service on the bus. It takes the
+//! policy's place: subscribes to observations, asks the sim's scene
+//! queryable for each new episode's geodesic field, and publishes one action
+//! per observation.
+
+use crate::oracle::{OracleGuide, OracleParams};
+use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
+use mast_msgs::{decode, encode, ActionMsg, Header, Keys, Observation, SceneInfo};
+use std::collections::{BTreeMap, HashSet};
+use std::time::Duration;
+
+/// Runs the oracle until `shutdown` resolves (or `max_episodes` finish).
+pub async fn run(
+    bus: BusConfig,
+    params: OracleParams,
+    max_episodes: Option<u64>,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), BusError> {
+    let keys = Keys::new(&bus.namespace).map_err(|e| BusError::Config(e.to_string()))?;
+    let session = mast_bus::open_session(&bus).await?;
+    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
+    let obs_sub = session
+        .declare_subscriber(keys.obs_all())
+        .with(flume::bounded(4096))
+        .await
+        .map_err(zerr)?;
+    let rejects = Rejects::new();
+    let mut guides: BTreeMap<u32, OracleGuide> = BTreeMap::new();
+    let mut answered: HashSet<(u32, u64, u32)> = HashSet::new();
+    let mut finished = 0u64;
+    tracing::info!("oracle waiting for observations on {}", keys.obs_all());
+    tokio::pin!(shutdown);
+    loop {
+        let sample = tokio::select! {
+            _ = &mut shutdown => break,
+            s = obs_sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
+        };
+        let obs: Observation = match decode(&sample.payload().to_bytes()) {
+            Ok(o) => o,
+            Err(e) => {
+                rejects.reject(&format!("obs/{}", e.kind()), &e);
+                continue;
+            }
+        };
+        let h = obs.header.clone();
+        if obs.done {
+            finished += 1;
+            if max_episodes.is_some_and(|n| finished >= n) {
+                tracing::info!("oracle: {finished} episodes done");
+                break;
+            }
+            continue;
+        }
+        // Re-sent observations are answered once.
+        if !answered.insert((h.env_id, h.episode_id, h.step)) {
+            continue;
+        }
+        if guides
+            .get(&h.env_id)
+            .is_none_or(|g| g.episode_id != h.episode_id)
+        {
+            match fetch_guide(&session, &keys, h.env_id, h.episode_id, &params).await {
+                Ok(g) => {
+                    guides.insert(h.env_id, g);
+                }
+                Err(e) => {
+                    rejects.reject("scene/unavailable", &e);
+                    answered.remove(&(h.env_id, h.episode_id, h.step));
+                    continue;
+                }
+            }
+        }
+        let guide = &guides[&h.env_id];
+        let action = guide.act(obs.pose.position[0], obs.pose.position[2], obs.pose.yaw);
+        let msg = ActionMsg {
+            header: Header::new(&h.run_id, h.env_id, h.episode_id, h.step),
+            action: action as u8,
+            behaviour: None,
+        };
+        session
+            .put(keys.action(h.env_id), encode(&msg))
+            .encoding(encoding_of::<ActionMsg>())
+            .await
+            .map_err(zerr)?;
+        // Forget answered steps of old episodes.
+        answered.retain(|&(e, ep, _)| e != h.env_id || ep == h.episode_id);
+    }
+    let _ = session.close().await;
+    Ok(())
+}
+
+async fn fetch_guide(
+    session: &zenoh::Session,
+    keys: &Keys,
+    env: u32,
+    episode_id: u64,
+    params: &OracleParams,
+) -> Result<OracleGuide, String> {
+    let replies = session
+        .get(keys.scene(env))
+        .timeout(Duration::from_secs(10))
+        .await
+        .map_err(|e| e.to_string())?;
+    while let Ok(reply) = replies.recv_async().await {
+        let sample = reply
+            .result()
+            .map_err(|e| format!("scene query for env {env} failed: {e:?}"))?;
+        let info: SceneInfo = decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())?;
+        if info.episode.episode_id != episode_id {
+            return Err(format!(
+                "env {env}: the sim is on episode {}, the observation was for {episode_id}",
+                info.episode.episode_id
+            ));
+        }
+        return OracleGuide::new(&info, params.clone()).map_err(|e| e.to_string());
+    }
+    Err(format!("no reply from {}", keys.scene(env)))
+}

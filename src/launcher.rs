@@ -1,0 +1,223 @@
+//! `mast up` and `mast router`: a Zenoh router on loopback and the services
+//! as child processes connected to it, their logs streamed with a
+//! `[service]` prefix, all stopped together on Ctrl-C or SIGTERM.
+
+use mast_bus::{BusConfig, BusError, Mode};
+use mast_msgs::{decode, EpisodeEnd, Keys};
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::Duration;
+use tokio::io::{AsyncBufReadExt, BufReader};
+use tokio::process::{Child, Command};
+
+/// The services `mast up` knows, in start order; each is the binary
+/// `mast-<name>` next to the `mast` executable.
+pub const SERVICES: [&str; 4] = ["sim", "mapper", "policy", "trainer"];
+
+/// How long children get to exit after SIGTERM before they are killed.
+const GRACE: Duration = Duration::from_secs(5);
+
+/// What `mast up` starts.
+#[derive(Debug, Clone)]
+pub struct UpOptions {
+    /// Endpoint the router listens on; services connect here.
+    pub router: String,
+    /// Services not to start (another implementation will take their place).
+    pub without: Vec<String>,
+    /// Extra agent to run in-process-tree (`oracle`), standing in for the policy.
+    pub agent: Option<String>,
+    /// Stop everything after this many finished episodes.
+    pub episodes: Option<u64>,
+    /// Passed to every child: `--config`, `--run-id`, `--namespace`, `--set`.
+    pub child_args: Vec<String>,
+    /// Namespace (for the launcher's own subscriptions).
+    pub namespace: String,
+}
+
+/// A directory's `mast-<name>` binary, if built.
+pub fn service_binary(dir: &Path, name: &str) -> Option<PathBuf> {
+    let p = dir.join(format!("mast-{name}{}", std::env::consts::EXE_SUFFIX));
+    p.is_file().then_some(p)
+}
+
+/// The router's Zenoh session.
+pub async fn open_router(listen: &str) -> Result<zenoh::Session, BusError> {
+    let bus = BusConfig {
+        mode: Mode::Router,
+        listen: vec![listen.to_string()],
+        connect: vec![],
+        ..BusConfig::default()
+    };
+    mast_bus::open_session(&bus).await
+}
+
+struct Running {
+    name: String,
+    child: Child,
+}
+
+/// Runs `mast up` until Ctrl-C/SIGTERM, the episode budget, or every child exits.
+pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
+    let exe = std::env::current_exe()?;
+    let dir = exe.parent().unwrap_or(Path::new(".")).to_path_buf();
+    for w in &opts.without {
+        anyhow::ensure!(
+            SERVICES.contains(&w.as_str()),
+            "--without {w}: unknown service (known: {})",
+            SERVICES.join(", ")
+        );
+    }
+    let keys = Keys::new(&opts.namespace)?;
+    let router = open_router(&opts.router).await?;
+    tracing::info!("router listening on {}", opts.router);
+    let episodes = router
+        .declare_subscriber(keys.episode_end_all())
+        .with(flume::bounded(1024))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+
+    let mut running = Vec::new();
+    for name in SERVICES {
+        if opts.without.iter().any(|w| w == name) {
+            tracing::info!(
+                "{name}: left out (--without {name}); connect another implementation to {}",
+                opts.router
+            );
+            continue;
+        }
+        let Some(bin) = service_binary(&dir, name) else {
+            tracing::info!(
+                "{name}: no mast-{name} binary in {} yet, skipped",
+                dir.display()
+            );
+            continue;
+        };
+        let mut cmd = Command::new(&bin);
+        cmd.arg("--connect")
+            .arg(&opts.router)
+            .args(&opts.child_args);
+        running.push(spawn(name, cmd)?);
+    }
+    if let Some(agent) = &opts.agent {
+        anyhow::ensure!(
+            agent == "oracle",
+            "--agent {agent}: unknown agent (known: oracle)"
+        );
+        let mut cmd = Command::new(&exe);
+        cmd.arg("oracle")
+            .arg("--connect")
+            .arg(&opts.router)
+            .args(&opts.child_args);
+        running.push(spawn("oracle", cmd)?);
+    }
+    anyhow::ensure!(
+        !running.is_empty(),
+        "nothing to start: no service binary next to {}",
+        exe.display()
+    );
+
+    let shutdown = mast_bus::shutdown_signal();
+    tokio::pin!(shutdown);
+    let (mut done, mut successes, mut spl) = (0u64, 0u64, 0.0f64);
+    let mut check = tokio::time::interval(Duration::from_millis(200));
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => {
+                tracing::info!("stopping ({} services)", running.len());
+                break;
+            }
+            s = episodes.recv_async() => {
+                let Ok(sample) = s else { break };
+                let Ok(end) = decode::<EpisodeEnd>(&sample.payload().to_bytes()) else { continue };
+                done += 1;
+                successes += end.metrics.success as u64;
+                spl += end.metrics.spl as f64;
+                if opts.episodes.is_some_and(|n| done >= n) {
+                    tracing::info!("{done} episodes finished: stopping");
+                    break;
+                }
+            }
+            _ = check.tick() => {
+                running.retain_mut(|r| match r.child.try_wait() {
+                    Ok(Some(status)) => {
+                        tracing::warn!("{} exited ({status}); the others keep running", r.name);
+                        false
+                    }
+                    _ => true,
+                });
+                if running.is_empty() {
+                    tracing::info!("every service has exited");
+                    break;
+                }
+            }
+        }
+    }
+    stop_all(&mut running).await;
+    if done > 0 {
+        println!(
+            "episodes: {done}  success: {:.3}  SPL: {:.3}",
+            successes as f64 / done as f64,
+            spl / done as f64
+        );
+    }
+    let _ = router.close().await;
+    Ok(())
+}
+
+fn spawn(name: &str, mut cmd: Command) -> anyhow::Result<Running> {
+    cmd.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .stdin(Stdio::null())
+        .kill_on_drop(true);
+    let mut child = cmd.spawn().map_err(|e| {
+        anyhow::anyhow!("{name}: cannot start {:?}: {e}", cmd.as_std().get_program())
+    })?;
+    tracing::info!("{name}: started (pid {})", child.id().unwrap_or(0));
+    let prefix = format!("[{name}]");
+    if let Some(out) = child.stdout.take() {
+        tokio::spawn(stream(prefix.clone(), BufReader::new(out)));
+    }
+    if let Some(err) = child.stderr.take() {
+        tokio::spawn(stream(prefix, BufReader::new(err)));
+    }
+    Ok(Running {
+        name: name.to_string(),
+        child,
+    })
+}
+
+async fn stream<R: tokio::io::AsyncRead + Unpin>(prefix: String, reader: BufReader<R>) {
+    let mut lines = reader.lines();
+    while let Ok(Some(line)) = lines.next_line().await {
+        eprintln!("{prefix} {line}");
+    }
+}
+
+async fn stop_all(running: &mut [Running]) {
+    for r in running.iter() {
+        if let Some(pid) = r.child.id() {
+            // SAFETY: kill(2) with a pid we spawned and still own.
+            unsafe {
+                libc::kill(pid as libc::pid_t, libc::SIGTERM);
+            }
+        }
+    }
+    for r in running.iter_mut() {
+        match tokio::time::timeout(GRACE, r.child.wait()).await {
+            Ok(_) => tracing::info!("{}: stopped", r.name),
+            Err(_) => {
+                tracing::warn!("{}: no exit {GRACE:?} after SIGTERM, killing", r.name);
+                let _ = r.child.kill().await;
+            }
+        }
+    }
+}
+
+/// `mast router`: only the router, for running single services by hand.
+pub async fn router_only(listen: &str) -> anyhow::Result<()> {
+    let session = open_router(listen).await?;
+    tracing::info!("router listening on {listen}; Ctrl-C to stop");
+    mast_bus::shutdown_signal().await;
+    let _ = session.close().await;
+    Ok(())
+}
