@@ -68,17 +68,35 @@ impl OracleGuide {
             .then(|| i as usize * self.width + j as usize)
     }
 
-    /// Geodesic distance to the goal from `(x, z)`: the cell's value plus
+    /// Geodesic distance to the goal from `(x, z)`: bilinear between the
+    /// four surrounding cell centres when all are reachable (smooth, so that
+    /// nearby headings rank correctly), else the containing cell's value plus
     /// the offset to its centre; `+inf` off the navigable grid.
     pub fn distance_at(&self, x: f32, z: f32) -> f32 {
-        match self.cell(x, z) {
-            Some(k) if self.navigable[k] == 1 => {
-                let cx = self.origin[0] + ((k % self.width) as f32 + 0.5) * self.cell;
-                let cz = self.origin[1] + ((k / self.width) as f32 + 0.5) * self.cell;
-                self.distance[k] + ((x - cx).powi(2) + (z - cz).powi(2)).sqrt()
-            }
-            _ => f32::INFINITY,
+        let Some(k) = self.cell(x, z).filter(|&k| self.navigable[k] == 1) else {
+            return f32::INFINITY;
+        };
+        let fx = (x - self.origin[0]) / self.cell - 0.5;
+        let fz = (z - self.origin[1]) / self.cell - 0.5;
+        let (j0, i0) = (fx.floor(), fz.floor());
+        let (tx, tz) = (fx - j0, fz - i0);
+        let at = |i: f32, j: f32| -> Option<f32> {
+            (i >= 0.0 && j >= 0.0 && (i as usize) < self.depth && (j as usize) < self.width)
+                .then(|| i as usize * self.width + j as usize)
+                .filter(|&c| self.navigable[c] == 1 && self.distance[c].is_finite())
+                .map(|c| self.distance[c])
+        };
+        if let (Some(a), Some(b), Some(c), Some(d)) = (
+            at(i0, j0),
+            at(i0, j0 + 1.0),
+            at(i0 + 1.0, j0),
+            at(i0 + 1.0, j0 + 1.0),
+        ) {
+            return (a * (1.0 - tx) + b * tx) * (1.0 - tz) + (c * (1.0 - tx) + d * tx) * tz;
         }
+        let cx = self.origin[0] + ((k % self.width) as f32 + 0.5) * self.cell;
+        let cz = self.origin[1] + ((k / self.width) as f32 + 0.5) * self.cell;
+        self.distance[k] + ((x - cx).powi(2) + (z - cz).powi(2)).sqrt()
     }
 
     fn segment_is_free(&self, x: f32, z: f32, dx: f32, dz: f32) -> bool {

@@ -526,17 +526,26 @@ mod tests {
             let o = [rnd() * 24.0 - 12.0, rnd() * 4.0, rnd() * 24.0 - 12.0];
             let d = [rnd() - 0.5, rnd() - 0.5, rnd() - 0.5];
             let inv = d.map(|x| 1.0 / x);
-            let brute = w
+            let mut all: Vec<(f32, u32)> = w
                 .prims
                 .iter()
                 .filter_map(|p| intersect(p, o, d, inv, 100.0))
-                .min_by(|a, b| a.0.total_cmp(&b.0));
+                .map(|(t, _, obj)| (t, obj))
+                .collect();
+            all.sort_by(|a, b| a.0.total_cmp(&b.0));
             let fast = w.cast(o, d, 100.0);
-            assert_eq!(
-                brute.map(|b| b.2),
-                fast.map(|f| f.object),
-                "ray {o:?} {d:?}"
-            );
+            match (all.first(), fast) {
+                (None, None) => {}
+                (Some(&(t, obj)), Some(f)) => {
+                    assert!((t - f.t).abs() < 1e-4, "ray {o:?} {d:?}: t {t} vs {}", f.t);
+                    // Overlapping boxes can tie (e.g. an origin inside two).
+                    let unique = all.get(1).is_none_or(|s| s.0 > t + 1e-4);
+                    if unique {
+                        assert_eq!(obj, f.object, "ray {o:?} {d:?}");
+                    }
+                }
+                other => panic!("ray {o:?} {d:?}: {other:?}"),
+            }
             // Any hint, good or bad, gives the same answer.
             let hinted = w.cast_hinted(o, d, 100.0, Some((rnd() * 200.0) as u32));
             assert_eq!(

@@ -1,0 +1,66 @@
+//! `mast up` for real: the launcher's router, `mast-sim` and the oracle as
+//! local processes, stopped by the episode budget, with the summary it prints.
+
+mod common;
+
+use std::process::Command;
+
+#[test]
+fn mast_up_runs_sim_and_oracle_to_the_episode_budget() {
+    // mast-sim must sit next to mast (the launcher finds services there).
+    common::binary("mast-sim");
+    let port = common::free_port();
+    let out = Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args([
+            "up",
+            "--agent",
+            "oracle",
+            "--episodes",
+            "4",
+            "--namespace",
+            "e2e/up",
+        ])
+        .args(["--router", &format!("tcp/127.0.0.1:{port}")])
+        .args([
+            "--set",
+            "sim.num_envs=2",
+            "--set",
+            "sim.camera.width=32",
+            "--set",
+            "sim.camera.height=32",
+        ])
+        .output()
+        .expect("mast runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "mast up failed: {stderr}");
+    // Logs of each child come prefixed with its name.
+    assert!(stderr.contains("[sim] "), "{stderr}");
+    assert!(stderr.contains("[oracle] "), "{stderr}");
+    let summary = stdout
+        .lines()
+        .find(|l| l.starts_with("episodes:"))
+        .unwrap_or_else(|| panic!("no summary in {stdout}"));
+    let fields: Vec<&str> = summary.split_whitespace().collect();
+    assert_eq!(fields[1], "4", "{summary}");
+    let success: f64 = fields[3].parse().unwrap();
+    let spl: f64 = fields[5].parse().unwrap();
+    assert_eq!(success, 1.0, "{summary}");
+    assert!(spl > 0.9, "{summary}");
+}
+
+#[test]
+fn mast_up_refuses_unknown_services_and_agents() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args([
+            "up",
+            "--without",
+            "simulator",
+            "--router",
+            &format!("tcp/127.0.0.1:{}", common::free_port()),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown service"));
+}
