@@ -12,10 +12,10 @@
 
 use mast_msgs::mpcat40::ClassId;
 use mast_scene::{ObjectShape, Scene};
-use parry3d::bounding_volume::{Aabb, SimdAabb};
-use parry3d::math::{Point, SimdReal};
+use parry3d::bounding_volume::Aabb;
+use parry3d::math::Point;
 use parry3d::partitioning::Qbvh;
-use parry3d::simba::simd::{SimdBool as _, SimdPartialOrd, SimdValue};
+use parry3d::simba::simd::SimdValue;
 
 /// The nearest surface a ray hit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,10 +48,25 @@ enum Primitive {
 
 /// A scene ready for ray casting.
 pub struct World {
-    qbvh: Qbvh<u32>,
+    nodes: Vec<Node4>,
     prims: Vec<Primitive>,
     classes: Vec<ClassId>,
 }
+
+/// One node of the tree, flattened from parry's [`Qbvh`] into plain arrays
+/// for the ray walk: four child boxes as structure-of-arrays, and for each
+/// lane the child node (inner nodes) or primitive (leaves), `u32::MAX` when
+/// empty. Empty lanes get a box at +∞ that no ray enters.
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(16))]
+struct Node4 {
+    lo: [[f32; 4]; 3],
+    hi: [[f32; 4]; 3],
+    child: [u32; 4],
+    leaf: bool,
+}
+
+const EMPTY: u32 = u32::MAX;
 
 /// Longest side of a box leaf, metres (see [`World::new`]).
 const CHUNK: f32 = 1.0;
@@ -137,7 +152,7 @@ impl World {
             .map(|(i, p)| (i as u32, aabb_of(p)));
         qbvh.clear_and_rebuild(leaves, 0.0);
         World {
-            qbvh,
+            nodes: flatten(&qbvh),
             prims,
             classes,
         }
@@ -172,9 +187,8 @@ impl World {
         max_t: f32,
         hint: Option<u32>,
     ) -> Option<Hit> {
-        let nodes = self.qbvh.raw_nodes();
-        let proxies = self.qbvh.raw_proxies();
-        if nodes.is_empty() || proxies.is_empty() {
+        let nodes = &self.nodes;
+        if nodes.is_empty() {
             return None;
         }
         // No exact zeros: a tiny component keeps every slab product finite.
@@ -188,10 +202,9 @@ impl World {
                 best = Some(p);
             }
         }
-        let o4 = origin.map(SimdReal::splat);
-        let inv4 = inv.map(SimdReal::splat);
+        let ray = Ray4::new(origin, inv);
         let mut stack = [(0u32, 0.0f32); STACK];
-        let mut top = 1usize;
+        let mut top = 1usize; // the root, node 0
         while top > 0 {
             top -= 1;
             let (node_id, entry_t) = stack[top];
@@ -199,30 +212,27 @@ impl World {
                 continue;
             }
             let node = &nodes[node_id as usize];
-            let (mask, tmin) = slab4(&node.simd_aabb, &o4, &inv4, best_t);
+            let (mask, tmins) = ray.slab4(node, best_t);
             if mask == 0 {
                 continue;
             }
-            let tmins: [f32; 4] = tmin.into();
-            if node.is_leaf() {
+            if node.leaf {
                 for lane in 0..4 {
-                    if mask & (1 << lane) == 0 || tmins[lane] >= best_t {
+                    let p = node.child[lane];
+                    if mask & (1 << lane) == 0 || tmins[lane] >= best_t || p == EMPTY {
                         continue;
                     }
-                    let Some(proxy) = proxies.get(node.children[lane] as usize) else {
-                        continue;
-                    };
-                    match &self.prims[proxy.data as usize] {
+                    match &self.prims[p as usize] {
                         // A box leaf's tree box is the box itself: the slab
                         // test above already gave its exact entry.
                         Primitive::Box { .. } => {
                             best_t = tmins[lane];
-                            best = Some(proxy.data);
+                            best = Some(p);
                         }
                         tri => {
                             if let Some((t, _, _)) = intersect(tri, origin, dir, inv, best_t) {
                                 best_t = t;
-                                best = Some(proxy.data);
+                                best = Some(p);
                             }
                         }
                     }
@@ -234,10 +244,10 @@ impl World {
                 for lane in 0..4 {
                     if mask & (1 << lane) != 0
                         && tmins[lane] < best_t
-                        && node.children[lane] != u32::MAX
+                        && node.child[lane] != EMPTY
                         && top < STACK
                     {
-                        let entry = (node.children[lane], tmins[lane]);
+                        let entry = (node.child[lane], tmins[lane]);
                         let mut k = top;
                         while k > base && stack[k - 1].1 < entry.1 {
                             stack[k] = stack[k - 1];
@@ -280,19 +290,99 @@ fn normal_of(p: &Primitive) -> [f32; 3] {
     }
 }
 
-/// Ray against the 4 boxes of a tree node: a bitmask of the boxes hit
-/// before `max_t` and their entry parameters (0 when the origin is inside).
-#[inline(always)]
-fn slab4(b: &SimdAabb, o: &[SimdReal; 3], inv: &[SimdReal; 3], max_t: f32) -> (u64, SimdReal) {
-    let mut near = SimdReal::splat(0.0);
-    let mut far = SimdReal::splat(max_t);
-    for k in 0..3 {
-        let t1 = (b.mins[k] - o[k]) * inv[k];
-        let t2 = (b.maxs[k] - o[k]) * inv[k];
-        near = near.simd_max(t1.simd_min(t2));
-        far = far.simd_min(t1.simd_max(t2));
+/// Copies the tree parry built into [`Node4`]s (same node indices).
+fn flatten(qbvh: &Qbvh<u32>) -> Vec<Node4> {
+    let proxies = qbvh.raw_proxies();
+    qbvh.raw_nodes()
+        .iter()
+        .map(|n| {
+            let leaf = n.is_leaf();
+            let mut out = Node4 {
+                lo: [[f32::INFINITY; 4]; 3],
+                hi: [[f32::INFINITY; 4]; 3],
+                child: [EMPTY; 4],
+                leaf,
+            };
+            for lane in 0..4 {
+                let c = n.children[lane];
+                let target = if leaf {
+                    proxies.get(c as usize).map(|p| p.data)
+                } else {
+                    (c != u32::MAX && (c as usize) < qbvh.raw_nodes().len()).then_some(c)
+                };
+                let Some(target) = target else { continue };
+                out.child[lane] = target;
+                for k in 0..3 {
+                    out.lo[k][lane] = n.simd_aabb.mins[k].extract(lane);
+                    out.hi[k][lane] = n.simd_aabb.maxs[k].extract(lane);
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+/// A ray prepared for 4-wide slab tests: origin and inverse direction,
+/// each coordinate splat over 4 lanes.
+struct Ray4 {
+    o: [[f32; 4]; 3],
+    inv: [[f32; 4]; 3],
+}
+
+impl Ray4 {
+    fn new(o: [f32; 3], inv: [f32; 3]) -> Ray4 {
+        Ray4 {
+            o: o.map(|v| [v; 4]),
+            inv: inv.map(|v| [v; 4]),
+        }
     }
-    (near.simd_le(far).bitmask(), near)
+
+    /// The ray against a node's 4 boxes: a bitmask of the boxes entered
+    /// before `max_t`, and the entry parameters (0 when the origin is inside).
+    #[inline(always)]
+    fn slab4(&self, n: &Node4, max_t: f32) -> (u32, [f32; 4]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: SSE is part of the x86_64 baseline; `Node4` and the
+            // arrays are 16-byte aligned or read unaligned.
+            unsafe {
+                use std::arch::x86_64::*;
+                let mut near = _mm_setzero_ps();
+                let mut far = _mm_set1_ps(max_t);
+                for k in 0..3 {
+                    let o = _mm_loadu_ps(self.o[k].as_ptr());
+                    let inv = _mm_loadu_ps(self.inv[k].as_ptr());
+                    let t1 = _mm_mul_ps(_mm_sub_ps(_mm_loadu_ps(n.lo[k].as_ptr()), o), inv);
+                    let t2 = _mm_mul_ps(_mm_sub_ps(_mm_loadu_ps(n.hi[k].as_ptr()), o), inv);
+                    near = _mm_max_ps(near, _mm_min_ps(t1, t2));
+                    far = _mm_min_ps(far, _mm_max_ps(t1, t2));
+                }
+                let mask = _mm_movemask_ps(_mm_cmple_ps(near, far)) as u32;
+                let mut t = [0.0f32; 4];
+                _mm_storeu_ps(t.as_mut_ptr(), near);
+                (mask, t)
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let mut mask = 0;
+            let mut t = [0.0f32; 4];
+            for lane in 0..4 {
+                let (mut near, mut far) = (0.0f32, max_t);
+                for k in 0..3 {
+                    let t1 = (n.lo[k][lane] - self.o[k][lane]) * self.inv[k][lane];
+                    let t2 = (n.hi[k][lane] - self.o[k][lane]) * self.inv[k][lane];
+                    near = near.max(t1.min(t2));
+                    far = far.min(t1.max(t2));
+                }
+                if near <= far {
+                    mask |= 1 << lane;
+                }
+                t[lane] = near;
+            }
+            (mask, t)
+        }
+    }
 }
 
 fn aabb_of(p: &Primitive) -> Aabb {
