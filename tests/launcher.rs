@@ -64,3 +64,53 @@ fn mast_up_refuses_unknown_services_and_agents() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown service"));
 }
+
+#[test]
+fn mast_up_without_sim_lets_another_sim_take_its_place() {
+    let port = common::free_port();
+    let router = format!("tcp/127.0.0.1:{port}");
+    let mut up = Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args([
+            "up",
+            "--without",
+            "sim",
+            "--agent",
+            "oracle",
+            "--episodes",
+            "2",
+            "--namespace",
+            "e2e/swap",
+        ])
+        .args(["--router", &router])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The stand-in: a sim started by hand, connecting to the launcher's router.
+    let args: Vec<String> = [
+        "--connect",
+        &router,
+        "--namespace",
+        "e2e/swap",
+        "--set",
+        "sim.num_envs=1",
+        "--set",
+        "sim.camera.width=32",
+        "--set",
+        "sim.camera.height=32",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let _sim = common::Service::spawn("mast-sim", &args);
+    let out = up.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("sim: left out"), "{stderr}");
+    assert!(
+        !stderr.contains("[sim] "),
+        "the launcher must not start its own sim: {stderr}"
+    );
+    assert!(stdout.contains("episodes: 2  success: 1.000"), "{stdout}");
+}

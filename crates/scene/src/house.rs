@@ -74,7 +74,7 @@ const WINDOW_MARGIN: f32 = 0.45;
 /// houses (8–14 m a side, 4–9 rooms). Out-of-range values are clamped by
 /// [`generate`] (e.g. `max_width < min_width` uses `min_width`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct HouseParams {
     /// Smallest house extent along x. Default 8.0.
     pub min_width: f32,

@@ -217,6 +217,22 @@ mod tests {
     }
 
     #[test]
+    fn splits_share_no_house() {
+        use crate::split::Split;
+        let params = house::HouseParams::default();
+        let mut seen = std::collections::HashMap::new();
+        for split in Split::ALL {
+            for k in 0..25 {
+                let f = house::generate(split.house_seed(k), &params).fingerprint();
+                if let Some(prev) = seen.insert(f, (split, k)) {
+                    panic!("{split} house {k} is the same house as {prev:?}");
+                }
+            }
+        }
+        assert_eq!(seen.len(), 75);
+    }
+
+    #[test]
     fn bounds_cover_all_objects() {
         let scene = Scene {
             name: "t".into(),

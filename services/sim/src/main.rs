@@ -25,6 +25,8 @@ struct Cli {
 enum Command {
     /// Run the service (the default).
     Serve,
+    /// Print the configuration in force (defaults, file, env, flags) as TOML.
+    PrintConfig,
     /// Write a house as binary glTF (metres, Y up, one node per object named by class).
     ExportScene {
         #[arg(long, default_value = "val")]
@@ -90,6 +92,10 @@ fn main() -> ExitCode {
     }
     let result: Result<(), String> = match cli.command.unwrap_or(Command::Serve) {
         Command::Serve => serve(cfg),
+        Command::PrintConfig => toml::Value::try_from(&cfg)
+            .and_then(|v| toml::to_string_pretty(&shortest_floats(v)))
+            .map(|t| print!("{t}"))
+            .map_err(|e| e.to_string()),
         Command::ExportScene { split, house, out } => {
             tools::export_scene(&cfg.sim, split, house, &out).map_err(|e| e.to_string())
         }
@@ -127,6 +133,21 @@ fn main() -> ExitCode {
             eprintln!("mast-sim: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// Settings are f32: print each float as its shortest f32 spelling (0.1,
+/// not 0.10000000149011612).
+fn shortest_floats(v: toml::Value) -> toml::Value {
+    match v {
+        toml::Value::Float(f) => toml::Value::Float((f as f32).to_string().parse().unwrap_or(f)),
+        toml::Value::Table(t) => toml::Value::Table(
+            t.into_iter()
+                .map(|(k, v)| (k, shortest_floats(v)))
+                .collect(),
+        ),
+        toml::Value::Array(a) => toml::Value::Array(a.into_iter().map(shortest_floats).collect()),
+        other => other,
     }
 }
 

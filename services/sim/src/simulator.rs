@@ -435,3 +435,226 @@ impl Simulator {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mast_msgs::mpcat40 as c;
+    use mast_scene::ObjectShape;
+    use proptest::prelude::*;
+    use std::sync::LazyLock;
+
+    static HOUSE: LazyLock<House> = LazyLock::new(|| {
+        House::generated(
+            Split::Val,
+            0,
+            &HouseParams::default(),
+            &NavParams::default(),
+        )
+    });
+
+    /// Footprints `[x0, z0, x1, z1]` of the solids the agent must not enter.
+    fn obstacles(h: &House) -> Vec<[f32; 4]> {
+        let nav = NavParams::default();
+        h.scene
+            .objects
+            .iter()
+            .filter_map(|o| match o.shape {
+                ObjectShape::Box { min, max }
+                    if max[1] > nav.step_height && min[1] < nav.agent_height =>
+                {
+                    Some([min[0], min[2], max[0], max[2]])
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn point_rect_distance(x: f32, z: f32, r: &[f32; 4]) -> f32 {
+        let dx = (r[0] - x).max(0.0).max(x - r[2]);
+        let dz = (r[1] - z).max(0.0).max(z - r[3]);
+        (dx * dx + dz * dz).sqrt()
+    }
+
+    fn segment_hits_rect(a: (f32, f32), b: (f32, f32), r: &[f32; 4]) -> bool {
+        // Liang–Barsky clip of the segment against the rectangle.
+        let (dx, dz) = (b.0 - a.0, b.1 - a.1);
+        let (mut t0, mut t1) = (0.0f32, 1.0f32);
+        for (p, q) in [
+            (-dx, a.0 - r[0]),
+            (dx, r[2] - a.0),
+            (-dz, a.1 - r[1]),
+            (dz, r[3] - a.1),
+        ] {
+            if p == 0.0 {
+                if q < 0.0 {
+                    return false;
+                }
+            } else {
+                let t = q / p;
+                if p < 0.0 {
+                    t0 = t0.max(t);
+                } else {
+                    t1 = t1.min(t);
+                }
+                if t0 > t1 {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        /// Random walks in a generated house: the agent's centre stays on
+        /// navigable cells, keeps (almost) its radius from every solid, and no
+        /// step's straight path crosses a solid — with and without sliding.
+        #[test]
+        fn collisions_never_let_the_agent_through_a_wall(
+            episode in 0u32..20,
+            sliding in any::<bool>(),
+            actions in proptest::collection::vec(prop_oneof![6 => Just(Action::MoveForward), 1 => Just(Action::TurnLeft), 1 => Just(Action::TurnRight)], 150..300),
+        ) {
+            let h = &*HOUSE;
+            let solids = obstacles(h);
+            let task = TaskParams { sliding, max_steps: 10_000, ..TaskParams::default() };
+            let spec = h.episode(episode, &task).unwrap();
+            let mut ep = Episode::new(&h.grid, spec);
+            // A navigable cell's centre is ≥ radius from solids; the agent may
+            // sit anywhere in the cell (half a diagonal off the centre).
+            let margin = 0.1 - h.grid.cell * std::f32::consts::FRAC_1_SQRT_2 - 1e-4;
+            let mut collisions = 0;
+            for a in actions {
+                let before = (ep.position[0], ep.position[2]);
+                let out = ep.step(&h.grid, a, &task);
+                collisions += out.collided as u32;
+                let now = (ep.position[0], ep.position[2]);
+                prop_assert!(h.grid.is_navigable_point(now.0, now.1), "off the grid at {now:?}");
+                for r in &solids {
+                    prop_assert!(point_rect_distance(now.0, now.1, r) >= margin, "{now:?} within {margin} of {r:?}");
+                    prop_assert!(!segment_hits_rect(before, now, r), "step {before:?} -> {now:?} crosses {r:?}");
+                }
+            }
+            // The walks do run into things (the property is not vacuous).
+            prop_assert!(collisions > 0 || ep.path_length > 5.0);
+        }
+    }
+
+    fn small(num_envs: u32, threads: usize) -> SimConfig {
+        SimConfig {
+            num_envs,
+            split: Split::Val,
+            houses: 3,
+            threads,
+            camera: CameraSpec {
+                width: 32,
+                height: 24,
+                ..CameraSpec::default()
+            },
+            task: TaskParams {
+                max_steps: 40,
+                ..TaskParams::default()
+            },
+            ..SimConfig::default()
+        }
+    }
+
+    fn rollout(cfg: SimConfig, steps: usize) -> Vec<Vec<u8>> {
+        let mut sim = Simulator::new(cfg, "det").unwrap();
+        let mut out: Vec<Vec<u8>> = sim.observe_all().iter().map(mast_msgs::encode).collect();
+        let mut s = 7u64;
+        for _ in 0..steps {
+            let actions: Vec<(u32, Action)> = (0..sim.num_envs())
+                .map(|e| {
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    let a = [
+                        Action::MoveForward,
+                        Action::MoveForward,
+                        Action::TurnLeft,
+                        Action::TurnRight,
+                        Action::Stop,
+                    ][((s >> 33) % 5) as usize];
+                    (e, a)
+                })
+                .collect();
+            out.extend(sim.step(&actions).unwrap().iter().map(mast_msgs::encode));
+        }
+        out
+    }
+
+    #[test]
+    fn same_actions_give_bit_identical_observations_on_any_thread_count() {
+        let a = rollout(small(3, 1), 60);
+        let b = rollout(small(3, 2), 60);
+        assert_eq!(a.len(), b.len());
+        assert!(a == b, "observations differ between 1 and 2 render threads");
+        // Episodes ended (STOP is in the mix) and new ones started.
+        let decoded: Vec<Observation> = a.iter().map(|m| mast_msgs::decode(m).unwrap()).collect();
+        assert!(decoded.iter().any(|o| o.done));
+        assert!(decoded
+            .iter()
+            .any(|o| o.header.episode_id > 0 && o.header.step == 0));
+    }
+
+    #[test]
+    fn episodes_follow_the_schedule_and_reset() {
+        let mut sim = Simulator::new(small(2, 1), "sched").unwrap();
+        assert_eq!(sim.schedule(0, 0), (0, 0));
+        assert_eq!(sim.schedule(1, 0), (1, 0));
+        assert_eq!(sim.schedule(1, 1), (0, 1)); // g = 3: house 0, its 2nd episode
+        let out = sim.step(&[(1, Action::Stop)]).unwrap();
+        assert_eq!(
+            out.len(),
+            2,
+            "final observation, then the next episode's first"
+        );
+        assert!(out[0].done && out[0].metrics.is_some());
+        assert_eq!((out[1].header.episode_id, out[1].header.step), (1, 0));
+        assert_eq!(out[1].episode.house, 0);
+        assert_eq!(sim.pending(1), (1, 0));
+        assert_eq!(sim.pending(0), (0, 0), "env 0 did not move");
+        // The scene info describes the new episode.
+        let info = sim.scene_info(1);
+        assert_eq!(info.episode.episode_id, 1);
+        assert_eq!(
+            info.nav.navigable.elements(),
+            (info.nav.width * info.nav.depth) as usize
+        );
+        assert!(info.objects.iter().any(|o| o.class == c::DOOR));
+    }
+
+    #[test]
+    fn generated_houses_are_one_navigable_island_mostly() {
+        for index in 0..6 {
+            let h = House::generated(
+                Split::Train,
+                index,
+                &HouseParams::default(),
+                &NavParams::default(),
+            );
+            let sizes = h.grid.island_sizes();
+            let largest = *sizes.iter().max().unwrap();
+            assert!(
+                largest as f32 >= 0.9 * h.grid.navigable_count() as f32,
+                "house {index}: islands {sizes:?}"
+            );
+            // Enough floor for 1–30 m episodes.
+            assert!(h.episode(0, &TaskParams::default()).is_ok());
+        }
+    }
+
+    #[test]
+    fn bad_config_names_the_key() {
+        let mut cfg = small(1, 1);
+        cfg.camera.width = 0;
+        let err = Simulator::new(cfg, "x").err().unwrap().to_string();
+        assert!(err.contains("sim.camera.width"), "{err}");
+        let mut cfg = small(1, 1);
+        cfg.task.max_geodesic = 0.5;
+        let err = Simulator::new(cfg, "x").err().unwrap().to_string();
+        assert!(err.contains("max_geodesic"), "{err}");
+    }
+}

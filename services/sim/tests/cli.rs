@@ -227,3 +227,49 @@ fn a_loaded_glb_is_a_playable_scene() {
     assert_eq!(text.lines().count(), 3);
     assert!(text.contains("\"split\":\"file\""));
 }
+
+#[test]
+fn print_config_shows_the_layers_and_round_trips_through_a_file() {
+    let o = sim(&[
+        "--set",
+        "sim.num_envs=7",
+        "--set",
+        "sim.task.sliding=false",
+        "print-config",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        text.contains("num_envs = 7") && text.contains("sliding = false"),
+        "{text}"
+    );
+    assert!(
+        text.contains("cell_size = 0.05"),
+        "floats print in their short form: {text}"
+    );
+    // Feeding the printed file back gives the same configuration.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("mast.toml");
+    std::fs::write(&file, &text).unwrap();
+    let again = sim(&["--config", file.to_str().unwrap(), "print-config"]);
+    assert_eq!(String::from_utf8(again.stdout).unwrap(), text);
+    // An environment variable beats the file; a flag beats both.
+    let env = Command::new(env!("CARGO_BIN_EXE_mast-sim"))
+        .env("MAST_SIM__NUM_ENVS", "9")
+        .args(["--config", file.to_str().unwrap(), "print-config"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&env.stdout).contains("num_envs = 9"));
+    let flag = Command::new(env!("CARGO_BIN_EXE_mast-sim"))
+        .env("MAST_SIM__NUM_ENVS", "9")
+        .args([
+            "--config",
+            file.to_str().unwrap(),
+            "--set",
+            "sim.num_envs=3",
+            "print-config",
+        ])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&flag.stdout).contains("num_envs = 3"));
+}
