@@ -1154,22 +1154,15 @@ mod tests {
     use super::*;
     use mast_msgs::mpcat40::{CHAIR, CHEST_OF_DRAWERS, SOFA, TABLE, TV_MONITOR, WALL};
 
-    fn boxed(class: ClassId, min: [f32; 3], max: [f32; 3]) -> SceneObject {
-        SceneObject {
-            class,
-            shape: ObjectShape::Box { min, max },
-        }
-    }
-
     fn sample_scene() -> Scene {
         Scene {
             name: "sample".into(),
             rooms: vec![],
             objects: vec![
-                boxed(WALL, [0.0, 0.0, 0.0], [4.0, 2.5, 0.1]),
-                boxed(CHAIR, [1.0, 0.0, 1.0], [1.5, 0.9, 1.5]),
-                boxed(CHAIR, [2.0, 0.0, 1.0], [2.5, 0.9, 1.5]),
-                boxed(TABLE, [1.2, 0.0, 2.0], [2.8, 0.75, 3.1]),
+                SceneObject::boxed(WALL, [0.0, 0.0, 0.0], [4.0, 2.5, 0.1]),
+                SceneObject::boxed(CHAIR, [1.0, 0.0, 1.0], [1.5, 0.9, 1.5]),
+                SceneObject::boxed(CHAIR, [2.0, 0.0, 1.0], [2.5, 0.9, 1.5]),
+                SceneObject::boxed(TABLE, [1.2, 0.0, 2.0], [2.8, 0.75, 3.1]),
                 SceneObject {
                     class: SOFA,
                     shape: ObjectShape::Mesh {
@@ -1681,7 +1674,7 @@ mod tests {
         let scene = Scene {
             name: "m".into(),
             rooms: vec![],
-            objects: vec![boxed(CHAIR, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0])],
+            objects: vec![SceneObject::boxed(CHAIR, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0])],
         };
         let bytes = export_glb_bytes(&scene);
         let glb = gltf::binary::Glb::from_slice(&bytes).unwrap();

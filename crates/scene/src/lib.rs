@@ -87,6 +87,28 @@ pub struct Scene {
     pub rooms: Vec<Room>,
 }
 
+impl SceneObject {
+    /// An axis-aligned box of class `class`.
+    pub fn boxed(class: ClassId, min: [f32; 3], max: [f32; 3]) -> SceneObject {
+        SceneObject {
+            class,
+            shape: ObjectShape::Box { min, max },
+        }
+    }
+
+    /// The same object as a triangle mesh (what a file round trip gives).
+    pub fn to_mesh(&self) -> SceneObject {
+        let (vertices, triangles) = self.shape.to_triangles();
+        SceneObject {
+            class: self.class,
+            shape: ObjectShape::Mesh {
+                vertices,
+                triangles,
+            },
+        }
+    }
+}
+
 impl ObjectShape {
     /// The smallest axis-aligned box holding the shape, as `(min, max)`.
     pub fn bounds(&self) -> ([f32; 3], [f32; 3]) {

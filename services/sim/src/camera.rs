@@ -294,13 +294,6 @@ mod tests {
     use super::*;
     use mast_scene::{ObjectShape, Scene, SceneObject};
 
-    fn boxed(class: u8, min: [f32; 3], max: [f32; 3]) -> SceneObject {
-        SceneObject {
-            class,
-            shape: ObjectShape::Box { min, max },
-        }
-    }
-
     /// A closed 4 m × 3 m × 6 m box room: floor y=0, ceiling y=3, walls at
     /// x=±2 and z=±3 (each a 0.1 m slab outside the room).
     fn box_room() -> Scene {
@@ -308,12 +301,12 @@ mod tests {
             name: "box".into(),
             rooms: vec![],
             objects: vec![
-                boxed(c::FLOOR, [-2.1, -0.1, -3.1], [2.1, 0.0, 3.1]),
-                boxed(c::CEILING, [-2.1, 3.0, -3.1], [2.1, 3.1, 3.1]),
-                boxed(c::WALL, [-2.1, 0.0, -3.1], [-2.0, 3.0, 3.1]),
-                boxed(c::WALL, [2.0, 0.0, -3.1], [2.1, 3.0, 3.1]),
-                boxed(c::WINDOW, [-2.0, 0.0, -3.1], [2.0, 3.0, -3.0]),
-                boxed(c::DOOR, [-2.0, 0.0, 3.0], [2.0, 3.0, 3.1]),
+                SceneObject::boxed(c::FLOOR, [-2.1, -0.1, -3.1], [2.1, 0.0, 3.1]),
+                SceneObject::boxed(c::CEILING, [-2.1, 3.0, -3.1], [2.1, 3.1, 3.1]),
+                SceneObject::boxed(c::WALL, [-2.1, 0.0, -3.1], [-2.0, 3.0, 3.1]),
+                SceneObject::boxed(c::WALL, [2.0, 0.0, -3.1], [2.1, 3.0, 3.1]),
+                SceneObject::boxed(c::WINDOW, [-2.0, 0.0, -3.1], [2.0, 3.0, -3.0]),
+                SceneObject::boxed(c::DOOR, [-2.0, 0.0, 3.0], [2.0, 3.0, 3.1]),
             ],
         }
     }

@@ -85,39 +85,53 @@ const MOVES: [(i32, i32, f32, [(i32, i32); 2]); 16] = {
 impl NavGrid {
     /// Builds the grid of `scene` (whose ray-cast `world` is given).
     ///
-    /// Obstacles: a box object blocks the cells its footprint overlaps when
-    /// it spans any height in `[step_height, agent_height]`; a mesh object
-    /// blocks a cell when its surface crosses that cell's column of the same
-    /// height band (parry intersection test). Blocked cells are dilated by
-    /// the agent radius. Floor: a downward ray from the step height must hit
-    /// a surface no lower than `step_height` below the floor.
+    /// Obstacles are the objects spanning any height in `[step_height,
+    /// agent_height]`. A box blocks every cell whose centre lies within the
+    /// agent radius of its footprint (exact distance to the rectangle). A
+    /// mesh blocks the cells whose column of that height band its surface
+    /// crosses (parry intersection test), dilated by the radius plus half a
+    /// cell diagonal, so that no centre is nearer than the radius. Floor: a
+    /// downward ray from the step height must hit a surface no lower than
+    /// `step_height` below the floor. Beyond the grid counts as solid.
     pub fn build(scene: &Scene, world: &World, p: &NavParams) -> NavGrid {
         let Some((lo, hi)) = scene.bounds() else {
             return NavGrid::from_mask([0.0, 0.0], p.cell_size, 0, 0, vec![]);
         };
         let cell = p.cell_size;
+        let r = p.agent_radius;
         let origin = [lo[0], lo[2]];
         let width = ((hi[0] - lo[0]) / cell).ceil().max(1.0) as usize;
         let depth = ((hi[2] - lo[2]) / cell).ceil().max(1.0) as usize;
-        let mut blocked = vec![false; width * depth];
+        // Cells whose centre is too near a solid, and cells a mesh crosses.
+        let mut near = vec![false; width * depth];
+        let mut crossed = vec![false; width * depth];
         let (band_lo, band_hi) = (p.step_height, p.agent_height);
         let span = |a: f32, b: f32, o: f32, n: usize| {
             let first = (((a - o) / cell).floor().max(0.0) as usize).min(n);
             let last = (((b - o) / cell).ceil().max(0.0) as usize).min(n);
             first..last
         };
+        let centre = |i: usize, j: usize| {
+            (
+                origin[0] + (j as f32 + 0.5) * cell,
+                origin[1] + (i as f32 + 0.5) * cell,
+            )
+        };
         for obj in &scene.objects {
             let (bmin, bmax) = obj.shape.bounds();
             if bmax[1] <= band_lo || bmin[1] >= band_hi {
                 continue;
             }
-            let cols = span(bmin[0], bmax[0], origin[0], width);
-            let rows = span(bmin[2], bmax[2], origin[1], depth);
             match &obj.shape {
                 ObjectShape::Box { .. } => {
-                    for i in rows.clone() {
-                        for j in cols.clone() {
-                            blocked[i * width + j] = true;
+                    for i in span(bmin[2] - r, bmax[2] + r, origin[1], depth) {
+                        for j in span(bmin[0] - r, bmax[0] + r, origin[0], width) {
+                            let (x, z) = centre(i, j);
+                            let dx = (bmin[0] - x).max(0.0).max(x - bmax[0]);
+                            let dz = (bmin[2] - z).max(0.0).max(z - bmax[2]);
+                            if dx * dx + dz * dz < r * r {
+                                near[i * width + j] = true;
+                            }
                         }
                     }
                 }
@@ -132,45 +146,51 @@ impl NavGrid {
                     let mesh = TriMesh::new(pts, triangles.clone());
                     let half = (band_hi - band_lo) / 2.0;
                     let column = Cuboid::new(Vector::new(cell / 2.0, half, cell / 2.0));
-                    for i in rows.clone() {
-                        for j in cols.clone() {
-                            let at = Isometry::translation(
-                                origin[0] + (j as f32 + 0.5) * cell,
-                                band_lo + half,
-                                origin[1] + (i as f32 + 0.5) * cell,
-                            );
+                    for i in span(bmin[2], bmax[2], origin[1], depth) {
+                        for j in span(bmin[0], bmax[0], origin[0], width) {
+                            let (x, z) = centre(i, j);
+                            let at = Isometry::translation(x, band_lo + half, z);
                             if intersection_test(&at, &column, &Isometry::identity(), &mesh)
                                 .unwrap_or(false)
                             {
-                                blocked[i * width + j] = true;
+                                crossed[i * width + j] = true;
                             }
                         }
                     }
                 }
             }
         }
-        // Dilate by the agent radius (cell-centre distance).
-        let r = (p.agent_radius / cell).round() as i32;
-        let disk: Vec<(i32, i32)> = (-r..=r)
-            .flat_map(|di| (-r..=r).map(move |dj| (di, dj)))
-            .filter(|(di, dj)| di * di + dj * dj <= r * r)
+        // A crossed cell may hold the surface anywhere inside it: dilate by
+        // the radius plus half its diagonal (cell-centre distance).
+        let reach = r / cell + std::f32::consts::FRAC_1_SQRT_2;
+        let k = reach.ceil() as i32;
+        let disk: Vec<(i32, i32)> = (-k..=k)
+            .flat_map(|di| (-k..=k).map(move |dj| (di, dj)))
+            .filter(|&(di, dj)| ((di * di + dj * dj) as f32) < reach * reach)
             .collect();
+        let edge = (r / cell - 0.5).max(0.0).ceil() as usize;
         let mut navigable = vec![false; width * depth];
         for i in 0..depth {
             for j in 0..width {
-                let free = disk.iter().all(|(di, dj)| {
+                // Beyond the grid counts as solid.
+                if i < edge || j < edge || i + edge >= depth || j + edge >= width {
+                    continue;
+                }
+                if near[i * width + j] {
+                    continue;
+                }
+                let mesh_near = disk.iter().any(|(di, dj)| {
                     let (ii, jj) = (i as i32 + di, j as i32 + dj);
                     ii >= 0
                         && jj >= 0
                         && (ii as usize) < depth
                         && (jj as usize) < width
-                        && !blocked[ii as usize * width + jj as usize]
+                        && crossed[ii as usize * width + jj as usize]
                 });
-                if !free {
+                if mesh_near {
                     continue;
                 }
-                let x = origin[0] + (j as f32 + 0.5) * cell;
-                let z = origin[1] + (i as f32 + 0.5) * cell;
+                let (x, z) = centre(i, j);
                 let floor = world.cast([x, band_lo, z], [0.0, -1.0, 0.0], 2.0 * band_lo);
                 navigable[i * width + j] = floor.is_some();
             }
@@ -451,7 +471,7 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(64))]
+        #![proptest_config(ProptestConfig { cases: 64, rng_seed: proptest::test_runner::RngSeed::Fixed(0x6d61_7374), ..ProptestConfig::default() })]
         #[test]
         fn dijkstra_equals_brute_force(mask in proptest::collection::vec(proptest::bool::weighted(0.75), 64), src in 0usize..64) {
             let mut mask = mask;
@@ -472,10 +492,7 @@ mod tests {
 
     #[test]
     fn a_wall_blocks_cells_within_the_agent_radius_and_floor_is_required() {
-        let obj = |class, min, max| SceneObject {
-            class,
-            shape: ObjectShape::Box { min, max },
-        };
+        let obj = SceneObject::boxed;
         // 2 m × 2 m floor; a wall across x at z ∈ [0.95, 1.05] leaving a gap x > 1.5.
         let scene = Scene {
             objects: vec![
@@ -509,20 +526,7 @@ mod tests {
         assert!(d < 2.7, "{d}");
         // The same scene as meshes gives the same grid.
         let meshes = Scene {
-            objects: scene
-                .objects
-                .iter()
-                .map(|o| {
-                    let (vertices, triangles) = o.shape.to_triangles();
-                    SceneObject {
-                        class: o.class,
-                        shape: ObjectShape::Mesh {
-                            vertices,
-                            triangles,
-                        },
-                    }
-                })
-                .collect(),
+            objects: scene.objects.iter().map(SceneObject::to_mesh).collect(),
             ..Default::default()
         };
         let gm = NavGrid::build(&meshes, &World::new(&meshes), &NavParams::default());

@@ -506,7 +506,9 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(48))]
+        // A fixed seed keeps CI reproducible; failures found are kept in
+        // proptest-regressions/ and re-run first.
+        #![proptest_config(ProptestConfig { cases: 64, rng_seed: proptest::test_runner::RngSeed::Fixed(0x6d61_7374), ..ProptestConfig::default() })]
         /// Random walks in a generated house: the agent's centre stays on
         /// navigable cells, keeps (almost) its radius from every solid, and no
         /// step's straight path crosses a solid — with and without sliding.

@@ -317,17 +317,10 @@ pub fn bench(
                 let start = Instant::now();
                 let mut frames = 0usize;
                 while start.elapsed().as_secs_f64() < seconds {
-                    let chunk = poses.len();
-                    let n: usize = poses
-                        .par_iter()
-                        .map(|(h, p)| {
-                            let f = camera::render(&built[*h].world, &spec, p);
-                            std::hint::black_box(&f.rgb);
-                            1
-                        })
-                        .sum();
-                    debug_assert_eq!(n, chunk);
-                    frames += n;
+                    poses.par_iter().for_each(|(h, p)| {
+                        std::hint::black_box(camera::render(&built[*h].world, &spec, p));
+                    });
+                    frames += poses.len();
                 }
                 (frames, start.elapsed().as_secs_f64())
             });
@@ -342,67 +335,71 @@ pub fn bench(
             });
         }
         // The ray walk alone (hit, class, normal; no shading), one core.
-        let info = spec.info();
-        let start = Instant::now();
-        let mut rays = 0usize;
-        while start.elapsed().as_secs_f64() < seconds {
-            for (h, pose) in &poses {
-                let (o, r, d, f) = camera::camera_frame(pose, spec.mount_height);
-                for v in 0..size {
-                    let y = (v as f32 + 0.5 - info.cy) / info.fy;
-                    let mut hint = None;
-                    for u in 0..size {
-                        let x = (u as f32 + 0.5 - info.cx) / info.fx;
-                        let dir = [0, 1, 2].map(|k| r[k] * x + d[k] * y + f[k]);
-                        let hit = built[*h].world.cast_hinted(o, dir, 1000.0, hint);
-                        hint = hit.map(|h| h.primitive);
-                        std::hint::black_box(hit);
-                    }
+        let mut hint = None;
+        rows.push(single_core(
+            &poses,
+            &spec,
+            seconds,
+            "ray walk only (hit, class, normal)",
+            |h, o, dir, first| {
+                if first {
+                    hint = None;
                 }
-                rays += (size * size) as usize;
-            }
-        }
-        let secs = start.elapsed().as_secs_f64();
-        rows.push(BenchRow {
-            what: "ray walk only (hit, class, normal)".into(),
-            size,
-            threads: 1,
-            frames_per_s: rays as f64 / (size * size) as f64 / secs,
-            rays_per_s: rays as f64 / secs,
-            rays_per_s_per_core: rays as f64 / secs,
-        });
+                let hit = built[h].world.cast_hinted(o, dir, 1000.0, hint);
+                hint = hit.map(|h| h.primitive);
+                std::hint::black_box(hit);
+            },
+        ));
         // Reference: parry's TriMesh ray cast, one core, same rays.
-        let meshes: Vec<TriMesh> = built.iter().map(|h| trimesh_of(h)).collect();
-        let start = Instant::now();
-        let mut rays = 0usize;
-        while start.elapsed().as_secs_f64() < seconds {
-            for (h, pose) in &poses {
-                let (o, r, d, f) = camera::camera_frame(pose, spec.mount_height);
-                for v in 0..size {
-                    let y = (v as f32 + 0.5 - info.cy) / info.fy;
-                    for u in 0..size {
-                        let x = (u as f32 + 0.5 - info.cx) / info.fx;
-                        let dir = [0, 1, 2].map(|k| r[k] * x + d[k] * y + f[k]);
-                        let ray = Ray::new(Point::from(o), Vector::from(dir));
-                        std::hint::black_box(
-                            meshes[*h].cast_local_ray_and_get_normal(&ray, 1000.0, false),
-                        );
-                    }
-                }
-                rays += (size * size) as usize;
-            }
-        }
-        let secs = start.elapsed().as_secs_f64();
-        rows.push(BenchRow {
-            what: "reference: parry TriMesh cast_local_ray".into(),
-            size,
-            threads: 1,
-            frames_per_s: rays as f64 / (size * size) as f64 / secs,
-            rays_per_s: rays as f64 / secs,
-            rays_per_s_per_core: rays as f64 / secs,
-        });
+        let meshes: Vec<TriMesh> = built.iter().map(trimesh_of).collect();
+        rows.push(single_core(
+            &poses,
+            &spec,
+            seconds,
+            "reference: parry TriMesh cast_local_ray",
+            |h, o, dir, _| {
+                let ray = Ray::new(Point::from(o), Vector::from(dir));
+                std::hint::black_box(meshes[h].cast_local_ray_and_get_normal(&ray, 1000.0, false));
+            },
+        ));
     }
     Ok(rows)
+}
+
+/// Casts every pixel ray of every pose with `cast(house, origin, dir,
+/// first_of_row)` on this thread for `seconds`.
+fn single_core(
+    poses: &[(usize, Pose)],
+    spec: &CameraSpec,
+    seconds: f64,
+    what: &str,
+    mut cast: impl FnMut(usize, [f32; 3], [f32; 3], bool),
+) -> BenchRow {
+    let info = spec.info();
+    let start = Instant::now();
+    let mut rays = 0usize;
+    while start.elapsed().as_secs_f64() < seconds {
+        for (h, pose) in poses {
+            let (o, r, d, f) = camera::camera_frame(pose, spec.mount_height);
+            for v in 0..spec.height {
+                let y = (v as f32 + 0.5 - info.cy) / info.fy;
+                for u in 0..spec.width {
+                    let x = (u as f32 + 0.5 - info.cx) / info.fx;
+                    cast(*h, o, [0, 1, 2].map(|k| r[k] * x + d[k] * y + f[k]), u == 0);
+                }
+            }
+            rays += (spec.width * spec.height) as usize;
+        }
+    }
+    let secs = start.elapsed().as_secs_f64();
+    BenchRow {
+        what: what.into(),
+        size: spec.width,
+        threads: 1,
+        frames_per_s: rays as f64 / (spec.width * spec.height) as f64 / secs,
+        rays_per_s: rays as f64 / secs,
+        rays_per_s_per_core: rays as f64 / secs,
+    }
 }
 
 fn trimesh_of(h: &House) -> TriMesh {

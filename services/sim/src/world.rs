@@ -496,33 +496,15 @@ mod tests {
     use super::*;
     use mast_scene::SceneObject;
 
-    fn boxed(class: ClassId, min: [f32; 3], max: [f32; 3]) -> SceneObject {
-        SceneObject {
-            class,
-            shape: ObjectShape::Box { min, max },
-        }
-    }
-
-    fn as_mesh(o: &SceneObject) -> SceneObject {
-        let (vertices, triangles) = o.shape.to_triangles();
-        SceneObject {
-            class: o.class,
-            shape: ObjectShape::Mesh {
-                vertices,
-                triangles,
-            },
-        }
-    }
-
     #[test]
     fn nearest_of_several_boxes_wins_and_normals_face_the_ray() {
         let scene = Scene {
             name: "t".into(),
             rooms: vec![],
             objects: vec![
-                boxed(1, [-1.0, -1.0, -5.0], [1.0, 1.0, -4.0]),
-                boxed(5, [-1.0, -1.0, -3.0], [1.0, 1.0, -2.0]),
-                boxed(3, [5.0, -1.0, -3.0], [6.0, 1.0, -2.0]),
+                SceneObject::boxed(1, [-1.0, -1.0, -5.0], [1.0, 1.0, -4.0]),
+                SceneObject::boxed(5, [-1.0, -1.0, -3.0], [1.0, 1.0, -2.0]),
+                SceneObject::boxed(3, [5.0, -1.0, -3.0], [6.0, 1.0, -2.0]),
             ],
         };
         let w = World::new(&scene);
@@ -540,16 +522,16 @@ mod tests {
     #[test]
     fn boxes_and_their_meshes_give_the_same_hits() {
         let objs = vec![
-            boxed(1, [-3.0, 0.0, -3.0], [3.0, 0.1, 3.0]),
-            boxed(5, [-0.5, 0.0, -2.0], [0.5, 0.8, -1.5]),
-            boxed(3, [1.0, 0.0, 0.5], [1.4, 1.2, 0.9]),
+            SceneObject::boxed(1, [-3.0, 0.0, -3.0], [3.0, 0.1, 3.0]),
+            SceneObject::boxed(5, [-0.5, 0.0, -2.0], [0.5, 0.8, -1.5]),
+            SceneObject::boxed(3, [1.0, 0.0, 0.5], [1.4, 1.2, 0.9]),
         ];
         let boxes = World::new(&Scene {
             objects: objs.clone(),
             ..Default::default()
         });
         let meshes = World::new(&Scene {
-            objects: objs.iter().map(as_mesh).collect(),
+            objects: objs.iter().map(SceneObject::to_mesh).collect(),
             ..Default::default()
         });
         assert_eq!(meshes.primitive_count(), 36);
@@ -601,7 +583,7 @@ mod tests {
             .map(|i| {
                 let c = [rnd() * 20.0 - 10.0, rnd() * 4.0, rnd() * 20.0 - 10.0];
                 let h = [rnd() * 0.8 + 0.05, rnd() * 0.8 + 0.05, rnd() * 0.8 + 0.05];
-                boxed(
+                SceneObject::boxed(
                     (i % 40) as u8,
                     [c[0] - h[0], c[1] - h[1], c[2] - h[2]],
                     [c[0] + h[0], c[1] + h[1], c[2] + h[2]],
