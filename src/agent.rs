@@ -101,18 +101,19 @@ async fn fetch_guide(
         .timeout(Duration::from_secs(10))
         .await
         .map_err(|e| e.to_string())?;
-    while let Ok(reply) = replies.recv_async().await {
-        let sample = reply
-            .result()
-            .map_err(|e| format!("scene query for env {env} failed: {e:?}"))?;
-        let info: SceneInfo = decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())?;
-        if info.episode.episode_id != episode_id {
-            return Err(format!(
-                "env {env}: the sim is on episode {}, the observation was for {episode_id}",
-                info.episode.episode_id
-            ));
-        }
-        return OracleGuide::new(&info, params.clone()).map_err(|e| e.to_string());
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|_| format!("no reply from {}", keys.scene(env)))?;
+    let sample = reply
+        .result()
+        .map_err(|e| format!("scene query for env {env} failed: {e:?}"))?;
+    let info: SceneInfo = decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())?;
+    if info.episode.episode_id != episode_id {
+        return Err(format!(
+            "env {env}: the sim is on episode {}, the observation was for {episode_id}",
+            info.episode.episode_id
+        ));
     }
-    Err(format!("no reply from {}", keys.scene(env)))
+    OracleGuide::new(&info, params.clone()).map_err(|e| e.to_string())
 }

@@ -69,7 +69,7 @@ fn mast_up_refuses_unknown_services_and_agents() {
 fn mast_up_without_sim_lets_another_sim_take_its_place() {
     let port = common::free_port();
     let router = format!("tcp/127.0.0.1:{port}");
-    let mut up = Command::new(env!("CARGO_BIN_EXE_mast"))
+    let up = Command::new(env!("CARGO_BIN_EXE_mast"))
         .args([
             "up",
             "--without",

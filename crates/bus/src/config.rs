@@ -170,6 +170,27 @@ where
     Ok(fig.extract()?)
 }
 
+/// A configuration as TOML, for `print-config`: settings are f32, so each
+/// float is printed as its shortest f32 spelling (0.1, not
+/// 0.10000000149011612).
+pub fn to_toml<T: Serialize>(cfg: &T) -> Result<String, String> {
+    fn shortest(v: toml::Value) -> toml::Value {
+        match v {
+            toml::Value::Float(f) => {
+                toml::Value::Float((f as f32).to_string().parse().unwrap_or(f))
+            }
+            toml::Value::Table(t) => {
+                toml::Value::Table(t.into_iter().map(|(k, v)| (k, shortest(v))).collect())
+            }
+            toml::Value::Array(a) => toml::Value::Array(a.into_iter().map(shortest).collect()),
+            other => other,
+        }
+    }
+    toml::Value::try_from(cfg)
+        .and_then(|v| toml::to_string_pretty(&shortest(v)))
+        .map_err(|e| e.to_string())
+}
+
 /// A `--set` value as TOML (`4`, `true`, `[1, 2]`, `"x"`), else a bare string.
 fn parse_toml_value(s: &str) -> toml::Value {
     toml::from_str::<toml::Table>(&format!("v = {s}"))

@@ -9,7 +9,7 @@
 //! | `{ns}/sim/{env}/obs` | sim | [`Observation`](crate::Observation) |
 //! | `{ns}/sim/{env}/scene` | sim (queryable) | [`SceneInfo`](crate::SceneInfo) |
 //! | `{ns}/sim/{env}/episode` | sim | [`EpisodeEnd`](crate::EpisodeEnd) |
-//! | `{ns}/mapper/{env}/map` | mapper | (mapper issue) |
+//! | `{ns}/mapper/{env}/map` | mapper | [`MapMsg`](crate::MapMsg) |
 //! | `{ns}/policy/{env}/action` | policy | [`ActionMsg`](crate::ActionMsg) |
 //! | `{ns}/trainer/weights` | trainer | (trainer issue) |
 //! | `{ns}/{service}/status` | every service | [`Status`](crate::Status) |
@@ -109,6 +109,11 @@ impl Keys {
     /// `{ns}/mapper/{env}/map`: one env's egocentric maps.
     pub fn map(&self, env: u32) -> String {
         format!("{}/mapper/{env}/map", self.ns)
+    }
+
+    /// `{ns}/mapper/*/map`: every env's maps.
+    pub fn map_all(&self) -> String {
+        format!("{}/mapper/*/map", self.ns)
     }
 
     /// `{ns}/policy/{env}/action`: the action for one env.

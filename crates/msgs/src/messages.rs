@@ -252,6 +252,82 @@ impl Message for EpisodeEnd {
     }
 }
 
+/// Occupancy map cell values.
+pub mod occupancy {
+    /// Not observed yet.
+    pub const UNEXPLORED: u8 = 0;
+    /// Observed floor (traversable).
+    pub const FREE: u8 = 1;
+    /// Observed obstacle.
+    pub const OBSTACLE: u8 = 2;
+}
+
+/// How much of the episode's map has been revealed.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Coverage {
+    /// Map cells observed so far in this episode (allocentric, any kind).
+    pub revealed: u32,
+    /// Cells this observation revealed for the first time (the exploration
+    /// reward's input).
+    pub newly_revealed: u32,
+    /// `revealed` × cell area, m².
+    pub revealed_area: f32,
+}
+
+/// The egocentric maps of one observation, on `{ns}/mapper/{env}/map`.
+/// Cell `(i, j)` of a `2r × 2r` map: row `i` grows **backwards** from the
+/// agent (row 0 is farthest ahead), column `j` grows to the agent's right;
+/// the agent sits at the centre, between rows and columns `r − 1` and `r`,
+/// heading up (towards row 0).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapMsg {
+    /// The header of the observation the maps were built from.
+    pub header: Header,
+    pub episode: EpisodeRef,
+    /// Side of a map cell, metres.
+    pub cell_size: f32,
+    /// `[2r, 2r]` u64: bit `k` set when mpcat40 class `k` was seen in the cell.
+    pub semantic: Tensor,
+    /// `[2r, 2r]` u8: [`occupancy`] values.
+    pub occupancy: Tensor,
+    pub coverage: Coverage,
+}
+
+impl Message for MapMsg {
+    const NAME: &'static str = "mast.Map";
+    fn version(&self) -> u16 {
+        self.header.version
+    }
+    fn validate(&self) -> Result<(), InvalidMessage> {
+        let s = &self.semantic.shape;
+        if s.len() != 2 || s[0] != s[1] || s[0] == 0 || s[0] % 2 != 0 {
+            return Err(InvalidMessage::new(
+                "semantic",
+                format!("shape {s:?} is not [2r, 2r]"),
+            ));
+        }
+        if self.semantic.dtype != DType::U64 || self.semantic.check().is_err() {
+            return Err(InvalidMessage::new(
+                "semantic",
+                "expected u64 data of its shape",
+            ));
+        }
+        if self.occupancy.shape != *s
+            || self.occupancy.dtype != DType::U8
+            || self.occupancy.check().is_err()
+        {
+            return Err(InvalidMessage::new(
+                "occupancy",
+                "expected u8 data of the semantic map's shape",
+            ));
+        }
+        if !(self.cell_size > 0.0 && self.cell_size.is_finite()) {
+            return Err(InvalidMessage::new("cell_size", "must be positive"));
+        }
+        Ok(())
+    }
+}
+
 /// What the policy that chose an action knew, so the trainer can do correct
 /// PPO on samples from a policy swapped mid-rollout.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -14,6 +14,8 @@ pub enum DType {
     U8,
     U16,
     F32,
+    /// 64-bit words, e.g. one bitset of classes per map cell.
+    U64,
 }
 
 impl DType {
@@ -23,6 +25,7 @@ impl DType {
             DType::U8 => 1,
             DType::U16 => 2,
             DType::F32 => 4,
+            DType::U64 => 8,
         }
     }
 }
@@ -76,6 +79,29 @@ impl Tensor {
             dtype: DType::F32,
             data,
         }
+    }
+
+    /// A `u64` tensor.
+    pub fn from_u64(shape: Vec<u32>, values: &[u64]) -> Self {
+        let mut data = Vec::with_capacity(values.len() * 8);
+        for v in values {
+            data.extend_from_slice(&v.to_le_bytes());
+        }
+        Tensor {
+            shape,
+            dtype: DType::U64,
+            data,
+        }
+    }
+
+    /// The elements as `u64` (copied out of the byte string).
+    pub fn to_u64(&self) -> Result<Vec<u64>, TensorError> {
+        self.expect(DType::U64)?;
+        Ok(self
+            .data
+            .chunks_exact(8)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("chunks of 8")))
+            .collect())
     }
 
     /// An empty 1-D `f32` tensor (e.g. "no recurrent state").

@@ -292,7 +292,7 @@ static SRGB: std::sync::LazyLock<[u8; SRGB_STEPS]> = std::sync::LazyLock::new(||
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mast_scene::{ObjectShape, Scene, SceneObject};
+    use mast_scene::{Scene, SceneObject};
 
     /// A closed 4 m × 3 m × 6 m box room: floor y=0, ceiling y=3, walls at
     /// x=±2 and z=±3 (each a 0.1 m slab outside the room).
@@ -387,7 +387,7 @@ mod tests {
             },
         );
         assert!(f.depth.iter().all(|&d| d > 0.0 && d <= 2.5));
-        assert!(f.depth.iter().any(|&d| d == 2.5));
+        assert!(f.depth.contains(&2.5));
         // The window far ahead is still labelled though beyond the clip.
         assert_eq!(f.semantic[32 * 64 + 32], c::WINDOW);
         // RGB varies within one class (texture, lighting) ...

@@ -92,10 +92,7 @@ fn main() -> ExitCode {
     }
     let result: Result<(), String> = match cli.command.unwrap_or(Command::Serve) {
         Command::Serve => serve(cfg),
-        Command::PrintConfig => toml::Value::try_from(&cfg)
-            .and_then(|v| toml::to_string_pretty(&shortest_floats(v)))
-            .map(|t| print!("{t}"))
-            .map_err(|e| e.to_string()),
+        Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
         Command::ExportScene { split, house, out } => {
             tools::export_scene(&cfg.sim, split, house, &out).map_err(|e| e.to_string())
         }
@@ -133,21 +130,6 @@ fn main() -> ExitCode {
             eprintln!("mast-sim: {e}");
             ExitCode::FAILURE
         }
-    }
-}
-
-/// Settings are f32: print each float as its shortest f32 spelling (0.1,
-/// not 0.10000000149011612).
-fn shortest_floats(v: toml::Value) -> toml::Value {
-    match v {
-        toml::Value::Float(f) => toml::Value::Float((f as f32).to_string().parse().unwrap_or(f)),
-        toml::Value::Table(t) => toml::Value::Table(
-            t.into_iter()
-                .map(|(k, v)| (k, shortest_floats(v)))
-                .collect(),
-        ),
-        toml::Value::Array(a) => toml::Value::Array(a.into_iter().map(shortest_floats).collect()),
-        other => other,
     }
 }
 

@@ -58,8 +58,11 @@ pub struct NavGrid {
     island_sizes: Vec<usize>,
 }
 
-/// The 16 moves: `(di, dj, cost in cells, cells the segment also crosses)`.
-const MOVES: [(i32, i32, f32, [(i32, i32); 2]); 16] = {
+/// A move: `(di, dj, cost in cells, cells the segment also crosses)`.
+type Move = (i32, i32, f32, [(i32, i32); 2]);
+
+/// The 16 moves.
+const MOVES: [Move; 16] = {
     const S2: f32 = std::f32::consts::SQRT_2;
     const S5: f32 = 2.236_068;
     [

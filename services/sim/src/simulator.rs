@@ -13,8 +13,8 @@ use crate::navgrid::{NavGrid, NavParams};
 use crate::task::{sample_episode, Episode, EpisodeSpec, NoEpisode, StepOutcome, TaskParams};
 use crate::world::World;
 use mast_msgs::{
-    Action, EpisodeInfo, EpisodeRef, Header, NavGridInfo, ObjectInfo, Observation, RewardTerms,
-    SceneInfo, Tensor, PROTOCOL_VERSION,
+    Action, EpisodeInfo, EpisodeRef, Header, NavGridInfo, ObjectInfo, Observation, SceneInfo,
+    Tensor, PROTOCOL_VERSION,
 };
 use mast_scene::house::{self, HouseParams};
 use mast_scene::split::{splitmix64, Split};
@@ -351,7 +351,7 @@ impl Simulator {
             camera: self.cfg.camera.info(),
             pose,
             goal: ep.polar_goal(),
-            reward: last.map(|o| o.reward).unwrap_or(RewardTerms::default()),
+            reward: last.map(|o| o.reward).unwrap_or_default(),
             collided: last.is_some_and(|o| o.collided),
             done: ep.done,
             metrics: last.and_then(|o| o.metrics),

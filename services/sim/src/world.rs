@@ -180,6 +180,7 @@ impl World {
     /// neighbouring pixel hit). The result is the same; a good hint bounds
     /// the search early so the walk skips everything behind it.
     #[inline]
+    #[allow(clippy::needless_range_loop)] // lanes index the node and the hit mask together
     pub fn cast_hinted(
         &self,
         origin: [f32; 3],
