@@ -2928,13 +2928,12 @@ mod tests {
         assert_eq!(partial.wall_height, 2.6);
     }
 
-    /// Many seeds, every check; run with `--ignored --nocapture`.
+    /// Many seeds (200 past the per-check tests' ranges), every check.
     #[test]
-    #[ignore]
     fn stress_many_seeds() {
         let mut fails = Vec::new();
         let mut worst = 1.0f64;
-        for seed in 0..1000 {
+        for seed in 1000..1200 {
             let checks: [(&str, Check); 6] = [
                 ("structure", check_structure(seed)),
                 ("overlap", check_no_overlap(seed)),

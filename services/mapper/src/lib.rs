@@ -1,0 +1,6 @@
+//! The mapper service: egocentric semantic and occupancy maps built from the
+//! sim's depth and semantic images (paper §III-A, following exp4nav).
+//! [`map`] is the map building itself, [`service`] the bus loop.
+
+pub mod map;
+pub mod service;

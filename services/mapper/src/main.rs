@@ -1,0 +1,81 @@
+//! `mast-mapper`: the mapper service and its benchmark.
+
+use clap::{Parser, Subcommand};
+use mast_bus::CommonArgs;
+use mast_mapper::service::{self, MapperServiceConfig};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "mast-mapper",
+    version,
+    about = "Egocentric semantic and occupancy maps over Zenoh"
+)]
+struct Cli {
+    #[command(flatten)]
+    common: CommonArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the service (the default).
+    Serve,
+    /// Print the configuration in force as TOML.
+    PrintConfig,
+    /// Time map update + egocentric crop per frame on one thread.
+    Bench {
+        /// Image sizes (square).
+        #[arg(long, value_delimiter = ',', default_value = "64,128")]
+        sizes: Vec<u32>,
+        /// Frames per size.
+        #[arg(long, default_value_t = 2000)]
+        frames: usize,
+    },
+}
+
+fn main() -> ExitCode {
+    mast_bus::init_logging();
+    let cli = Cli::parse();
+    let cfg: MapperServiceConfig = match mast_bus::config::load(&cli.common) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("mast-mapper: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Err(e) = cfg.mapper.validate() {
+        eprintln!("mast-mapper: invalid config: {e}");
+        return ExitCode::from(2);
+    }
+    let result = match cli.command.unwrap_or(Command::Serve) {
+        Command::Serve => tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| e.to_string())
+            .and_then(|rt| {
+                rt.block_on(service::run(cfg, mast_bus::shutdown_signal()))
+                    .map_err(|e| e.to_string())
+            }),
+        Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
+        Command::Bench { sizes, frames } => {
+            println!("| size | frames | ms/frame | frames/s |");
+            println!("| --- | --- | --- | --- |");
+            for r in mast_mapper::map::bench(&sizes, frames) {
+                println!(
+                    "| {}² | {} | {:.3} | {:.0} |",
+                    r.size, r.frames, r.ms_per_frame, r.frames_per_s
+                );
+            }
+            Ok(())
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mast-mapper: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,136 @@
+//! `mast-mapper` on the bus: one [`EnvMapper`] per env, fed by the sim's
+//! observations, publishing each observation's egocentric maps on
+//! `{ns}/mapper/{env}/map` with the observation's header.
+//!
+//! Observations are applied in step order per env; a late or repeated one
+//! (the sim re-sends while it waits) is ignored, a malformed one is dropped
+//! and counted by kind. Either way the other envs are served as before.
+
+use crate::map::{EnvMapper, MapperConfig};
+use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
+use mast_msgs::{decode, encode, Keys, MapMsg, Observation, Status, PROTOCOL_VERSION};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+/// Everything `mast-mapper` reads from its configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct MapperServiceConfig {
+    /// Stamped on the status heartbeat. Default `run-0`.
+    pub run_id: String,
+    pub bus: BusConfig,
+    pub mapper: MapperConfig,
+    /// Status heartbeat period, ms. Default 1000.
+    pub status_period_ms: u64,
+}
+
+impl Default for MapperServiceConfig {
+    fn default() -> Self {
+        MapperServiceConfig {
+            run_id: "run-0".into(),
+            bus: BusConfig::default(),
+            mapper: MapperConfig::default(),
+            status_period_ms: 1000,
+        }
+    }
+}
+
+/// Observations wait here; a flood beyond this is dropped and counted.
+const INBOX: usize = 4096;
+
+/// Runs the mapper until `shutdown` resolves.
+pub async fn run(
+    cfg: MapperServiceConfig,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), BusError> {
+    cfg.mapper.validate().map_err(BusError::Config)?;
+    let keys = Keys::new(&cfg.bus.namespace)
+        .map_err(|e| BusError::Config(format!("bus.namespace: {e}")))?;
+    let session = mast_bus::open_session(&cfg.bus).await?;
+    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
+    let obs_sub = session
+        .declare_subscriber(keys.obs_all())
+        .with(flume::bounded(INBOX))
+        .await
+        .map_err(zerr)?;
+    let rejects = Rejects::new();
+    let mut envs: BTreeMap<u32, EnvMapper> = BTreeMap::new();
+    let mut counters: BTreeMap<String, u64> = BTreeMap::new();
+    let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
+    let status_key = keys.status("mapper");
+    let started = Instant::now();
+    tracing::info!(
+        "mapping {} into {}x{} maps of {} m cells",
+        keys.obs_all(),
+        2 * cfg.mapper.radius,
+        2 * cfg.mapper.radius,
+        cfg.mapper.cell_size
+    );
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            s = obs_sub.recv_async() => {
+                let Ok(sample) = s else { break };
+                let key = sample.key_expr().to_string();
+                let obs: Observation = match decode(&sample.payload().to_bytes()) {
+                    Ok(o) => o,
+                    Err(e) => {
+                        rejects.reject(&format!("obs/{}", e.kind()), &format!("{key}: {e}"));
+                        continue;
+                    }
+                };
+                if keys.env_of(&key) != Some(obs.header.env_id) {
+                    rejects.reject("obs/key-mismatch", &format!("{key} carries env {}", obs.header.env_id));
+                    continue;
+                }
+                let env = obs.header.env_id;
+                let mapper = envs.entry(env).or_insert_with(|| EnvMapper::new(cfg.mapper.clone()));
+                let map: MapMsg = match tokio::task::block_in_place(|| mapper.update(&obs)) {
+                    Ok(Some(m)) => m,
+                    Ok(None) => {
+                        *counters.entry("repeats".into()).or_default() += 1;
+                        continue;
+                    }
+                    Err(e) => {
+                        rejects.reject(&format!("obs/{}", e.kind()), &format!("env {env} episode {} step {}: {e}", obs.header.episode_id, obs.header.step));
+                        continue;
+                    }
+                };
+                session
+                    .put(keys.map(env), encode(&map))
+                    .encoding(encoding_of::<MapMsg>())
+                    .await
+                    .map_err(zerr)?;
+                *counters.entry("maps".into()).or_default() += 1;
+            }
+            _ = tick.tick() => {
+                let maps = counters.get("maps").copied().unwrap_or(0);
+                let mut all = counters.clone();
+                for (k, v) in rejects.snapshot() {
+                    all.insert(format!("dropped/{k}"), v);
+                }
+                let status = Status {
+                    version: PROTOCOL_VERSION,
+                    service: "mapper".into(),
+                    run_id: cfg.run_id.clone(),
+                    state: if maps == 0 { "waiting".into() } else { "running".into() },
+                    detail: format!(
+                        "{maps} maps ({:.1}/s) for {} envs",
+                        maps as f64 / started.elapsed().as_secs_f64().max(1e-9),
+                        envs.len()
+                    ),
+                    counters: all,
+                };
+                mast_bus::publish(&session, &status_key, &status).await?;
+            }
+        }
+    }
+    tracing::info!(
+        "stopping after {} maps",
+        counters.get("maps").copied().unwrap_or(0)
+    );
+    let _ = session.close().await;
+    Ok(())
+}
