@@ -1,0 +1,15 @@
+//! The MaAST policy network, defined once: the paper's variants and presets
+//! ([`config`]), the map Transformer's positional index ([`position`]), and
+//! the ONNX graph writer ([`network`], on the protobuf subset of [`onnx`]).
+//! The policy runs the exported model with ONNX Runtime; the trainer fills
+//! the same graph with trained weights.
+
+pub mod config;
+pub mod network;
+pub mod onnx;
+pub mod position;
+
+pub use config::{ModelConfig, Preset, Variant};
+pub use network::{
+    export, param_specs, Exported, ModelError, NamedWeights, ParamSource, SeededInit,
+};

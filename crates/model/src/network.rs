@@ -1,0 +1,611 @@
+//! The policy network as an ONNX graph (paper §III-B/C, DESIGN "The model").
+//!
+//! ```text
+//! rgbd ─ f_CNN ─────────────┐
+//! map ─ f_MAP (CNN | ATT) ──┴ concat → FC ─┐
+//! prev_action ─ embedding ─────────────────┼ concat → GRU → actor (4 logits)
+//! goal ─ linear ───────────────────────────┘              → critic (value)
+//! ```
+//!
+//! Inputs: `rgbd` `[B,4,H,W]` (RGB/255 and depth/max_depth), `map`
+//! `[B,C,S,S]` multi-hot (C = classes or the 3 occupancy states; map variants
+//! only), `goal` `[B,3]` (distance m, cos, sin of the bearing),
+//! `prev_action` `[B]` i64 (4 = none, at episode start), `h0` `[1,B,N_h]`,
+//! `not_done` `[B,1]` (0 resets the GRU state). Outputs: `logits` `[B,4]`,
+//! `value` `[B,1]`, `h1` `[1,B,N_h]`, and for the Transformer variants
+//! `attention` `[B,heads,T,T]` (last layer).
+//!
+//! Weights come from a [`ParamSource`] by name, so the same writer exports
+//! seeded random weights ([`SeededInit`]) or trained ones ([`NamedWeights`]).
+//! Linear weights are `[in, out]` (x·W + b); convolutions `[out, in, k, k]`;
+//! the GRU is ONNX's (gates z, r, h; `linear_before_reset = 1`).
+
+use crate::config::{CnnSpec, MapEncoder, ModelConfig, GOAL_FEATURES, NUM_ACTIONS, PREV_ACTIONS};
+use crate::onnx::{data_type::FLOAT, data_type::INT64, Attr, Dim, GraphBuilder};
+use crate::position::position_index;
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use std::collections::BTreeMap;
+
+/// How a parameter is initialised when no trained value exists.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Init {
+    /// Uniform in `[-bound, bound]`.
+    Uniform(f32),
+    /// Every element equal.
+    Constant(f32),
+}
+
+/// A parameter the network needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamSpec {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub init: Init,
+}
+
+/// Why a model cannot be exported.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelError {
+    #[error("invalid model config: {0}")]
+    Config(String),
+    #[error("weight `{name}`: {reason}")]
+    Weight { name: String, reason: String },
+}
+
+/// Where parameter values come from.
+pub trait ParamSource {
+    fn values(&mut self, spec: &ParamSpec) -> Result<Vec<f32>, ModelError>;
+}
+
+/// Seeded random initialisation (PyTorch's default bounds).
+pub struct SeededInit(Pcg64Mcg);
+
+impl SeededInit {
+    pub fn new(seed: u64) -> Self {
+        SeededInit(Pcg64Mcg::seed_from_u64(seed))
+    }
+}
+
+impl ParamSource for SeededInit {
+    fn values(&mut self, spec: &ParamSpec) -> Result<Vec<f32>, ModelError> {
+        let n: usize = spec.shape.iter().product();
+        Ok(match spec.init {
+            Init::Constant(c) => vec![c; n],
+            Init::Uniform(b) => (0..n).map(|_| self.0.random_range(-b..=b)).collect(),
+        })
+    }
+}
+
+/// Trained weights by name (what the trainer exports); shapes must match.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NamedWeights(pub BTreeMap<String, (Vec<usize>, Vec<f32>)>);
+
+impl ParamSource for NamedWeights {
+    fn values(&mut self, spec: &ParamSpec) -> Result<Vec<f32>, ModelError> {
+        let err = |reason: String| ModelError::Weight {
+            name: spec.name.clone(),
+            reason,
+        };
+        let (shape, values) = self
+            .0
+            .get(&spec.name)
+            .ok_or_else(|| err("missing".into()))?;
+        if *shape != spec.shape {
+            return Err(err(format!(
+                "shape {shape:?}, the network needs {:?}",
+                spec.shape
+            )));
+        }
+        if values.len() != shape.iter().product::<usize>() || values.iter().any(|v| !v.is_finite())
+        {
+            return Err(err("wrong length or non-finite values".into()));
+        }
+        Ok(values.clone())
+    }
+}
+
+/// Records every parameter's spec (and hands out its initial values).
+struct Recorder<'a> {
+    source: &'a mut dyn ParamSource,
+    specs: Vec<ParamSpec>,
+}
+
+struct Net<'a> {
+    g: GraphBuilder,
+    params: Recorder<'a>,
+}
+
+impl Net<'_> {
+    fn param(&mut self, name: &str, shape: &[usize], init: Init) -> Result<String, ModelError> {
+        let spec = ParamSpec {
+            name: name.to_string(),
+            shape: shape.to_vec(),
+            init,
+        };
+        let values = self.params.source.values(&spec)?;
+        let dims: Vec<i64> = shape.iter().map(|&d| d as i64).collect();
+        self.params.specs.push(spec);
+        Ok(self.g.init_f32(name, &dims, &values))
+    }
+
+    fn linear(
+        &mut self,
+        x: &str,
+        name: &str,
+        input: usize,
+        output: usize,
+    ) -> Result<String, ModelError> {
+        let b = 1.0 / (input as f32).sqrt();
+        self.linear_bounded(x, name, input, output, b)
+    }
+
+    fn linear_bounded(
+        &mut self,
+        x: &str,
+        name: &str,
+        input: usize,
+        output: usize,
+        bound: f32,
+    ) -> Result<String, ModelError> {
+        let w = self.param(
+            &format!("{name}.weight"),
+            &[input, output],
+            Init::Uniform(bound),
+        )?;
+        let b = self.param(&format!("{name}.bias"), &[output], Init::Uniform(bound))?;
+        let y = self
+            .g
+            .op("MatMul", &[x, &w], &format!("{name}.matmul"), &[]);
+        Ok(self.g.op("Add", &[&y, &b], &format!("{name}.out"), &[]))
+    }
+
+    fn relu(&mut self, x: &str) -> String {
+        self.g.op("Relu", &[x], &format!("{x}.relu"), &[])
+    }
+
+    /// A 3-layer CNN (+ ReLUs), flattened and projected to `hidden` with ReLU.
+    fn cnn(
+        &mut self,
+        x: &str,
+        name: &str,
+        spec: &CnnSpec,
+        in_ch: usize,
+        side: u32,
+        hidden: usize,
+    ) -> Result<String, ModelError> {
+        let mut x = x.to_string();
+        let mut c = in_ch;
+        for (l, &(out, k, s)) in spec.layers.iter().enumerate() {
+            let fan_in = c * (k * k) as usize;
+            let bound = 1.0 / (fan_in as f32).sqrt();
+            let w = self.param(
+                &format!("{name}.conv{l}.weight"),
+                &[out as usize, c, k as usize, k as usize],
+                Init::Uniform(bound),
+            )?;
+            let b = self.param(
+                &format!("{name}.conv{l}.bias"),
+                &[out as usize],
+                Init::Uniform(bound),
+            )?;
+            let y = self.g.op(
+                "Conv",
+                &[&x, &w, &b],
+                &format!("{name}.conv{l}.out"),
+                &[
+                    ("kernel_shape", Attr::Ints(vec![k as i64, k as i64])),
+                    ("strides", Attr::Ints(vec![s as i64, s as i64])),
+                ],
+            );
+            x = self.relu(&y);
+            c = out as usize;
+        }
+        let n = spec.out_side(side).expect("validated") as usize;
+        let flat = self.g.op(
+            "Flatten",
+            &[&x],
+            &format!("{name}.flat"),
+            &[("axis", Attr::Int(1))],
+        );
+        let y = self.linear(&flat, &format!("{name}.fc"), c * n * n, hidden)?;
+        Ok(self.relu(&y))
+    }
+
+    fn layer_norm(&mut self, x: &str, name: &str, d: usize) -> Result<String, ModelError> {
+        let s = self.param(&format!("{name}.scale"), &[d], Init::Constant(1.0))?;
+        let b = self.param(&format!("{name}.bias"), &[d], Init::Constant(0.0))?;
+        Ok(self.g.op(
+            "LayerNormalization",
+            &[x, &s, &b],
+            &format!("{name}.out"),
+            &[("axis", Attr::Int(-1)), ("epsilon", Attr::Float(LN_EPS))],
+        ))
+    }
+
+    fn shape(&mut self, name: &str, dims: &[i64]) -> String {
+        self.g.init_i64(name, &[dims.len() as i64], dims)
+    }
+}
+
+/// LayerNorm epsilon of the map Transformer.
+pub const LN_EPS: f32 = 1e-5;
+
+/// The exported model and what went into it.
+#[derive(Debug, Clone)]
+pub struct Exported {
+    /// ONNX protobuf bytes.
+    pub bytes: Vec<u8>,
+    /// Every parameter, in graph order.
+    pub params: Vec<ParamSpec>,
+}
+
+impl Exported {
+    /// Number of trainable values.
+    pub fn parameter_count(&self) -> usize {
+        self.params
+            .iter()
+            .map(|p| p.shape.iter().product::<usize>())
+            .sum()
+    }
+}
+
+/// Writes the network of `cfg` with weights from `source`.
+pub fn export(cfg: &ModelConfig, source: &mut dyn ParamSource) -> Result<Exported, ModelError> {
+    cfg.validate().map_err(ModelError::Config)?;
+    let mut net = Net {
+        g: GraphBuilder::new(&format!("mast_{}", cfg.variant.name().replace('-', "_"))),
+        params: Recorder {
+            source,
+            specs: vec![],
+        },
+    };
+    let b = Dim::Named("batch");
+    let (h, img) = (cfg.hidden as usize, cfg.image_size as i64);
+    let rgbd = net.g.input(
+        "rgbd",
+        FLOAT,
+        &[b.clone(), Dim::Fixed(4), Dim::Fixed(img), Dim::Fixed(img)],
+    );
+    let map_in = cfg.map_channels().map(|c| {
+        let s = cfg.map_side as i64;
+        net.g.input(
+            "map",
+            FLOAT,
+            &[
+                b.clone(),
+                Dim::Fixed(c as i64),
+                Dim::Fixed(s),
+                Dim::Fixed(s),
+            ],
+        )
+    });
+    let goal = net.g.input(
+        "goal",
+        FLOAT,
+        &[b.clone(), Dim::Fixed(GOAL_FEATURES as i64)],
+    );
+    let prev = net.g.input("prev_action", INT64, &[b.clone()]);
+    let h0 = net.g.input(
+        "h0",
+        FLOAT,
+        &[Dim::Fixed(1), b.clone(), Dim::Fixed(h as i64)],
+    );
+    let not_done = net.g.input("not_done", FLOAT, &[b.clone(), Dim::Fixed(1)]);
+
+    let r_emb = net.cnn(&rgbd, "visual", &cfg.visual_cnn, 4, cfg.image_size, h)?;
+    let mut attention = None;
+    let fused = match (cfg.variant.map(), map_in, cfg.map_channels()) {
+        (Some((_, enc)), Some(map), Some(ch)) => {
+            let m_emb = match enc {
+                MapEncoder::Cnn => {
+                    net.cnn(&map, "map", &cfg.map_cnn, ch as usize, cfg.map_side, h)?
+                }
+                MapEncoder::Transformer => {
+                    let (emb, att) = transformer(&mut net, cfg, &map, ch as usize)?;
+                    attention = Some(att);
+                    emb
+                }
+            };
+            let cat = net.g.op(
+                "Concat",
+                &[&r_emb, &m_emb],
+                "fuse.in",
+                &[("axis", Attr::Int(1))],
+            );
+            let y = net.linear(&cat, "fuse", 2 * h, h)?;
+            net.relu(&y)
+        }
+        _ => r_emb,
+    };
+    let e = cfg.small_embed as usize;
+    let table = net.param(
+        "prev_action.embedding",
+        &[PREV_ACTIONS as usize, e],
+        Init::Uniform(1.0),
+    )?;
+    let act = net.g.op(
+        "Gather",
+        &[&table, &prev],
+        "prev_action.emb",
+        &[("axis", Attr::Int(0))],
+    );
+    let goal_emb = net.linear(&goal, "goal", GOAL_FEATURES as usize, e)?;
+    let x = net.g.op(
+        "Concat",
+        &[&fused, &act, &goal_emb],
+        "gru.x2",
+        &[("axis", Attr::Int(1))],
+    );
+    let axes0 = net.shape("axes0", &[0]);
+    let x = net.g.op("Unsqueeze", &[&x, &axes0], "gru.x", &[]);
+    let h_in = net.g.op("Mul", &[&h0, &not_done], "gru.h_in", &[]);
+    let gin = h + 2 * e;
+    let bound = 1.0 / (h as f32).sqrt();
+    let w = net.param("gru.w", &[1, 3 * h, gin], Init::Uniform(bound))?;
+    let r = net.param("gru.r", &[1, 3 * h, h], Init::Uniform(bound))?;
+    let bias = net.param("gru.b", &[1, 6 * h], Init::Uniform(bound))?;
+    net.g.node(
+        "GRU",
+        &[&x, &w, &r, &bias, "", &h_in],
+        &["gru.y", "gru.h1"],
+        &[
+            ("hidden_size", Attr::Int(h as i64)),
+            ("linear_before_reset", Attr::Int(1)),
+        ],
+    );
+    let feat = net
+        .g
+        .op("Squeeze", &["gru.h1", &axes0], "gru.features", &[]);
+    // A small actor init keeps the first policy close to uniform.
+    let logits = net.linear_bounded(
+        &feat,
+        "actor",
+        h,
+        NUM_ACTIONS as usize,
+        0.01 / (h as f32).sqrt(),
+    )?;
+    let value = net.linear(&feat, "critic", h, 1)?;
+    net.g.output(
+        "logits",
+        &logits,
+        FLOAT,
+        &[b.clone(), Dim::Fixed(NUM_ACTIONS as i64)],
+    );
+    net.g
+        .output("value", &value, FLOAT, &[b.clone(), Dim::Fixed(1)]);
+    net.g.output(
+        "h1",
+        "gru.h1",
+        FLOAT,
+        &[Dim::Fixed(1), b.clone(), Dim::Fixed(h as i64)],
+    );
+    if let Some(att) = attention {
+        let t = (cfg.map_side * cfg.map_side) as i64;
+        net.g.output(
+            "attention",
+            &att,
+            FLOAT,
+            &[
+                b,
+                Dim::Fixed(cfg.heads as i64),
+                Dim::Fixed(t),
+                Dim::Fixed(t),
+            ],
+        );
+    }
+    let params = net.params.specs;
+    let count: usize = params
+        .iter()
+        .map(|p| p.shape.iter().product::<usize>())
+        .sum();
+    let metadata = [
+        ("mast.variant", cfg.variant.name().to_string()),
+        ("mast.parameters", count.to_string()),
+        ("mast.flops_per_step", cfg.flops().to_string()),
+    ];
+    let bytes = net
+        .g
+        .finish(&format!("MaAST policy, variant {}", cfg.variant), &metadata);
+    Ok(Exported { bytes, params })
+}
+
+/// The map Transformer: bag of class embeddings + positional embedding of
+/// `P`, BERT-style post-LN layers with a per-cell (1×1-convolution)
+/// feed-forward, mean-pooled over both spatial axes. Returns the embedding
+/// `[B, N_h]` and the last layer's attention `[B, heads, T, T]`.
+fn transformer(
+    net: &mut Net,
+    cfg: &ModelConfig,
+    map: &str,
+    ch: usize,
+) -> Result<(String, String), ModelError> {
+    let (s, d, heads) = (cfg.map_side as i64, cfg.embed as usize, cfg.heads as i64);
+    let t = s * s;
+    let dh = d as i64 / heads;
+    let (pos, npos) = position_index(cfg.map_side);
+    let cells = net.g.op(
+        "Transpose",
+        &[map],
+        "map.cells4",
+        &[("perm", Attr::Ints(vec![0, 2, 3, 1]))],
+    );
+    let shape_btc = net.shape("map.shape_btc", &[0, t, ch as i64]);
+    let cells = net.g.op("Reshape", &[&cells, &shape_btc], "map.cells", &[]);
+    let class_emb = net.param("map.class_embedding", &[ch, d], Init::Uniform(0.05))?;
+    let bag = net.g.op("MatMul", &[&cells, &class_emb], "map.bag", &[]);
+    let pos_table = net.param(
+        "map.position_embedding",
+        &[npos as usize, d],
+        Init::Uniform(0.05),
+    )?;
+    let pos_idx: Vec<i64> = pos.iter().map(|&p| p as i64).collect();
+    let pos_idx = net.g.init_i64("map.position_index", &[t], &pos_idx);
+    let pos_emb = net.g.op(
+        "Gather",
+        &[&pos_table, &pos_idx],
+        "map.pos",
+        &[("axis", Attr::Int(0))],
+    );
+    let mut x = net.g.op("Add", &[&bag, &pos_emb], "map.x0", &[]);
+    let split = net.shape("map.shape_bthd", &[0, t, heads, dh]);
+    let merge = net.shape("map.shape_btd", &[0, t, d as i64]);
+    let scale = net
+        .g
+        .init_f32("map.attn_scale", &[], &[1.0 / (dh as f32).sqrt()]);
+    let half = net.g.init_f32("map.half", &[], &[0.5]);
+    let one = net.g.init_f32("map.one", &[], &[1.0]);
+    let inv_sqrt2 = net
+        .g
+        .init_f32("map.inv_sqrt2", &[], &[std::f32::consts::FRAC_1_SQRT_2]);
+    let mut probs = String::new();
+    for l in 0..cfg.layers {
+        let p = format!("map.layer{l}");
+        let q = net.linear(&x, &format!("{p}.q"), d, d)?;
+        let k = net.linear(&x, &format!("{p}.k"), d, d)?;
+        let v = net.linear(&x, &format!("{p}.v"), d, d)?;
+        let heads_of = |net: &mut Net, y: &str, perm: Vec<i64>, name: String| {
+            let r = net
+                .g
+                .op("Reshape", &[y, &split], &format!("{name}.split"), &[]);
+            net.g
+                .op("Transpose", &[&r], &name, &[("perm", Attr::Ints(perm))])
+        };
+        let q = heads_of(net, &q, vec![0, 2, 1, 3], format!("{p}.qh"));
+        let k = heads_of(net, &k, vec![0, 2, 3, 1], format!("{p}.kt"));
+        let v = heads_of(net, &v, vec![0, 2, 1, 3], format!("{p}.vh"));
+        let scores = net.g.op("MatMul", &[&q, &k], &format!("{p}.scores"), &[]);
+        let scores = net
+            .g
+            .op("Mul", &[&scores, &scale], &format!("{p}.scaled"), &[]);
+        probs = net.g.op(
+            "Softmax",
+            &[&scores],
+            &format!("{p}.probs"),
+            &[("axis", Attr::Int(-1))],
+        );
+        let ctx = net.g.op("MatMul", &[&probs, &v], &format!("{p}.ctx"), &[]);
+        let ctx = net.g.op(
+            "Transpose",
+            &[&ctx],
+            &format!("{p}.ctx_t"),
+            &[("perm", Attr::Ints(vec![0, 2, 1, 3]))],
+        );
+        let ctx = net
+            .g
+            .op("Reshape", &[&ctx, &merge], &format!("{p}.ctx_m"), &[]);
+        let o = net.linear(&ctx, &format!("{p}.o"), d, d)?;
+        let res = net.g.op("Add", &[&x, &o], &format!("{p}.res1"), &[]);
+        let h1 = net.layer_norm(&res, &format!("{p}.ln1"), d)?;
+        // Feed-forward as 1×1 convolutions: the same linear map on every cell.
+        let f = cfg.feed_forward as usize;
+        let a = net.linear(&h1, &format!("{p}.ff1"), d, f)?;
+        // GELU(a) = 0.5·a·(1 + erf(a/√2)).
+        let z = net
+            .g
+            .op("Mul", &[&a, &inv_sqrt2], &format!("{p}.gelu.z"), &[]);
+        let z = net.g.op("Erf", &[&z], &format!("{p}.gelu.erf"), &[]);
+        let z = net.g.op("Add", &[&z, &one], &format!("{p}.gelu.1p"), &[]);
+        let z = net.g.op("Mul", &[&a, &z], &format!("{p}.gelu.az"), &[]);
+        let z = net.g.op("Mul", &[&z, &half], &format!("{p}.gelu"), &[]);
+        let f2 = net.linear(&z, &format!("{p}.ff2"), f, d)?;
+        let res = net.g.op("Add", &[&h1, &f2], &format!("{p}.res2"), &[]);
+        x = net.layer_norm(&res, &format!("{p}.ln2"), d)?;
+    }
+    let pooled = net.g.op(
+        "ReduceMean",
+        &[&x],
+        "map.pooled",
+        &[("axes", Attr::Ints(vec![1])), ("keepdims", Attr::Int(0))],
+    );
+    let y = net.linear(&pooled, "map.proj", d, cfg.hidden as usize)?;
+    Ok((net.relu(&y), probs))
+}
+
+/// The network's parameters for `cfg` (names, shapes, initialisation).
+pub fn param_specs(cfg: &ModelConfig) -> Result<Vec<ParamSpec>, ModelError> {
+    Ok(export(cfg, &mut SeededInit::new(0))?.params)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Preset, Variant};
+
+    #[test]
+    fn export_is_deterministic_and_seeds_differ() {
+        let cfg = ModelConfig::preset(Variant::Mast, Preset::Cpu);
+        let a = export(&cfg, &mut SeededInit::new(3)).unwrap();
+        let b = export(&cfg, &mut SeededInit::new(3)).unwrap();
+        let c = export(&cfg, &mut SeededInit::new(4)).unwrap();
+        assert_eq!(a.bytes, b.bytes);
+        assert_ne!(a.bytes, c.bytes);
+        assert_eq!(
+            a.params, c.params,
+            "the graph does not depend on the weights"
+        );
+    }
+
+    #[test]
+    fn named_weights_are_checked_by_name_and_shape() {
+        let cfg = ModelConfig::preset(Variant::RgbdOcc, Preset::Cpu);
+        let specs = param_specs(&cfg).unwrap();
+        let mut named = NamedWeights::default();
+        for s in &specs {
+            named.0.insert(
+                s.name.clone(),
+                (s.shape.clone(), vec![0.5; s.shape.iter().product()]),
+            );
+        }
+        let ok = export(&cfg, &mut named.clone()).unwrap();
+        assert_eq!(ok.params.len(), specs.len());
+        // The same weights through a seeded source give a different model.
+        assert_ne!(
+            ok.bytes,
+            export(&cfg, &mut SeededInit::new(0)).unwrap().bytes
+        );
+        let mut missing = named.clone();
+        missing.0.remove("critic.weight");
+        assert!(
+            matches!(export(&cfg, &mut missing), Err(ModelError::Weight { name, .. }) if name == "critic.weight")
+        );
+        let mut wrong = named.clone();
+        wrong.0.insert("actor.bias".into(), (vec![5], vec![0.0; 5]));
+        assert!(export(&cfg, &mut wrong)
+            .unwrap_err()
+            .to_string()
+            .contains("actor.bias"));
+        let mut nan = named;
+        nan.0.get_mut("goal.bias").unwrap().1[0] = f32::NAN;
+        assert!(export(&cfg, &mut nan).is_err());
+    }
+
+    #[test]
+    fn variants_differ_in_the_map_branch_only() {
+        let names = |v| -> Vec<String> {
+            param_specs(&ModelConfig::preset(v, Preset::Cpu))
+                .unwrap()
+                .into_iter()
+                .map(|p| p.name)
+                .collect()
+        };
+        assert_eq!(names(Variant::Rgbd), names(Variant::RgbdExp));
+        assert!(!names(Variant::Rgbd).iter().any(|n| n.starts_with("map.")));
+        assert!(names(Variant::RgbdSem)
+            .iter()
+            .any(|n| n == "map.conv0.weight"));
+        assert!(names(Variant::Mast)
+            .iter()
+            .any(|n| n == "map.position_embedding"));
+        let pos = param_specs(&ModelConfig::preset(Variant::Mast, Preset::Cpu)).unwrap();
+        let p = pos
+            .iter()
+            .find(|p| p.name == "map.position_embedding")
+            .unwrap();
+        assert_eq!(
+            p.shape,
+            vec![32, 64],
+            "one row per distinct kernel value of a 16×16 map"
+        );
+    }
+}
