@@ -1,6 +1,7 @@
 //! The MaAST policy network, defined once: the paper's variants and presets
 //! ([`config`]), the map Transformer's positional index ([`position`]), and
-//! the ONNX graph writer ([`network`], on the protobuf subset of [`onnx`]).
+//! the ONNX graph writer ([`network`], on the protobuf subset of [`onnx`]),
+//! and an independent plain-Rust forward pass for parity checks ([`reference`]).
 //! The policy runs the exported model with ONNX Runtime; the trainer fills
 //! the same graph with trained weights.
 
@@ -8,6 +9,7 @@ pub mod config;
 pub mod network;
 pub mod onnx;
 pub mod position;
+pub mod reference;
 
 pub use config::{ModelConfig, Preset, Variant};
 pub use network::{

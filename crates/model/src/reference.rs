@@ -101,7 +101,9 @@ pub fn forward(
     let fused = match (cfg.variant.map(), map) {
         (Some((_, enc)), Some((ch, m))) => {
             let m_emb = match enc {
-                MapEncoder::Cnn => cnn(&w, "map", &cfg.map_cnn, m, b, ch, cfg.map_side as usize, h)?,
+                MapEncoder::Cnn => {
+                    cnn(&w, "map", &cfg.map_cnn, m, b, ch, cfg.map_side as usize, h)?
+                }
                 MapEncoder::Transformer => {
                     let (emb, att) = transformer(&w, cfg, m, b, ch)?;
                     attention = Some(att);
@@ -559,7 +561,21 @@ mod tests {
         assert_eq!(gelu(0.0), 0.0);
         assert_eq!(gelu(20.0), 20.0);
         assert_eq!(gelu(-20.0), 0.0);
-        assert!((gelu(1.0) - 0.841_344_7).abs() < 1e-6);
+        // Exact GELU (from math.erf); the tanh approximation is off by up
+        // to 4e-4 at these points, far more than the tolerance here.
+        for (a, want) in [
+            (1.0, 0.841_344_746_068_543),
+            (-3.0, -0.004_049_694_094_890_31),
+            (-1.0, -0.158_655_253_931_457_07),
+            (0.5, 0.345_731_230_637_006_56),
+            (2.5, 2.484_475_836_685_559_7),
+        ] {
+            let got = gelu(a as f32) as f64;
+            assert!(
+                (got - want).abs() < 2e-7 * want.abs().max(1.0),
+                "gelu({a}) = {got}"
+            );
+        }
     }
 
     #[test]
@@ -572,7 +588,10 @@ mod tests {
         a.not_done = vec![0.0, 1.0, 0.0];
         let mut b = a.clone();
         b.h0.iter_mut().for_each(|v| *v = -*v * 0.5 + 0.25);
-        let (oa, ob) = (forward(&cfg, &w, &a).unwrap(), forward(&cfg, &w, &b).unwrap());
+        let (oa, ob) = (
+            forward(&cfg, &w, &a).unwrap(),
+            forward(&cfg, &w, &b).unwrap(),
+        );
         let h = cfg.hidden as usize;
         for row in [0, 2] {
             assert_eq!(
@@ -580,7 +599,10 @@ mod tests {
                 ob.h1[row * h..(row + 1) * h],
                 "not_done = 0 resets row {row}"
             );
-            assert_eq!(oa.logits[row * 4..(row + 1) * 4], ob.logits[row * 4..(row + 1) * 4]);
+            assert_eq!(
+                oa.logits[row * 4..(row + 1) * 4],
+                ob.logits[row * 4..(row + 1) * 4]
+            );
         }
         let diff = (h..2 * h)
             .map(|i| (oa.h1[i] - ob.h1[i]).abs())

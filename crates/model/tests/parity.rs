@@ -17,6 +17,8 @@ use std::process::Command;
 
 const TOLERANCE: f32 = 1e-4;
 const BATCH: usize = 3;
+/// Factor on the actor's seeded weights (see `parity`).
+const ACTOR_GAIN: f32 = 100.0;
 
 fn python() -> PathBuf {
     let p = std::env::var_os("MAST_PYTHON")
@@ -38,7 +40,9 @@ fn seeded_weights(cfg: &ModelConfig, seed: u64) -> NamedWeights {
     let mut named = NamedWeights::default();
     for spec in param_specs(cfg).unwrap() {
         let values = init.values(&spec).unwrap();
-        named.0.insert(spec.name.clone(), (spec.shape.clone(), values));
+        named
+            .0
+            .insert(spec.name.clone(), (spec.shape.clone(), values));
     }
     named
 }
@@ -52,7 +56,13 @@ fn random_inputs(cfg: &ModelConfig, seed: u64) -> Inputs {
     let map = cfg.map_channels().map(|c| {
         let s = cfg.map_side as usize;
         (0..BATCH * c as usize * s * s)
-            .map(|_| if rng.random_range(0.0f32..1.0) < 0.2 { 1.0 } else { 0.0 })
+            .map(|_| {
+                if rng.random_range(0.0f32..1.0) < 0.2 {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
             .collect()
     });
     let goal = (0..BATCH)
@@ -99,16 +109,13 @@ fn run_onnx_runtime(
     let dir = tempfile::tempdir().unwrap();
     let model_path = dir.path().join("model.onnx");
     std::fs::write(&model_path, model).unwrap();
-    let (b, img, h) = (
-        inputs.batch,
-        cfg.image_size as usize,
-        cfg.hidden as usize,
-    );
+    let (b, img, h) = (inputs.batch, cfg.image_size as usize, cfg.hidden as usize);
     let mut manifest = Vec::new();
     let mut f32_input = |name: &str, shape: Vec<usize>, v: &[f32]| {
         let file = format!("{name}.bin");
         write_f32(&dir.path().join(&file), v);
-        manifest.push(serde_json::json!({"name": name, "shape": shape, "dtype": "f32", "file": file}));
+        manifest
+            .push(serde_json::json!({"name": name, "shape": shape, "dtype": "f32", "file": file}));
     };
     f32_input("rgbd", vec![b, 4, img, img], &inputs.rgbd);
     if let (Some(map), Some(c)) = (&inputs.map, cfg.map_channels()) {
@@ -170,6 +177,14 @@ fn parity(cfg: &ModelConfig, seed: u64) -> Vec<(String, f32)> {
         export(cfg, &mut SeededInit::new(seed)).unwrap().bytes,
         "the named weights are the seeded ones"
     );
+    // The actor's small init (near-uniform first policy) would hide
+    // differences in the logits: scale it up so they are O(1).
+    let mut weights = weights;
+    for name in ["actor.weight", "actor.bias"] {
+        let (_, v) = weights.0.get_mut(name).unwrap();
+        v.iter_mut().for_each(|x| *x *= ACTOR_GAIN);
+    }
+    let model = export(cfg, &mut weights.clone()).unwrap();
     let inputs = random_inputs(cfg, seed + 1);
     let reference: Outputs = forward(cfg, &weights, &inputs).unwrap();
     let ort = run_onnx_runtime(cfg, &model.bytes, &inputs);
@@ -208,6 +223,10 @@ fn parity(cfg: &ModelConfig, seed: u64) -> Vec<(String, f32)> {
     // The inputs reach the outputs: rows differ, and the reset row's state
     // does not carry h0 (h1 bounded by the GRU's convex mix).
     assert_ne!(reference.logits[0..4], reference.logits[4..8]);
+    assert!(
+        reference.logits.iter().any(|v| v.abs() > 0.05),
+        "logits are O(1) with the actor gain"
+    );
     assert!(reference.h1.iter().all(|v| v.abs() < 1.0));
     report
 }

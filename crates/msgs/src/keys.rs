@@ -11,7 +11,7 @@
 //! | `{ns}/sim/{env}/episode` | sim | [`EpisodeEnd`](crate::EpisodeEnd) |
 //! | `{ns}/mapper/{env}/map` | mapper | [`MapMsg`](crate::MapMsg) |
 //! | `{ns}/policy/{env}/action` | policy | [`ActionMsg`](crate::ActionMsg) |
-//! | `{ns}/trainer/weights` | trainer | (trainer issue) |
+//! | `{ns}/trainer/weights` | trainer | [`WeightsMsg`](crate::WeightsMsg) |
 //! | `{ns}/{service}/status` | every service | [`Status`](crate::Status) |
 
 /// Default namespace prefix.

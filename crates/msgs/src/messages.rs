@@ -386,6 +386,38 @@ impl Message for ActionMsg {
     }
 }
 
+/// New policy weights on `{ns}/trainer/weights`: a whole ONNX model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WeightsMsg {
+    pub version: u16,
+    pub run_id: String,
+    /// Version of these weights (actions name it); increases with updates.
+    pub weights_version: u64,
+    /// The variant the model implements (`mast`, `rgbd`, …).
+    pub variant: String,
+    /// The ONNX model bytes.
+    #[serde(with = "serde_bytes")]
+    pub model: Vec<u8>,
+    /// SHA-256 of `model`, lower-case hex.
+    pub sha256: String,
+}
+
+impl Message for WeightsMsg {
+    const NAME: &'static str = "mast.Weights";
+    fn version(&self) -> u16 {
+        self.version
+    }
+    fn validate(&self) -> Result<(), InvalidMessage> {
+        if self.model.is_empty() {
+            return Err(InvalidMessage::new("model", "empty"));
+        }
+        if self.sha256.len() != 64 || !self.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(InvalidMessage::new("sha256", "expected 64 hex digits"));
+        }
+        Ok(())
+    }
+}
+
 /// A service's periodic heartbeat on `{ns}/{service}/status`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Status {

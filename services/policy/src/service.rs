@@ -1,0 +1,294 @@
+//! `mast-policy` on the bus: joins each env's observation with its map (by
+//! env, episode and step), runs every ready env in one batch, publishes the
+//! actions, and hot-swaps the model when new weights arrive.
+//!
+//! New weights are checked (checksum, then a session is built off the hot
+//! path and its interface checked) and swapped in between batches; a model
+//! that fails any check is rejected with its reason and the old one keeps
+//! serving. Observations already answered (the sim re-sends while it waits)
+//! are not answered again.
+
+use crate::agent::{AgentKind, Loaded, Policy};
+use crate::runtime::PolicySession;
+use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
+use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
+use mast_msgs::{
+    decode, encode, ActionMsg, Keys, MapMsg, Observation, Status, WeightsMsg, PROTOCOL_VERSION,
+};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// The `[policy]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// `learned` (default), `random`, `forward-only` or `goal-follower`.
+    pub agent: AgentKind,
+    /// ONNX model to start from; default none: seeded random weights of
+    /// `variant` / `preset`.
+    pub model: Option<PathBuf>,
+    /// Variant of the seeded start model. Default `mast`.
+    pub variant: Variant,
+    /// Size preset of the seeded start model. Default `cpu`.
+    pub preset: Preset,
+    /// Seed of the start model's weights. Default 0.
+    pub init_seed: u64,
+    /// Seed of action sampling. Default 0.
+    pub seed: u64,
+    /// Take the most likely action instead of sampling. Default false.
+    pub deterministic: bool,
+    /// ONNX Runtime threads. Default 1.
+    pub threads: usize,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        PolicyConfig {
+            agent: AgentKind::Learned,
+            model: None,
+            variant: Variant::Mast,
+            preset: Preset::Cpu,
+            init_seed: 0,
+            seed: 0,
+            deterministic: false,
+            threads: 1,
+        }
+    }
+}
+
+/// Everything `mast-policy` reads from its configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PolicyServiceConfig {
+    pub run_id: String,
+    pub bus: BusConfig,
+    pub policy: PolicyConfig,
+    /// Status heartbeat period, ms. Default 1000.
+    pub status_period_ms: u64,
+}
+
+impl Default for PolicyServiceConfig {
+    fn default() -> Self {
+        PolicyServiceConfig {
+            run_id: "run-0".into(),
+            bus: BusConfig::default(),
+            policy: PolicyConfig::default(),
+            status_period_ms: 1000,
+        }
+    }
+}
+
+/// Lower-case hex SHA-256.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// The start model: the configured file, or seeded weights of the variant.
+pub fn start_model(cfg: &PolicyConfig) -> Result<Vec<u8>, String> {
+    match &cfg.model {
+        Some(path) => {
+            std::fs::read(path).map_err(|e| format!("policy.model {}: {e}", path.display()))
+        }
+        None => export(
+            &ModelConfig::preset(cfg.variant, cfg.preset),
+            &mut SeededInit::new(cfg.init_seed),
+        )
+        .map(|m| m.bytes)
+        .map_err(|e| e.to_string()),
+    }
+}
+
+/// Checks a weights message and builds its session (blocking work).
+fn load_weights(msg: &WeightsMsg, threads: usize) -> Result<Loaded, String> {
+    let sum = sha256_hex(&msg.model);
+    if sum != msg.sha256.to_ascii_lowercase() {
+        return Err(format!(
+            "checksum mismatch: the bytes hash to {sum}, the message says {}",
+            msg.sha256
+        ));
+    }
+    let session = PolicySession::new(&msg.model, threads).map_err(|e| e.to_string())?;
+    Ok(Loaded {
+        session,
+        version: msg.weights_version,
+    })
+}
+
+type Key = (u32, u64, u32);
+
+/// Runs the policy until `shutdown` resolves.
+pub async fn run(
+    cfg: PolicyServiceConfig,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), BusError> {
+    let keys = Keys::new(&cfg.bus.namespace)
+        .map_err(|e| BusError::Config(format!("bus.namespace: {e}")))?;
+    let p = cfg.policy.clone();
+    let model = if p.agent == AgentKind::Learned {
+        let bytes = start_model(&p).map_err(BusError::Config)?;
+        let threads = p.threads;
+        let session = tokio::task::spawn_blocking(move || PolicySession::new(&bytes, threads))
+            .await
+            .expect("session construction panicked")
+            .map_err(|e| BusError::Config(e.to_string()))?;
+        Some(Loaded {
+            session,
+            version: 0,
+        })
+    } else {
+        None
+    };
+    let mut policy = Policy::new(p.agent, model, p.seed, p.deterministic);
+    let session = mast_bus::open_session(&cfg.bus).await?;
+    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
+    let obs_sub = session
+        .declare_subscriber(keys.obs_all())
+        .with(flume::bounded(4096))
+        .await
+        .map_err(zerr)?;
+    let map_sub = session
+        .declare_subscriber(keys.map_all())
+        .with(flume::bounded(4096))
+        .await
+        .map_err(zerr)?;
+    let weights_sub = session
+        .declare_subscriber(keys.weights())
+        .with(flume::bounded(8))
+        .await
+        .map_err(zerr)?;
+    let rejects = Rejects::new();
+    let mut observations: BTreeMap<Key, Observation> = BTreeMap::new();
+    let mut maps: BTreeMap<Key, MapMsg> = BTreeMap::new();
+    let mut answered: BTreeMap<u32, (u64, u32)> = BTreeMap::new();
+    let mut counters: BTreeMap<String, u64> = BTreeMap::new();
+    let (loaded_tx, loaded_rx) = flume::bounded::<Result<Loaded, String>>(4);
+    let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
+    tracing::info!(
+        "policy ({:?}, weights version {}) on {}",
+        p.agent,
+        policy.version(),
+        keys.obs_all()
+    );
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            s = obs_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                match decode::<Observation>(&s.payload().to_bytes()) {
+                    Ok(o) if o.done => {}
+                    Ok(o) => {
+                        let h = &o.header;
+                        let key = (h.env_id, h.episode_id, h.step);
+                        if answered.get(&h.env_id).is_none_or(|&a| (h.episode_id, h.step) > a) {
+                            observations.insert(key, o);
+                        }
+                    }
+                    Err(e) => { rejects.reject(&format!("obs/{}", e.kind()), &e); }
+                }
+            }
+            s = map_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                match decode::<MapMsg>(&s.payload().to_bytes()) {
+                    Ok(m) => {
+                        let h = &m.header;
+                        maps.insert((h.env_id, h.episode_id, h.step), m);
+                    }
+                    Err(e) => { rejects.reject(&format!("map/{}", e.kind()), &e); }
+                }
+            }
+            s = weights_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                match decode::<WeightsMsg>(&s.payload().to_bytes()) {
+                    Ok(w) => {
+                        tracing::info!("weights version {} arrived ({} bytes); loading off the hot path", w.weights_version, w.model.len());
+                        let tx = loaded_tx.clone();
+                        let threads = p.threads;
+                        tokio::task::spawn_blocking(move || { let _ = tx.send(load_weights(&w, threads)); });
+                    }
+                    Err(e) => { rejects.reject(&format!("weights/{}", e.kind()), &e); }
+                }
+            }
+            l = loaded_rx.recv_async() => {
+                match l {
+                    Ok(Ok(model)) => {
+                        let new = model.version;
+                        let old = policy.swap(model);
+                        *counters.entry("swaps".into()).or_default() += 1;
+                        tracing::info!("now serving weights version {new} (was {old})");
+                    }
+                    Ok(Err(reason)) => {
+                        rejects.reject("weights/rejected", &format!("new model rejected, version {} keeps serving: {reason}", policy.version()));
+                    }
+                    Err(_) => {}
+                }
+            }
+            _ = tick.tick() => {
+                let mut all = counters.clone();
+                for (k, v) in rejects.snapshot() { all.insert(format!("dropped/{k}"), v); }
+                all.insert("weights_version".into(), policy.version());
+                let status = Status {
+                    version: PROTOCOL_VERSION,
+                    service: "policy".into(),
+                    run_id: cfg.run_id.clone(),
+                    state: "running".into(),
+                    detail: format!("weights version {}, {} actions", policy.version(), counters.get("actions").copied().unwrap_or(0)),
+                    counters: all,
+                };
+                mast_bus::publish(&session, &keys.status("policy"), &status).await?;
+                continue;
+            }
+        }
+        // Every env whose observation (and map, if the model reads one) is here.
+        let needs_map = policy.needs_map();
+        let ready: Vec<Key> = observations
+            .keys()
+            .copied()
+            .filter(|k| !needs_map || maps.contains_key(k))
+            .collect();
+        if ready.is_empty() {
+            continue;
+        }
+        let samples: Vec<(&Observation, Option<&MapMsg>)> = ready
+            .iter()
+            .map(|k| (&observations[k], maps.get(k)))
+            .collect();
+        let results = tokio::task::block_in_place(|| policy.act(&samples));
+        let mut out: Vec<ActionMsg> = Vec::new();
+        for (k, r) in ready.iter().zip(results) {
+            match r {
+                Ok(a) => out.push(a),
+                Err(e) => {
+                    rejects.reject(
+                        "obs/unusable",
+                        &format!("env {} episode {} step {}: {e}", k.0, k.1, k.2),
+                    );
+                }
+            }
+            answered.insert(k.0, (k.1, k.2));
+        }
+        for k in &ready {
+            observations.remove(k);
+        }
+        // Forget maps and observations that can no longer be answered.
+        maps.retain(|&(env, ep, step), _| answered.get(&env).is_none_or(|&a| (ep, step) > a));
+        observations
+            .retain(|&(env, ep, step), _| answered.get(&env).is_none_or(|&a| (ep, step) > a));
+        for a in out {
+            session
+                .put(keys.action(a.header.env_id), encode(&a))
+                .encoding(encoding_of::<ActionMsg>())
+                .await
+                .map_err(zerr)?;
+            *counters.entry("actions".into()).or_default() += 1;
+        }
+    }
+    let _ = session.close().await;
+    Ok(())
+}
