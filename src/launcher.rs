@@ -24,7 +24,8 @@ pub struct UpOptions {
     pub router: String,
     /// Services not to start (another implementation will take their place).
     pub without: Vec<String>,
-    /// Extra agent to run in-process-tree (`oracle`), standing in for the policy.
+    /// An agent (`oracle`) that takes the policy's place: the policy service
+    /// is not started.
     pub agent: Option<String>,
     /// Stop everything after this many finished episodes.
     pub episodes: Option<u64>,
@@ -83,6 +84,10 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
                 "{name}: left out (--without {name}); connect another implementation to {}",
                 opts.router
             );
+            continue;
+        }
+        if let (true, Some(agent)) = (name == "policy", &opts.agent) {
+            tracing::info!("policy: replaced by the {agent} agent (--agent {agent})");
             continue;
         }
         let Some(bin) = service_binary(&dir, name) else {

@@ -25,7 +25,7 @@ enum Command {
         /// Leave a service out so another implementation can take its place (repeatable).
         #[arg(long)]
         without: Vec<String>,
-        /// Also run a built-in agent in the policy's place: `oracle`.
+        /// Run a built-in agent in the policy's place (the policy is not started): `oracle`.
         #[arg(long)]
         agent: Option<String>,
         /// Stop after this many finished episodes and print Success/SPL.

@@ -37,6 +37,13 @@ fn mast_up_runs_sim_and_oracle_to_the_episode_budget() {
     // Logs of each child come prefixed with its name.
     assert!(stderr.contains("[sim] "), "{stderr}");
     assert!(stderr.contains("[oracle] "), "{stderr}");
+    assert!(stderr.contains("[mapper] "), "{stderr}");
+    // The oracle takes the policy's place: only one agent acts.
+    assert!(
+        stderr.contains("policy: replaced by the oracle agent"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("[policy] "), "{stderr}");
     let summary = stdout
         .lines()
         .find(|l| l.starts_with("episodes:"))
@@ -47,6 +54,32 @@ fn mast_up_runs_sim_and_oracle_to_the_episode_budget() {
     let spl: f64 = fields[5].parse().unwrap();
     assert_eq!(success, 1.0, "{summary}");
     assert!(spl > 0.9, "{summary}");
+}
+
+#[test]
+fn mast_up_runs_the_learned_policy_when_no_agent_is_named() {
+    common::binary("mast-policy");
+    let port = common::free_port();
+    let out = Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args(["up", "--episodes", "3", "--namespace", "e2e/up-policy"])
+        .args(["--router", &format!("tcp/127.0.0.1:{port}")])
+        .args([
+            "--set",
+            "sim.num_envs=2",
+            "--set",
+            "sim.camera.width=64",
+            "--set",
+            "sim.camera.height=64",
+            "--set",
+            "sim.task.max_steps=20",
+        ])
+        .output()
+        .expect("mast runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("[policy] "), "{stderr}");
+    assert!(stdout.contains("episodes: 3"), "{stdout}");
 }
 
 #[test]

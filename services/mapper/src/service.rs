@@ -2,9 +2,11 @@
 //! observations, publishing each observation's egocentric maps on
 //! `{ns}/mapper/{env}/map` with the observation's header.
 //!
-//! Observations are applied in step order per env; a late or repeated one
-//! (the sim re-sends while it waits) is ignored, a malformed one is dropped
-//! and counted by kind. Either way the other envs are served as before.
+//! Observations are applied in step order per env; a late one is ignored,
+//! a malformed one is dropped and counted by kind. A repeat of the latest
+//! observation (the sim re-sends while it waits for an action) is not
+//! applied again, but its map is published again, byte-identical, so a
+//! service that subscribed late still gets it.
 
 use crate::map::{EnvMapper, MapperConfig};
 use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
@@ -56,6 +58,8 @@ pub async fn run(
         .map_err(zerr)?;
     let rejects = Rejects::new();
     let mut envs: BTreeMap<u32, EnvMapper> = BTreeMap::new();
+    // Each env's latest map, for re-sending on a repeated observation.
+    let mut last: BTreeMap<u32, (mast_msgs::Header, Vec<u8>)> = BTreeMap::new();
     let mut counters: BTreeMap<String, u64> = BTreeMap::new();
     let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
     let status_key = keys.status("mapper");
@@ -91,6 +95,14 @@ pub async fn run(
                     Ok(Some(m)) => m,
                     Ok(None) => {
                         *counters.entry("repeats".into()).or_default() += 1;
+                        if let Some((_, bytes)) = last.get(&env).filter(|(h, _)| *h == obs.header) {
+                            session
+                                .put(keys.map(env), bytes.clone())
+                                .encoding(encoding_of::<MapMsg>())
+                                .await
+                                .map_err(zerr)?;
+                            *counters.entry("republished".into()).or_default() += 1;
+                        }
                         continue;
                     }
                     Err(e) => {
@@ -98,11 +110,13 @@ pub async fn run(
                         continue;
                     }
                 };
+                let bytes = encode(&map);
                 session
-                    .put(keys.map(env), encode(&map))
+                    .put(keys.map(env), bytes.clone())
                     .encoding(encoding_of::<MapMsg>())
                     .await
                     .map_err(zerr)?;
+                last.insert(env, (map.header, bytes));
                 *counters.entry("maps".into()).or_default() += 1;
             }
             _ = tick.tick() => {

@@ -273,6 +273,73 @@ pub fn choose(logits: &[f32], deterministic: bool, rng: &mut Pcg64Mcg) -> (u8, f
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mast_msgs::{CameraInfo, EpisodeRef, PolarGoal, Pose, RewardTerms};
+
+    fn obs(distance: f32, angle: f32) -> Observation {
+        let t = |c| Tensor::from_u8(vec![1, 1, c], vec![0; c as usize]);
+        Observation {
+            header: Header::new("r", 0, 0, 3),
+            episode: EpisodeRef {
+                split: "val".into(),
+                house: 0,
+                index: 0,
+            },
+            rgb: t(3),
+            depth: Tensor::from_f32(vec![1, 1, 1], &[1.0]),
+            semantic: t(1),
+            camera: CameraInfo {
+                width: 1,
+                height: 1,
+                fx: 1.0,
+                fy: 1.0,
+                cx: 0.5,
+                cy: 0.5,
+                mount_height: 1.25,
+                max_depth: 10.0,
+            },
+            pose: Pose {
+                position: [0.0; 3],
+                yaw: 0.0,
+            },
+            goal: PolarGoal { distance, angle },
+            reward: RewardTerms::default(),
+            collided: false,
+            done: false,
+            metrics: None,
+        }
+    }
+
+    #[test]
+    fn baselines_act_as_documented() {
+        let mut gf = Policy::new(AgentKind::GoalFollower, None, 0, false);
+        let act =
+            |p: &mut Policy, o: &Observation| p.act(&[(o, None)]).pop().unwrap().unwrap().action;
+        assert_eq!(act(&mut gf, &obs(3.0, 0.0)), Action::MoveForward as u8);
+        assert_eq!(act(&mut gf, &obs(3.0, 0.5)), Action::TurnLeft as u8);
+        assert_eq!(act(&mut gf, &obs(3.0, -0.5)), Action::TurnRight as u8);
+        assert_eq!(act(&mut gf, &obs(0.1, 2.0)), Action::Stop as u8);
+        let mut fwd = Policy::new(AgentKind::ForwardOnly, None, 0, false);
+        assert_eq!(act(&mut fwd, &obs(0.1, 2.0)), Action::MoveForward as u8);
+        // Random: every action appears, and a step's draw is reproducible.
+        let mut rnd = Policy::new(AgentKind::Random, None, 5, false);
+        let mut seen = [0; 4];
+        for step in 0..200 {
+            let mut o = obs(3.0, 0.0);
+            o.header.step = step;
+            let a = act(&mut rnd, &o);
+            assert_eq!(
+                a,
+                act(&mut Policy::new(AgentKind::Random, None, 5, false), &o)
+            );
+            seen[a as usize] += 1;
+        }
+        assert!(seen.iter().all(|&n| n > 20), "{seen:?}");
+        assert!(rnd.act(&[(&obs(1.0, 0.0), None)])[0]
+            .as_ref()
+            .unwrap()
+            .behaviour
+            .is_none());
+    }
 
     #[test]
     fn sampling_follows_the_softmax_and_argmax_is_deterministic() {

@@ -16,6 +16,9 @@ use std::process::ExitCode;
 struct Cli {
     #[command(flatten)]
     common: CommonArgs,
+    /// Take the most likely action instead of sampling (sets `policy.deterministic`).
+    #[arg(long, global = true)]
+    deterministic: bool,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -53,8 +56,12 @@ enum Command {
 fn main() -> ExitCode {
     mast_bus::init_logging();
     let cli = Cli::parse();
-    let cfg: PolicyServiceConfig = match mast_bus::config::load(&cli.common) {
-        Ok(c) => c,
+    let cfg: PolicyServiceConfig = match mast_bus::config::load::<PolicyServiceConfig>(&cli.common)
+    {
+        Ok(mut c) => {
+            c.policy.deterministic |= cli.deterministic;
+            c
+        }
         Err(e) => {
             eprintln!("mast-policy: {e}");
             return ExitCode::from(2);

@@ -108,3 +108,64 @@ fn bad_models_and_batches_are_refused_with_a_reason() {
     b.map = None;
     assert!(session.run(&b).unwrap_err().to_string().contains("map"));
 }
+
+/// Parity as the policy runs it: `ort` against the plain-Rust reference
+/// forward pass, same weights and inputs, every variant (cpu preset).
+#[test]
+fn ort_matches_the_reference_forward_pass() {
+    use mast_model::network::{param_specs, NamedWeights, ParamSource};
+    use mast_model::reference::{forward, Inputs};
+    for v in Variant::ALL {
+        let cfg = ModelConfig::preset(v, Preset::Cpu);
+        let mut init = SeededInit::new(21);
+        let mut named = NamedWeights::default();
+        for spec in param_specs(&cfg).unwrap() {
+            let mut values = init.values(&spec).unwrap();
+            // A larger actor so logits differ by more than rounding.
+            if spec.name.starts_with("actor.") {
+                values.iter_mut().for_each(|x| *x *= 100.0);
+            }
+            named
+                .0
+                .insert(spec.name.clone(), (spec.shape.clone(), values));
+        }
+        let model = export(&cfg, &mut named.clone()).unwrap();
+        let mut session = PolicySession::new(&model.bytes, 1).unwrap();
+        let b = batch(&cfg, 3, 9);
+        let got = session.run(&b).unwrap();
+        let want = forward(
+            &cfg,
+            &named,
+            &Inputs {
+                batch: 3,
+                rgbd: b.rgbd.clone(),
+                map: b.map.clone(),
+                goal: b.goal.clone(),
+                prev_action: b.prev_action.clone(),
+                h0: b.h0.clone(),
+                not_done: b.not_done.clone(),
+            },
+        )
+        .unwrap();
+        let max = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max)
+        };
+        assert_eq!(got.logits.len(), want.logits.len());
+        let d = [
+            max(&got.logits, &want.logits),
+            max(&got.value, &want.value),
+            max(&got.h1, &want.h1),
+        ];
+        assert!(
+            d.iter().all(|&x| x < 1e-4),
+            "{v}: logits/value/h1 differ by {d:?}"
+        );
+        if let (Some(a), Some(b)) = (&got.attention, &want.attention) {
+            assert!(max(a, b) < 1e-4, "{v}: attention differs by {}", max(a, b));
+        }
+        assert_eq!(got.attention.is_some(), v.has_attention());
+    }
+}
