@@ -15,3 +15,6 @@ pub use config::{ModelConfig, Preset, Variant};
 pub use network::{
     export, param_specs, Exported, ModelError, NamedWeights, ParamSource, SeededInit,
 };
+/// The network's inputs and outputs, flattened row-major (docs/model.md);
+/// the reference pass and the policy's ONNX Runtime batches share them.
+pub use reference::{Inputs, Outputs};

@@ -12,7 +12,7 @@ use crate::position::position_index;
 
 /// The network's inputs, flattened row-major, with the shapes of the ONNX
 /// model's inputs.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Inputs {
     /// B.
     pub batch: usize,

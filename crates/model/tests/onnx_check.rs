@@ -4,23 +4,12 @@
 //! `check_onnx.py`, run with the interpreter that `scripts/python-env`
 //! prepares (`MAST_PYTHON`, else the workspace's `.venv`).
 
-use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
-use std::path::PathBuf;
-use std::process::Command;
+mod common;
+use common::python;
 
-fn python() -> PathBuf {
-    let p = std::env::var_os("MAST_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python")
-        });
-    assert!(
-        p.exists(),
-        "{} is missing: run ./scripts/python-env (scripts/test does) to install the ONNX checker and runtime",
-        p.display()
-    );
-    p
-}
+use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
+
+use std::process::Command;
 
 #[test]
 fn every_variant_passes_the_onnx_checker_and_runs_in_onnx_runtime() {

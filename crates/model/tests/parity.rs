@@ -7,32 +7,21 @@
 //! (`MAST_PYTHON`, else the workspace's `.venv`), and every output (logits,
 //! value, h1, attention) must agree within 1e-4.
 
+mod common;
+use common::python;
+
 use mast_model::network::{NamedWeights, ParamSource, SeededInit};
 use mast_model::reference::{forward, Inputs, Outputs};
 use mast_model::{export, param_specs, ModelConfig, Preset, Variant};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 const TOLERANCE: f32 = 1e-4;
 const BATCH: usize = 3;
 /// Factor on the actor's seeded weights (see `parity`).
 const ACTOR_GAIN: f32 = 100.0;
-
-fn python() -> PathBuf {
-    let p = std::env::var_os("MAST_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python")
-        });
-    assert!(
-        p.exists(),
-        "{} is missing: run ./scripts/python-env (scripts/test does) to install ONNX Runtime",
-        p.display()
-    );
-    p
-}
 
 /// Seeded weights, drawn in the order of `param_specs` (as `export` would).
 fn seeded_weights(cfg: &ModelConfig, seed: u64) -> NamedWeights {

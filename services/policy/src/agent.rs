@@ -168,7 +168,7 @@ impl Policy {
             batch.not_done.push(if start { 0.0 } else { 1.0 });
             rows.push(i);
         }
-        batch.size = rows.len();
+        batch.batch = rows.len();
         if !rows.is_empty() {
             let version = model.version;
             match model.session.run(&batch) {

@@ -32,7 +32,7 @@ pub fn bench(
     let mut rows = Vec::new();
     for &n in batches {
         let b = Batch {
-            size: n,
+            batch: n,
             rgbd: (0..n * 4 * px).map(|i| (i % 255) as f32 / 255.0).collect(),
             map: cfg.map_channels().map(|c| {
                 (0..n * (c * cfg.map_side * cfg.map_side) as usize)

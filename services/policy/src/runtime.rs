@@ -102,30 +102,12 @@ pub struct Interface {
     pub attention: bool,
 }
 
-/// One batch of inputs, flattened row-major (see docs/model.md).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Batch {
-    pub size: usize,
-    pub rgbd: Vec<f32>,
-    pub map: Option<Vec<f32>>,
-    pub goal: Vec<f32>,
-    pub prev_action: Vec<i64>,
-    pub h0: Vec<f32>,
-    pub not_done: Vec<f32>,
-}
+/// One batch of network inputs (the network's own type; see docs/model.md).
+pub type Batch = mast_model::Inputs;
 
-/// What one batch gave.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BatchOutput {
-    /// `[B, 4]`.
-    pub logits: Vec<f32>,
-    /// `[B]`.
-    pub value: Vec<f32>,
-    /// `[B, N_h]`.
-    pub h1: Vec<f32>,
-    /// `[B, heads, T, T]` for attention variants.
-    pub attention: Option<Vec<f32>>,
-}
+/// What one batch gave: `logits` `[B,4]`, `value` `[B,1]`, `h1` `[1,B,N_h]`,
+/// `attention` for the Transformer variants.
+pub type BatchOutput = mast_model::Outputs;
 
 /// A checked model ready to run.
 pub struct PolicySession {
@@ -209,7 +191,7 @@ impl PolicySession {
     /// Runs one batch.
     pub fn run(&mut self, b: &Batch) -> Result<BatchOutput, RuntimeError> {
         let i = &self.interface;
-        let n = b.size;
+        let n = b.batch;
         let px = i.image_size * i.image_size;
         let check = |name: &str, got: usize, want: usize| {
             if got == want {

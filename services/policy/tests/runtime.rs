@@ -17,7 +17,7 @@ fn batch(cfg: &ModelConfig, n: usize, seed: u64) -> Batch {
     let px = (cfg.image_size * cfg.image_size) as usize;
     let h = cfg.hidden as usize;
     Batch {
-        size: n,
+        batch: n,
         rgbd: (0..n * 4 * px).map(|_| rnd()).collect(),
         map: cfg.map_channels().map(|c| {
             (0..n * (c * cfg.map_side * cfg.map_side) as usize)
@@ -33,11 +33,11 @@ fn batch(cfg: &ModelConfig, n: usize, seed: u64) -> Batch {
 
 fn row(b: &Batch, k: usize) -> Batch {
     let per = |v: &Vec<f32>| {
-        let w = v.len() / b.size;
+        let w = v.len() / b.batch;
         v[k * w..(k + 1) * w].to_vec()
     };
     Batch {
-        size: 1,
+        batch: 1,
         rgbd: per(&b.rgbd),
         map: b.map.as_ref().map(per),
         goal: per(&b.goal),
@@ -114,7 +114,7 @@ fn bad_models_and_batches_are_refused_with_a_reason() {
 #[test]
 fn ort_matches_the_reference_forward_pass() {
     use mast_model::network::{param_specs, NamedWeights, ParamSource};
-    use mast_model::reference::{forward, Inputs};
+    use mast_model::reference::forward;
     for v in Variant::ALL {
         let cfg = ModelConfig::preset(v, Preset::Cpu);
         let mut init = SeededInit::new(21);
@@ -133,20 +133,7 @@ fn ort_matches_the_reference_forward_pass() {
         let mut session = PolicySession::new(&model.bytes, 1).unwrap();
         let b = batch(&cfg, 3, 9);
         let got = session.run(&b).unwrap();
-        let want = forward(
-            &cfg,
-            &named,
-            &Inputs {
-                batch: 3,
-                rgbd: b.rgbd.clone(),
-                map: b.map.clone(),
-                goal: b.goal.clone(),
-                prev_action: b.prev_action.clone(),
-                h0: b.h0.clone(),
-                not_done: b.not_done.clone(),
-            },
-        )
-        .unwrap();
+        let want = forward(&cfg, &named, &b).unwrap();
         let max = |a: &[f32], b: &[f32]| {
             a.iter()
                 .zip(b)
