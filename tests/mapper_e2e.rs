@@ -6,23 +6,12 @@
 
 mod common;
 
-use common::{free_port, router, Service};
+use common::{free_port, recv, router, Service};
 use mast_bus::encoding_of;
-use mast_msgs::{decode, encode, Action, ActionMsg, Keys, MapMsg, Observation, Status};
+use mast_msgs::{encode, Action, ActionMsg, Keys, MapMsg, Observation, Status};
 use std::collections::BTreeMap;
-use std::time::Duration;
 
 const NS: &str = "e2e/mapper";
-
-type Sub = zenoh::pubsub::Subscriber<flume::Receiver<zenoh::sample::Sample>>;
-
-async fn recv<M: mast_msgs::Message>(sub: &Sub) -> M {
-    let s = tokio::time::timeout(Duration::from_secs(60), sub.recv_async())
-        .await
-        .expect("a message within 60 s")
-        .expect("subscriber open");
-    decode(&s.payload().to_bytes()).expect("a valid message")
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn maps_follow_observations_and_coverage_grows_then_resets() {

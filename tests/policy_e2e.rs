@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{free_port, router, Service};
+use common::{free_port, recv, router, Service};
 use mast_bus::encoding_of;
 use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
 use mast_msgs::{decode, encode, ActionMsg, Keys, Status, WeightsMsg, PROTOCOL_VERSION};
@@ -14,14 +14,8 @@ use std::time::Duration;
 
 const NS: &str = "e2e/policy";
 
-type Sub = zenoh::pubsub::Subscriber<flume::Receiver<zenoh::sample::Sample>>;
-
-async fn next_action(sub: &Sub) -> ActionMsg {
-    let s = tokio::time::timeout(Duration::from_secs(60), sub.recv_async())
-        .await
-        .expect("an action within 60 s")
-        .unwrap();
-    decode(&s.payload().to_bytes()).expect("a valid action")
+async fn next_action(sub: &common::Sub) -> ActionMsg {
+    recv(sub).await
 }
 
 fn weights(version: u64, model: Vec<u8>, sha256: String) -> WeightsMsg {

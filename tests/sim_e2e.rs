@@ -6,9 +6,9 @@
 
 mod common;
 
-use common::{free_port, router, Service};
+use common::{free_port, recv, router, Service, Sub};
 use mast::oracle::{OracleGuide, OracleParams};
-use mast_bus::encoding_of;
+
 use mast_msgs::{
     decode, encode, Action, ActionMsg, EpisodeEnd, Header, Keys, Observation, SceneInfo, Status,
 };
@@ -17,19 +17,8 @@ use std::time::Duration;
 const NS: &str = "e2e/sim";
 const RUN: &str = "run-e2e";
 
-async fn next_obs(
-    sub: &zenoh::pubsub::Subscriber<flume::Receiver<zenoh::sample::Sample>>,
-) -> Observation {
-    let sample = tokio::time::timeout(Duration::from_secs(60), sub.recv_async())
-        .await
-        .expect("an observation within 60 s")
-        .expect("subscriber open");
-    assert_eq!(
-        sample.encoding().to_string(),
-        encoding_of::<Observation>().to_string(),
-        "observations say they are CBOR with their schema"
-    );
-    decode(&sample.payload().to_bytes()).expect("a valid observation")
+async fn next_obs(sub: &Sub) -> Observation {
+    recv(sub).await
 }
 
 async fn send(session: &zenoh::Session, keys: &Keys, env: u32, bytes: Vec<u8>) {

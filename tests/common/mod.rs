@@ -36,6 +36,24 @@ pub async fn router(port: u16) -> zenoh::Session {
         .expect("router session")
 }
 
+/// A subscriber that queues samples.
+pub type Sub = zenoh::pubsub::Subscriber<flume::Receiver<zenoh::sample::Sample>>;
+
+/// The next message on `sub` (within 60 s), checked to carry `M`'s encoding
+/// and decoded.
+pub async fn recv<M: mast_msgs::Message>(sub: &Sub) -> M {
+    let sample = tokio::time::timeout(Duration::from_secs(60), sub.recv_async())
+        .await
+        .unwrap_or_else(|_| panic!("a {} within 60 s", M::NAME))
+        .expect("subscriber open");
+    assert_eq!(
+        sample.encoding().to_string(),
+        mast_bus::encoding_of::<M>().to_string(),
+        "messages say they are CBOR with their schema"
+    );
+    mast_msgs::decode(&sample.payload().to_bytes()).expect("a valid message")
+}
+
 /// A child process, SIGTERMed (then killed) when dropped.
 pub struct Service {
     pub child: Child,
