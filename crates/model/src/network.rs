@@ -285,7 +285,7 @@ pub fn export(cfg: &ModelConfig, source: &mut dyn ParamSource) -> Result<Exporte
         FLOAT,
         &[b.clone(), Dim::Fixed(GOAL_FEATURES as i64)],
     );
-    let prev = net.g.input("prev_action", INT64, &[b.clone()]);
+    let prev = net.g.input("prev_action", INT64, std::slice::from_ref(&b));
     let h0 = net.g.input(
         "h0",
         FLOAT,
