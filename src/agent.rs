@@ -19,11 +19,7 @@ pub async fn run(
     let keys = Keys::new(&bus.namespace).map_err(|e| BusError::Config(e.to_string()))?;
     let session = mast_bus::open_session(&bus).await?;
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
-    let obs_sub = session
-        .declare_subscriber(keys.obs_all())
-        .with(flume::bounded(4096))
-        .await
-        .map_err(zerr)?;
+    let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 4096).await?;
     let rejects = Rejects::new();
     let mut guides: BTreeMap<u32, OracleGuide> = BTreeMap::new();
     let mut answered: HashSet<(u32, u64, u32)> = HashSet::new();

@@ -71,11 +71,7 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
     let keys = Keys::new(&opts.namespace)?;
     let router = open_router(&opts.router).await?;
     tracing::info!("router listening on {}", opts.router);
-    let episodes = router
-        .declare_subscriber(keys.episode_end_all())
-        .with(flume::bounded(1024))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let episodes = mast_bus::subscribe(&router, &keys.episode_end_all(), 1024).await?;
 
     let mut running = Vec::new();
     for name in SERVICES {

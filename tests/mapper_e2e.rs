@@ -18,19 +18,13 @@ async fn maps_follow_observations_and_coverage_grows_then_resets() {
     let port = free_port();
     let session = router(port).await;
     let keys = Keys::new(NS).unwrap();
-    let obs_sub = session
-        .declare_subscriber(keys.obs(0))
-        .with(flume::bounded(256))
+    let obs_sub = mast_bus::subscribe(&session, &keys.obs(0), 256)
         .await
         .unwrap();
-    let map_sub = session
-        .declare_subscriber(keys.map(0))
-        .with(flume::bounded(256))
+    let map_sub = mast_bus::subscribe(&session, &keys.map(0), 256)
         .await
         .unwrap();
-    let status_sub = session
-        .declare_subscriber(keys.status("mapper"))
-        .with(flume::bounded(64))
+    let status_sub = mast_bus::subscribe(&session, &keys.status("mapper"), 64)
         .await
         .unwrap();
     let connect = format!("tcp/127.0.0.1:{port}");

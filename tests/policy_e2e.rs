@@ -34,14 +34,10 @@ async fn episodes_run_and_weights_swap_without_losing_a_step() {
     let port = free_port();
     let session = router(port).await;
     let keys = Keys::new(NS).unwrap();
-    let actions = session
-        .declare_subscriber(keys.action(0))
-        .with(flume::bounded(4096))
+    let actions = mast_bus::subscribe(&session, &keys.action(0), 4096)
         .await
         .unwrap();
-    let status = session
-        .declare_subscriber(keys.status("policy"))
-        .with(flume::bounded(64))
+    let status = mast_bus::subscribe(&session, &keys.status("policy"), 64)
         .await
         .unwrap();
     let connect = format!("tcp/127.0.0.1:{port}");

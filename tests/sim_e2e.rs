@@ -30,19 +30,13 @@ async fn sim_drives_an_episode_to_success_over_zenoh() {
     let port = free_port();
     let session = router(port).await;
     let keys = Keys::new(NS).unwrap();
-    let obs_sub = session
-        .declare_subscriber(keys.obs(0))
-        .with(flume::bounded(256))
+    let obs_sub = mast_bus::subscribe(&session, &keys.obs(0), 256)
         .await
         .unwrap();
-    let end_sub = session
-        .declare_subscriber(keys.episode_end(0))
-        .with(flume::bounded(16))
+    let end_sub = mast_bus::subscribe(&session, &keys.episode_end(0), 16)
         .await
         .unwrap();
-    let status_sub = session
-        .declare_subscriber(keys.status("sim"))
-        .with(flume::bounded(64))
+    let status_sub = mast_bus::subscribe(&session, &keys.status("sim"), 64)
         .await
         .unwrap();
     let args: Vec<String> = [

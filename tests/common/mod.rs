@@ -37,7 +37,7 @@ pub async fn router(port: u16) -> zenoh::Session {
 }
 
 /// A subscriber that queues samples.
-pub type Sub = zenoh::pubsub::Subscriber<flume::Receiver<zenoh::sample::Sample>>;
+pub type Sub = mast_bus::QueuedSubscriber;
 
 /// The next message on `sub` (within 60 s), checked to carry `M`'s encoding
 /// and decoded.

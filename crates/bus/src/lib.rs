@@ -9,7 +9,7 @@ pub mod session;
 
 pub use config::{BusConfig, CommonArgs, ConfigError, Mode};
 pub use rejects::Rejects;
-pub use session::{encoding_of, open_session, publish, BusError};
+pub use session::{encoding_of, open_session, publish, subscribe, BusError, QueuedSubscriber};
 
 /// Resolves on Ctrl-C (SIGINT) or SIGTERM (what `docker stop` and `mast up`
 /// send), whichever comes first.

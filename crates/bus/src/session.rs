@@ -66,6 +66,23 @@ pub async fn open_session(bus: &BusConfig) -> Result<zenoh::Session, BusError> {
     })
 }
 
+/// A subscriber whose samples wait in a bounded queue (read with
+/// `recv_async`); beyond `capacity` waiting samples Zenoh drops new ones.
+pub type QueuedSubscriber = zenoh::pubsub::Subscriber<flume::Receiver<zenoh::sample::Sample>>;
+
+/// Subscribes to `key` with a queue of `capacity` samples.
+pub async fn subscribe(
+    session: &zenoh::Session,
+    key: &str,
+    capacity: usize,
+) -> Result<QueuedSubscriber, BusError> {
+    session
+        .declare_subscriber(key.to_string())
+        .with(flume::bounded(capacity))
+        .await
+        .map_err(|e| BusError::Zenoh(format!("subscribe {key}: {e}")))
+}
+
 /// The Zenoh encoding of message type `M`: CBOR with its schema id.
 pub fn encoding_of<M: Message>() -> Encoding {
     Encoding::APPLICATION_CBOR.with_schema(M::schema_id())

@@ -51,11 +51,7 @@ pub async fn run(
         .map_err(|e| BusError::Config(format!("bus.namespace: {e}")))?;
     let session = mast_bus::open_session(&cfg.bus).await?;
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
-    let obs_sub = session
-        .declare_subscriber(keys.obs_all())
-        .with(flume::bounded(INBOX))
-        .await
-        .map_err(zerr)?;
+    let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), INBOX).await?;
     let rejects = Rejects::new();
     let mut envs: BTreeMap<u32, EnvMapper> = BTreeMap::new();
     // Each env's latest map, for re-sending on a repeated observation.

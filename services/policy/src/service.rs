@@ -147,21 +147,9 @@ pub async fn run(
     let mut policy = Policy::new(p.agent, model, p.seed, p.deterministic);
     let session = mast_bus::open_session(&cfg.bus).await?;
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
-    let obs_sub = session
-        .declare_subscriber(keys.obs_all())
-        .with(flume::bounded(4096))
-        .await
-        .map_err(zerr)?;
-    let map_sub = session
-        .declare_subscriber(keys.map_all())
-        .with(flume::bounded(4096))
-        .await
-        .map_err(zerr)?;
-    let weights_sub = session
-        .declare_subscriber(keys.weights())
-        .with(flume::bounded(8))
-        .await
-        .map_err(zerr)?;
+    let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 4096).await?;
+    let map_sub = mast_bus::subscribe(&session, &keys.map_all(), 4096).await?;
+    let weights_sub = mast_bus::subscribe(&session, &keys.weights(), 8).await?;
     let rejects = Rejects::new();
     let mut observations: BTreeMap<Key, Observation> = BTreeMap::new();
     let mut maps: BTreeMap<Key, MapMsg> = BTreeMap::new();
