@@ -35,6 +35,24 @@ pub async fn shutdown_signal() {
     }
 }
 
+/// Runs a service's bus loop on a multi-threaded Tokio runtime until it
+/// returns; the loop gets [`shutdown_signal`] to stop on. What every
+/// service binary's `serve` does.
+pub fn serve<Fut, E>(
+    service: impl FnOnce(std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>) -> Fut,
+) -> Result<(), String>
+where
+    Fut: std::future::Future<Output = Result<(), E>>,
+    E: std::fmt::Display,
+{
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the runtime: {e}"))?;
+    rt.block_on(service(Box::pin(shutdown_signal())))
+        .map_err(|e| e.to_string())
+}
+
 /// Sets up `tracing` output for a service: `RUST_LOG` (default `info`, with
 /// Zenoh's own chatter at `warn`) to stderr.
 pub fn init_logging() {

@@ -68,14 +68,7 @@ fn main() -> ExitCode {
         }
     };
     let result: Result<(), String> = match cli.command.unwrap_or(Command::Serve) {
-        Command::Serve => tokio::runtime::Builder::new_multi_thread()
-            .enable_all()
-            .build()
-            .map_err(|e| e.to_string())
-            .and_then(|rt| {
-                rt.block_on(service::run(cfg, mast_bus::shutdown_signal()))
-                    .map_err(|e| e.to_string())
-            }),
+        Command::Serve => mast_bus::serve(|shutdown| service::run(cfg, shutdown)),
         Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
         Command::InitModel {
             variant,

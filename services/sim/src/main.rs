@@ -91,7 +91,7 @@ fn main() -> ExitCode {
         return ExitCode::from(2);
     }
     let result: Result<(), String> = match cli.command.unwrap_or(Command::Serve) {
-        Command::Serve => serve(cfg),
+        Command::Serve => mast_bus::serve(|shutdown| service::run(cfg, shutdown)),
         Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
         Command::ExportScene { split, house, out } => {
             tools::export_scene(&cfg.sim, split, house, &out).map_err(|e| e.to_string())
@@ -131,13 +131,4 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
-}
-
-fn serve(cfg: SimServiceConfig) -> Result<(), String> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| e.to_string())?;
-    rt.block_on(service::run(cfg, mast_bus::shutdown_signal()))
-        .map_err(|e| e.to_string())
 }
