@@ -1,11 +1,13 @@
 //! The MaAST policy network, defined once: the paper's variants and presets
 //! ([`config`]), the map Transformer's positional index ([`position`]), and
 //! the ONNX graph writer ([`network`], on the protobuf subset of [`onnx`]),
-//! and an independent plain-Rust forward pass for parity checks ([`reference`]).
+//! an independent plain-Rust forward pass for parity checks ([`reference`]),
+//! and the encoding of observations and maps into inputs ([`features`]).
 //! The policy runs the exported model with ONNX Runtime; the trainer fills
 //! the same graph with trained weights.
 
 pub mod config;
+pub mod features;
 pub mod network;
 pub mod onnx;
 pub mod position;

@@ -8,8 +8,8 @@
 //! (tested), so only a sample whose draw lies that close to a category
 //! boundary could differ between batch compositions.
 
-use crate::features::{self, FeatureError};
 use crate::runtime::{Batch, PolicySession, RuntimeError};
+use mast_model::features::{self, FeatureError};
 use mast_msgs::{Action, ActionMsg, BehaviourInfo, Header, MapMsg, Observation, Tensor};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;

@@ -90,17 +90,7 @@ pub fn environment() -> Result<&'static ort::environment::Environment, RuntimeEr
 }
 
 /// What a loaded model takes and gives (read from the model itself).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Interface {
-    /// RGB-D side (square).
-    pub image_size: usize,
-    /// `(channels, side)` of the map input, for map variants.
-    pub map: Option<(usize, usize)>,
-    /// GRU width N_h.
-    pub hidden: usize,
-    /// Whether the model outputs attention weights.
-    pub attention: bool,
-}
+pub use mast_model::features::Interface;
 
 /// One batch of network inputs (the network's own type; see docs/model.md).
 pub type Batch = mast_model::Inputs;

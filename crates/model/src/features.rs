@@ -1,9 +1,38 @@
 //! From protocol messages to the network's inputs (docs/model.md): RGB/255
 //! and depth/max_depth channel-first, the map as multi-hot channels (42
 //! classes, or the 3 occupancy states), the goal as (distance, cos, sin).
+//! The policy (acting) and the trainer (learning) encode observations with
+//! these same functions, so both see the same numbers.
 
-use crate::runtime::Interface;
+use crate::config::ModelConfig;
 use mast_msgs::{MapMsg, Observation};
+
+/// What a network takes and gives: the sizes its inputs are encoded to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Interface {
+    /// RGB-D side (square).
+    pub image_size: usize,
+    /// `(channels, side)` of the map input, for map variants.
+    pub map: Option<(usize, usize)>,
+    /// GRU width N_h.
+    pub hidden: usize,
+    /// Whether the model outputs attention weights.
+    pub attention: bool,
+}
+
+impl Interface {
+    /// The interface of the network `cfg` describes.
+    pub fn of(cfg: &ModelConfig) -> Interface {
+        Interface {
+            image_size: cfg.image_size as usize,
+            map: cfg
+                .map_channels()
+                .map(|c| (c as usize, cfg.map_side as usize)),
+            hidden: cfg.hidden as usize,
+            attention: cfg.variant.has_attention(),
+        }
+    }
+}
 
 /// An observation (and map) that does not fit the loaded model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
