@@ -127,7 +127,7 @@ async fn maps_follow_observations_and_coverage_grows_then_resets() {
         second[0].coverage.revealed, second[0].coverage.newly_revealed,
         "coverage restarts with the episode"
     );
-    let r2 = 2 * 8u32; // the default radius
+    let r2 = 2 * 4u32; // the default radius
     assert_eq!(first[0].semantic.shape, vec![r2, r2]);
     assert!(
         first[0].semantic.to_u64().unwrap().iter().any(|&b| b != 0),

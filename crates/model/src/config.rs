@@ -151,6 +151,10 @@ impl CnnSpec {
     pub const MAP: CnnSpec = CnnSpec {
         layers: [(32, 4, 2), (64, 3, 1), (32, 3, 1)],
     };
+    /// Three 3×3/1 layers for an 8-cell map (8 → 6 → 4 → 2).
+    pub const SMALL_MAP: CnnSpec = CnnSpec {
+        layers: [(32, 3, 1), (64, 3, 1), (32, 3, 1)],
+    };
 
     /// Output side for a square input of side `n` (no padding).
     pub fn out_side(&self, n: u32) -> Option<u32> {
@@ -213,12 +217,15 @@ impl ModelConfig {
                 visual_cnn: CnnSpec::SIMPLE,
                 map_cnn: CnnSpec::MAP,
             },
-            // 64² images, the mapper's default 16-cell map (256 tokens),
-            // N_h 128 and a 64-wide Transformer.
+            // 64² images, the mapper's default 8-cell map (64 tokens of
+            // 0.5 m: ±2 m around the agent), N_h 128 and a 64-wide
+            // Transformer. A 16-cell map (256 tokens) made a PPO update of
+            // MaAST 6.6× slower (14.0 s against 2.1 s for 4 envs × 64 steps,
+            // `mast-trainer bench`): attention is quadratic in the tokens.
             Preset::Cpu => ModelConfig {
                 variant,
                 image_size: 64,
-                map_side: 16,
+                map_side: 8,
                 num_classes: 42,
                 hidden: 128,
                 embed: 64,
@@ -227,7 +234,7 @@ impl ModelConfig {
                 feed_forward: 128,
                 small_embed: 32,
                 visual_cnn: CnnSpec::SIMPLE,
-                map_cnn: CnnSpec::MAP,
+                map_cnn: CnnSpec::SMALL_MAP,
             },
         }
     }
@@ -350,6 +357,8 @@ mod tests {
         assert_eq!(CnnSpec::SIMPLE.out_side(128), Some(12));
         assert_eq!(CnnSpec::SIMPLE.out_side(256), Some(28));
         assert_eq!(CnnSpec::MAP.out_side(16), Some(3));
+        assert_eq!(CnnSpec::SMALL_MAP.out_side(8), Some(2));
+        assert_eq!(CnnSpec::MAP.out_side(8), None);
         assert_eq!(CnnSpec::SIMPLE.out_side(16), None);
         for v in Variant::ALL {
             for p in [Preset::Cpu, Preset::Paper] {

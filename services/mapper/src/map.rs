@@ -35,13 +35,14 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MapperConfig {
-    /// `r`: the egocentric map is `2r × 2r` cells. Default 8: 256 cells, the
-    /// policy's token budget (256 map tokens of width 128 already cost about
-    /// 0.2 GFLOP per sample in the map Transformer).
+    /// `r`: the egocentric map is `2r × 2r` cells. Default 4: 64 cells, the
+    /// cpu model preset's map (attention is quadratic in the cells: a
+    /// 16 × 16 map made a MaAST PPO update 6.6× slower). The paper preset
+    /// reads `r = 16` (with `cell_size = 0.25`).
     pub radius: u32,
-    /// Side of a map cell, metres. Default 0.25: one cell is one
-    /// MOVE_FORWARD step, and `2r · cell` = 4 m of view, the extent of
-    /// exp4nav's small egocentric map (±40 cells of 5 cm).
+    /// Side of a map cell, metres. Default 0.5: `2r · cell` = 4 m of view
+    /// (±2 m), the extent of exp4nav's small egocentric map (±40 cells of
+    /// 5 cm); a 1 m doorway is two cells.
     pub cell_size: f32,
     /// Points lower than this above the floor are traversable floor
     /// (`FREE`), metres. Default 0.1: the sim's step height (solids lower
@@ -68,8 +69,8 @@ pub struct MapperConfig {
 impl Default for MapperConfig {
     fn default() -> Self {
         MapperConfig {
-            radius: 8,
-            cell_size: 0.25,
+            radius: 4,
+            cell_size: 0.5,
             floor_height: 0.1,
             obstacle_height: 1.5,
             semantic_height: 2.2,
@@ -1033,6 +1034,16 @@ pub fn bench(sizes: &[u32], frames: usize) -> Vec<BenchRow> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The geometry these tests were written for: 16 × 16 cells of 0.25 m
+    /// (one cell per forward step), finer than the default.
+    fn fine() -> MapperConfig {
+        MapperConfig {
+            radius: 8,
+            cell_size: 0.25,
+            ..MapperConfig::default()
+        }
+    }
     use mast_scene::{Scene, SceneObject};
     use mast_sim::camera::{render, CameraSpec};
     use mast_sim::navgrid::{NavGrid, NavParams};
@@ -1106,7 +1117,7 @@ mod tests {
         // x ∈ [2.5, 3.5], z ∈ [1.2, 1.8], 0.75 m high.
         let (tmin, tmax) = ([2.5, 0.0, 1.2], [3.5, 0.75, 1.8]);
         let house = box_room(vec![SceneObject::boxed(c::TABLE, tmin, tmax)]);
-        let mut m = EnvMapper::new(MapperConfig::default());
+        let mut m = EnvMapper::new(fine());
         for o in full_turn(&house, [3.0, 0.0, 3.5], 0) {
             m.update(&o).unwrap().unwrap();
         }
@@ -1219,7 +1230,7 @@ mod tests {
             },
         );
         let spec = CameraSpec::default();
-        let mut m = EnvMapper::new(MapperConfig::default());
+        let mut m = EnvMapper::new(fine());
         let mut step = 0;
         for i in 0..10 {
             let ep = house.episode(i, &Default::default()).unwrap();
@@ -1370,7 +1381,7 @@ mod tests {
                 pose,
                 Header::new("t", 0, 0, 0),
             );
-            let mut m = EnvMapper::new(MapperConfig::default());
+            let mut m = EnvMapper::new(fine());
             let msg = m.update(&o).unwrap().unwrap();
             let r = m.config().radius as usize;
             let n = 2 * r;
@@ -1415,7 +1426,7 @@ mod tests {
     #[test]
     fn repeats_and_old_episodes_are_ignored_and_new_episodes_reset() {
         let seq = synthetic_sequence(3, 6);
-        let mut m = EnvMapper::new(MapperConfig::default());
+        let mut m = EnvMapper::new(fine());
         for o in &seq[..4] {
             m.update(o).unwrap().unwrap();
         }
@@ -1447,7 +1458,7 @@ mod tests {
         next.header.episode_id = 4;
         let msg = m.update(&next).unwrap().unwrap();
         assert_eq!(msg.coverage.revealed, msg.coverage.newly_revealed);
-        let mut fresh = EnvMapper::new(MapperConfig::default());
+        let mut fresh = EnvMapper::new(fine());
         let alone = fresh.update(&next).unwrap().unwrap();
         assert_eq!(msg, alone, "a reset map equals a fresh mapper's");
         assert_eq!(m.current(), Some((4, 0)));
@@ -1463,7 +1474,7 @@ mod tests {
             [2.5, 0.8, 1.8],
         )]);
         let spec = CameraSpec::square(64);
-        let mut m = EnvMapper::new(MapperConfig::default());
+        let mut m = EnvMapper::new(fine());
         let (mut last, mut sum) = (0u32, 0u32);
         for k in 0..40u32 {
             let pose = Pose {
@@ -1489,7 +1500,7 @@ mod tests {
     #[test]
     fn bad_observations_are_rejected_and_change_nothing() {
         let seq = synthetic_sequence(0, 3);
-        let mut m = EnvMapper::new(MapperConfig::default());
+        let mut m = EnvMapper::new(fine());
         m.update(&seq[0]).unwrap().unwrap();
         let before = (m.egocentric(&seq[1].pose), m.coverage(), m.current());
 
@@ -1536,7 +1547,7 @@ mod tests {
     fn same_observations_give_identical_maps() {
         let seq = synthetic_sequence(0, 12);
         for cfg in [
-            MapperConfig::default(),
+            fine(),
             MapperConfig {
                 predicted: PredictedSemantics {
                     enabled: true,
@@ -1570,14 +1581,14 @@ mod tests {
         let seq = synthetic_sequence(0, 10);
         let predicted = |p: PredictedSemantics| MapperConfig {
             predicted: p,
-            ..Default::default()
+            ..fine()
         };
         let run = |cfg: MapperConfig| {
             let mut m = EnvMapper::new(cfg);
             let msgs: Vec<_> = seq.iter().map(|o| m.update(o).unwrap().unwrap()).collect();
             (m, msgs)
         };
-        let (truth, truth_msgs) = run(MapperConfig::default());
+        let (truth, truth_msgs) = run(fine());
         // Disabled: ground truth, whatever the other settings.
         let (_, off) = run(predicted(PredictedSemantics {
             enabled: false,
@@ -1681,6 +1692,7 @@ mod tests {
     #[test]
     fn config_validation_names_the_key() {
         assert_eq!(MapperConfig::default().validate(), Ok(()));
+        assert_eq!(fine().validate(), Ok(()));
         let bad = MapperConfig {
             radius: 0,
             ..Default::default()
@@ -1696,7 +1708,7 @@ mod tests {
             .contains("mapper.obstacle_height"));
         let bad = MapperConfig {
             extent: 1000.0,
-            ..Default::default()
+            ..fine()
         };
         assert!(bad.validate().unwrap_err().contains("mapper.extent"));
         let bad = MapperConfig {
@@ -1712,9 +1724,9 @@ mod tests {
             .contains("mapper.predicted.keep_fraction"));
         // serde: defaults fill in, unknown keys are refused.
         let cfg: MapperConfig =
-            serde_json::from_str(r#"{"radius": 4, "predicted": {"enabled": true}}"#).unwrap();
-        assert_eq!(cfg.radius, 4);
-        assert_eq!(cfg.cell_size, 0.25);
+            serde_json::from_str(r#"{"radius": 6, "predicted": {"enabled": true}}"#).unwrap();
+        assert_eq!(cfg.radius, 6);
+        assert_eq!(cfg.cell_size, 0.5);
         assert!(cfg.predicted.enabled);
         assert_eq!(cfg.predicted.keep_fraction, 0.7);
         assert!(serde_json::from_str::<MapperConfig>(r#"{"radius_": 4}"#).is_err());
@@ -1723,7 +1735,7 @@ mod tests {
     #[test]
     fn the_synthetic_room_maps_its_boxes() {
         let cam = synthetic_camera(64);
-        let mut m = EnvMapper::new(MapperConfig::default());
+        let mut m = EnvMapper::new(fine());
         for k in 0..36 {
             let pose = Pose {
                 position: [4.0, 0.0, 3.2],

@@ -18,7 +18,7 @@ fn print_config_shows_the_mapper_section() {
         text.contains("[mapper]") && text.contains("radius = 12"),
         "{text}"
     );
-    assert!(text.contains("cell_size = 0.25"), "{text}");
+    assert!(text.contains("cell_size = 0.5"), "{text}");
 }
 
 #[test]
