@@ -76,6 +76,7 @@ pub async fn run(
         session
             .put(keys.action(h.env_id), encode(&msg))
             .encoding(encoding_of::<ActionMsg>())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
             .map_err(zerr)?;
         // Forget answered steps of old episodes.

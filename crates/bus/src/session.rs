@@ -97,6 +97,7 @@ pub async fn publish<M: Message>(
     session
         .put(key, encode(msg))
         .encoding(encoding_of::<M>())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
         .await
         .map_err(|e| BusError::Zenoh(e.to_string()))
 }

@@ -95,6 +95,7 @@ pub async fn run(
                             session
                                 .put(keys.map(env), bytes.clone())
                                 .encoding(encoding_of::<MapMsg>())
+                                .congestion_control(zenoh::qos::CongestionControl::Block)
                                 .await
                                 .map_err(zerr)?;
                             *counters.entry("republished".into()).or_default() += 1;
@@ -110,6 +111,7 @@ pub async fn run(
                 session
                     .put(keys.map(env), bytes.clone())
                     .encoding(encoding_of::<MapMsg>())
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
                     .await
                     .map_err(zerr)?;
                 last.insert(env, (map.header, bytes));

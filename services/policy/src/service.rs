@@ -272,6 +272,7 @@ pub async fn run(
             session
                 .put(keys.action(a.header.env_id), encode(&a))
                 .encoding(encoding_of::<ActionMsg>())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
                 .await
                 .map_err(zerr)?;
             *counters.entry("actions".into()).or_default() += 1;

@@ -117,6 +117,7 @@ pub async fn run(
             session
                 .declare_publisher(keys.obs(env))
                 .encoding(encoding_of::<Observation>())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
                 .await
                 .map_err(zerr)?,
         );
@@ -127,6 +128,7 @@ pub async fn run(
             session
                 .declare_publisher(keys.episode_end(env))
                 .encoding(encoding_of::<EpisodeEnd>())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
                 .await
                 .map_err(zerr)?,
         );
