@@ -1,0 +1,666 @@
+//! Recurrent PPO (Schulman et al. 2017), read top to bottom like CleanRL's
+//! `ppo_atari_lstm.py`: the hyperparameters ([`PpoConfig`]), advantages by
+//! GAE ([`gae`]), the clipped losses ([`ppo_loss`]), Adam with PyTorch's
+//! update rule ([`Adam`]), and one update over a rollout ([`Learner`]).
+//!
+//! A rollout holds `T` steps of `B` envs. Minibatches are sets of whole env
+//! sequences, each re-run from the recurrent state it started with, so the
+//! GRU sees the same history it saw when acting.
+//!
+//! Decisions (docs/trainer.md):
+//! - The probability ratio is taken against the log-probability the policy
+//!   *sampled with* (`behaviour.log_prob` on every action), so samples
+//!   produced by an older model after a hot swap are weighted correctly.
+//! - Values for GAE and for value clipping are recomputed by the current
+//!   network before the update (no gradient), over the rollout and one
+//!   bootstrap observation: one consistent critic for every sample, whichever
+//!   model acted.
+//! - The 500-step timeout is terminal, as in habitat-baselines' PPO that the
+//!   paper trained with: no bootstrap past an episode end.
+//! - Minibatch order comes from a generator seeded by (seed, update, epoch),
+//!   so a resumed run shuffles exactly as the uninterrupted one.
+
+use crate::network::{NetInputs, PolicyNet, ACTIONS};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+/// The `[ppo]` section: every hyperparameter, once, with its default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Steps each env contributes to one rollout, `T`. Default 64 (cpu);
+    /// the paper uses 256.
+    pub rollout_length: u32,
+    /// Passes over each rollout. Default 4.
+    pub epochs: u32,
+    /// Minibatches per pass; each holds `B / minibatches` whole env
+    /// sequences. Default 2.
+    pub minibatches: u32,
+    /// Discount γ. Default 0.99.
+    pub gamma: f32,
+    /// GAE λ. Default 0.95.
+    pub gae_lambda: f32,
+    /// Surrogate clip ε: the ratio is clipped to `[1−ε, 1+ε]`. Default 0.2.
+    pub clip: f32,
+    /// Clip the value loss around the pre-update values by ε too. Default true.
+    pub clip_value_loss: bool,
+    /// Weight of the value loss. Default 0.5.
+    pub value_coef: f32,
+    /// Weight of the entropy bonus. Default 0.01.
+    pub entropy_coef: f32,
+    /// Gradients are rescaled to this global L2 norm when above it. Default 0.5.
+    pub max_grad_norm: f32,
+    /// Adam step size at the start. Default 2.5e-4 (cpu); the paper uses 1e-4.
+    pub learning_rate: f64,
+    /// Decay the step size linearly to 0 over the run's budget. Default true.
+    pub lr_decay: bool,
+    /// Adam ε. Default 1e-5.
+    pub adam_eps: f64,
+    /// Normalise advantages per minibatch (mean 0, std 1). Default true.
+    pub normalize_advantages: bool,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            rollout_length: 64,
+            epochs: 4,
+            minibatches: 2,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            clip_value_loss: true,
+            value_coef: 0.5,
+            entropy_coef: 0.01,
+            max_grad_norm: 0.5,
+            learning_rate: 2.5e-4,
+            lr_decay: true,
+            adam_eps: 1e-5,
+            normalize_advantages: true,
+        }
+    }
+}
+
+impl PpoConfig {
+    /// The paper's numbers (DESIGN "Training"): rollout 256, lr 1e-4, and
+    /// Habitat's defaults for the rest.
+    pub fn paper() -> PpoConfig {
+        PpoConfig {
+            rollout_length: 256,
+            learning_rate: 1e-4,
+            ..PpoConfig::default()
+        }
+    }
+
+    /// Checks ranges; the message names the field.
+    pub fn validate(&self, envs: u32) -> Result<(), String> {
+        if self.rollout_length == 0 || self.epochs == 0 {
+            return Err("ppo.rollout_length and ppo.epochs must be positive".into());
+        }
+        if self.minibatches == 0 || envs % self.minibatches != 0 {
+            return Err(format!(
+                "ppo.minibatches ({}) must divide the number of envs ({envs})",
+                self.minibatches
+            ));
+        }
+        let unit = |v: f32| (0.0..=1.0).contains(&v);
+        if !unit(self.gamma) || !unit(self.gae_lambda) {
+            return Err("ppo.gamma and ppo.gae_lambda must lie in [0, 1]".into());
+        }
+        if self.clip.is_nan()
+            || self.clip <= 0.0
+            || self.max_grad_norm.is_nan()
+            || self.max_grad_norm <= 0.0
+        {
+            return Err("ppo.clip and ppo.max_grad_norm must be positive".into());
+        }
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            return Err("ppo.learning_rate must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// Generalised advantage estimation over one env's sequence: `dones[t]`
+/// says transition `t` ended its episode (nothing is bootstrapped across
+/// it); `next_value` is `V` of the observation after the last transition.
+/// Returns (advantages, returns = advantages + values).
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    dones: &[bool],
+    next_value: f32,
+    gamma: f32,
+    lambda: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let n = rewards.len();
+    assert!(values.len() == n && dones.len() == n);
+    let mut adv = vec![0f32; n];
+    let mut last = 0f32;
+    for t in (0..n).rev() {
+        let next_v = if t + 1 < n { values[t + 1] } else { next_value };
+        let keep = if dones[t] { 0.0 } else { 1.0 };
+        let delta = rewards[t] + gamma * next_v * keep - values[t];
+        last = delta + gamma * lambda * keep * last;
+        adv[t] = last;
+    }
+    let ret = adv.iter().zip(values).map(|(a, v)| a + v).collect();
+    (adv, ret)
+}
+
+/// What one minibatch's loss is computed against.
+pub struct Targets<'a> {
+    /// `[N]` i64: the actions taken.
+    pub actions: &'a Tensor,
+    /// `[N]`: log-probability under the policy that acted.
+    pub behaviour_log_prob: &'a Tensor,
+    /// `[N]`: the values before the update.
+    pub old_value: &'a Tensor,
+    /// `[N]`.
+    pub advantages: &'a Tensor,
+    /// `[N]`.
+    pub returns: &'a Tensor,
+}
+
+/// The loss and its parts.
+pub struct Losses {
+    /// What is minimised: `policy − entropy_coef·entropy + value_coef·value`.
+    pub total: Tensor,
+    pub policy: f64,
+    pub value: f64,
+    pub entropy: f64,
+    /// `mean((r − 1) − log r)`, an estimate of KL(old ‖ new).
+    pub approx_kl: f64,
+    /// Share of samples whose ratio was clipped.
+    pub clip_fraction: f64,
+}
+
+/// PPO's clipped surrogate, (clipped) value loss and entropy bonus from the
+/// network's `logits` `[N,4]` and `value` `[N]`.
+pub fn ppo_loss(logits: &Tensor, value: &Tensor, t: &Targets, cfg: &PpoConfig) -> Losses {
+    let log_probs = logits.log_softmax(-1, Kind::Float);
+    let new_log_prob = log_probs
+        .gather(1, &t.actions.unsqueeze(1), false)
+        .squeeze_dim(1);
+    let entropy = -(log_probs.exp() * &log_probs).sum_dim_intlist(-1, false, Kind::Float);
+    let log_ratio = &new_log_prob - t.behaviour_log_prob;
+    let ratio = log_ratio.exp();
+    let adv = if cfg.normalize_advantages && t.advantages.numel() > 1 {
+        (t.advantages - t.advantages.mean(Kind::Float)) / (t.advantages.std(true) + 1e-8)
+    } else {
+        t.advantages.shallow_clone()
+    };
+    let eps = cfg.clip as f64;
+    let pg1 = -&adv * &ratio;
+    let pg2 = -&adv * ratio.clamp(1.0 - eps, 1.0 + eps);
+    let policy = pg1.max_other(&pg2).mean(Kind::Float);
+    let unclipped: Tensor = (value - t.returns).square();
+    let value_loss: Tensor = if cfg.clip_value_loss {
+        let clipped: Tensor = t.old_value + (value - t.old_value).clamp(-eps, eps);
+        let clipped = (clipped - t.returns).square();
+        0.5 * unclipped.max_other(&clipped).mean(Kind::Float)
+    } else {
+        0.5 * unclipped.mean(Kind::Float)
+    };
+    let entropy = entropy.mean(Kind::Float);
+    let total = &policy - cfg.entropy_coef as f64 * &entropy + cfg.value_coef as f64 * &value_loss;
+    let (approx_kl, clip_fraction) = tch::no_grad(|| {
+        let kl = ((&ratio - 1.0) - &log_ratio)
+            .mean(Kind::Float)
+            .double_value(&[]);
+        let frac = (&ratio - 1.0)
+            .abs()
+            .gt(eps)
+            .to_kind(Kind::Float)
+            .mean(Kind::Float)
+            .double_value(&[]);
+        (kl, frac)
+    });
+    Losses {
+        policy: policy.double_value(&[]),
+        value: value_loss.double_value(&[]),
+        entropy: entropy.double_value(&[]),
+        total,
+        approx_kl,
+        clip_fraction,
+    }
+}
+
+/// Adam with PyTorch's update rule (`torch.optim.Adam`, no weight decay):
+/// `p ← p − lr/(1−β₁ᵗ) · m / (√v/√(1−β₂ᵗ) + ε)`. Written out so its state
+/// (step, first and second moments) goes into checkpoints as plain tensors.
+pub struct Adam {
+    pub step: u64,
+    pub m: Vec<Tensor>,
+    pub v: Vec<Tensor>,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+}
+
+impl Adam {
+    pub fn new(params: &[&Tensor], eps: f64) -> Adam {
+        Adam {
+            step: 0,
+            m: params.iter().map(|p| p.zeros_like()).collect(),
+            v: params.iter().map(|p| p.zeros_like()).collect(),
+            beta1: 0.9,
+            beta2: 0.999,
+            eps,
+        }
+    }
+
+    /// One step on the parameters' current gradients.
+    pub fn update(&mut self, params: &[&Tensor], lr: f64) {
+        self.step += 1;
+        let bias1 = 1.0 - self.beta1.powi(self.step as i32);
+        let bias2 = 1.0 - self.beta2.powi(self.step as i32);
+        tch::no_grad(|| {
+            for ((p, m), v) in params.iter().zip(&mut self.m).zip(&mut self.v) {
+                let g = p.grad();
+                if !g.defined() {
+                    continue;
+                }
+                let _ = m
+                    .g_mul_scalar_(self.beta1)
+                    .g_add_(&(&g * (1.0 - self.beta1)));
+                let _ = v
+                    .g_mul_scalar_(self.beta2)
+                    .g_add_(&(g.square() * (1.0 - self.beta2)));
+                let denom = v.sqrt() / bias2.sqrt() + self.eps;
+                let mut p = p.shallow_clone();
+                let _ = p.g_sub_(&(m.shallow_clone() / denom * (lr / bias1)));
+            }
+        });
+    }
+}
+
+/// Rescales all gradients so their global L2 norm is at most `max_norm`
+/// (like `torch.nn.utils.clip_grad_norm_`); returns the norm before.
+pub fn clip_grad_norm(params: &[&Tensor], max_norm: f64) -> f64 {
+    tch::no_grad(|| {
+        let sq: f64 = params
+            .iter()
+            .map(|p| p.grad())
+            .filter(|g| g.defined())
+            .map(|g| g.square().sum(Kind::Double).double_value(&[]))
+            .sum();
+        let norm = sq.sqrt();
+        let coef = max_norm / (norm + 1e-6);
+        if coef < 1.0 {
+            for p in params {
+                let mut g = p.grad();
+                if g.defined() {
+                    let _ = g.g_mul_scalar_(coef);
+                }
+            }
+        }
+        norm
+    })
+}
+
+/// `T` steps of `B` envs, time-major (index `t·B + b`), plus one bootstrap
+/// observation per env (index `T·B + b` of the inputs).
+pub struct Rollout {
+    pub steps: usize,
+    pub envs: usize,
+    /// `[(T+1)·B, …]`: the observations of every step and the bootstrap row.
+    pub inputs: NetInputs,
+    /// `[(T+1)·B]`: 0 where a row starts an episode.
+    pub not_done: Tensor,
+    /// `[B,N_h]`: each env's state before its first step.
+    pub h0: Tensor,
+    /// `[T·B]` i64.
+    pub actions: Tensor,
+    /// `[T·B]`: log-probability of the action under the model that acted.
+    pub behaviour_log_prob: Tensor,
+    /// `[T·B]` per-step rewards (the variant's reward).
+    pub rewards: Vec<f32>,
+    /// `[T·B]`: the transition ended its episode.
+    pub dones: Vec<bool>,
+}
+
+/// Averages of one update.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    pub update: u64,
+    pub learning_rate: f64,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_fraction: f64,
+    /// Global gradient norm before clipping, averaged over minibatches.
+    pub grad_norm: f64,
+    /// Fraction of return variance the pre-update values explain.
+    pub explained_variance: f64,
+}
+
+/// The network, its optimiser and the update counter.
+pub struct Learner {
+    pub net: PolicyNet,
+    pub adam: Adam,
+    pub cfg: PpoConfig,
+    /// Updates done.
+    pub updates: u64,
+    /// Updates the run's budget allows (for the learning-rate decay).
+    pub total_updates: u64,
+    /// Seed of minibatch shuffling.
+    pub seed: u64,
+}
+
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+impl Learner {
+    pub fn new(net: PolicyNet, cfg: PpoConfig, total_updates: u64, seed: u64) -> Learner {
+        let params: Vec<Tensor> = net
+            .named_parameters()
+            .into_iter()
+            .map(|(_, p)| p.shallow_clone())
+            .collect();
+        let refs: Vec<&Tensor> = params.iter().collect();
+        let adam = Adam::new(&refs, cfg.adam_eps);
+        Learner {
+            net,
+            adam,
+            cfg,
+            updates: 0,
+            total_updates: total_updates.max(1),
+            seed,
+        }
+    }
+
+    /// The step size of the next update.
+    pub fn learning_rate(&self) -> f64 {
+        if self.cfg.lr_decay {
+            let left = 1.0 - self.updates as f64 / self.total_updates as f64;
+            self.cfg.learning_rate * left.max(0.0)
+        } else {
+            self.cfg.learning_rate
+        }
+    }
+
+    /// Values of every row of the rollout under the current network.
+    fn values(&self, r: &Rollout) -> Vec<f32> {
+        let out = tch::no_grad(|| {
+            self.net.forward_sequence(
+                &r.inputs,
+                &r.h0,
+                &r.not_done,
+                r.steps as i64 + 1,
+                r.envs as i64,
+            )
+        });
+        Vec::<f32>::try_from(&out.value).expect("f32 values")
+    }
+
+    /// One PPO update on `r`.
+    pub fn update(&mut self, r: &Rollout) -> UpdateStats {
+        let (t_len, b) = (r.steps, r.envs);
+        let cfg = self.cfg.clone();
+        let values = self.values(r);
+        // GAE per env column.
+        let mut adv = vec![0f32; t_len * b];
+        let mut ret = vec![0f32; t_len * b];
+        for e in 0..b {
+            let col = |v: &[f32]| -> Vec<f32> { (0..t_len).map(|t| v[t * b + e]).collect() };
+            let dones: Vec<bool> = (0..t_len).map(|t| r.dones[t * b + e]).collect();
+            let (a, g) = gae(
+                &col(&r.rewards),
+                &col(&values),
+                &dones,
+                values[t_len * b + e],
+                cfg.gamma,
+                cfg.gae_lambda,
+            );
+            for t in 0..t_len {
+                adv[t * b + e] = a[t];
+                ret[t * b + e] = g[t];
+            }
+        }
+        let device = self.net.device();
+        let old_value = Tensor::from_slice(&values[..t_len * b]).to_device(device);
+        let advantages = Tensor::from_slice(&adv).to_device(device);
+        let returns = Tensor::from_slice(&ret).to_device(device);
+        let explained_variance = {
+            let var_ret = returns.var(true).double_value(&[]);
+            let resid = (&returns - &old_value).var(true).double_value(&[]);
+            if var_ret > 0.0 {
+                1.0 - resid / var_ret
+            } else {
+                0.0
+            }
+        };
+        let lr = self.learning_rate();
+        let params: Vec<Tensor> = self
+            .net
+            .named_parameters()
+            .into_iter()
+            .map(|(_, p)| p.shallow_clone())
+            .collect();
+        let refs: Vec<&Tensor> = params.iter().collect();
+        let per_mb = b / cfg.minibatches as usize;
+        let mut stats = UpdateStats {
+            update: self.updates + 1,
+            learning_rate: lr,
+            explained_variance,
+            ..UpdateStats::default()
+        };
+        let mut n = 0f64;
+        for epoch in 0..cfg.epochs {
+            let mut order: Vec<usize> = (0..b).collect();
+            let mut rng =
+                Pcg64Mcg::seed_from_u64(mix(self.seed ^ mix(self.updates ^ mix(epoch as u64))));
+            order.shuffle(&mut rng);
+            for mb in order.chunks(per_mb) {
+                // Rows of these envs at every step (and the bootstrap row is
+                // left out: it has no action).
+                let envs: Vec<i64> = mb.iter().map(|&e| e as i64).collect();
+                let rows: Vec<i64> = (0..t_len as i64)
+                    .flat_map(|t| envs.iter().map(move |&e| t * b as i64 + e))
+                    .collect();
+                let idx = Tensor::from_slice(&rows).to_device(device);
+                let pick = |x: &Tensor| x.index_select(0, &idx);
+                let inputs = NetInputs {
+                    rgbd: pick(&r.inputs.rgbd),
+                    map: r.inputs.map.as_ref().map(pick),
+                    goal: pick(&r.inputs.goal),
+                    prev_action: pick(&r.inputs.prev_action),
+                };
+                let env_idx = Tensor::from_slice(&envs).to_device(device);
+                let h0 = r.h0.index_select(0, &env_idx);
+                let out = self.net.forward_sequence(
+                    &inputs,
+                    &h0,
+                    &pick(&r.not_done),
+                    t_len as i64,
+                    envs.len() as i64,
+                );
+                let targets = Targets {
+                    actions: &pick(&r.actions),
+                    behaviour_log_prob: &pick(&r.behaviour_log_prob),
+                    old_value: &pick(&old_value),
+                    advantages: &pick(&advantages),
+                    returns: &pick(&returns),
+                };
+                let losses = ppo_loss(&out.logits, &out.value, &targets, &cfg);
+                for p in &refs {
+                    let mut g = p.grad();
+                    if g.defined() {
+                        let _ = g.zero_();
+                    }
+                }
+                losses.total.backward();
+                stats.grad_norm += clip_grad_norm(&refs, cfg.max_grad_norm as f64);
+                self.adam.update(&refs, lr);
+                stats.policy_loss += losses.policy;
+                stats.value_loss += losses.value;
+                stats.entropy += losses.entropy;
+                stats.approx_kl += losses.approx_kl;
+                stats.clip_fraction += losses.clip_fraction;
+                n += 1.0;
+            }
+        }
+        for v in [
+            &mut stats.policy_loss,
+            &mut stats.value_loss,
+            &mut stats.entropy,
+            &mut stats.approx_kl,
+            &mut stats.clip_fraction,
+            &mut stats.grad_norm,
+        ] {
+            *v /= n;
+        }
+        self.updates += 1;
+        stats
+    }
+}
+
+/// Samples an action from `logits` `[N,4]` with uniform draws `u` in [0,1)
+/// (inverse CDF), returning (actions, log-probabilities). Used where the
+/// trainer acts itself (tests, the in-process learning check).
+pub fn sample_actions(logits: &Tensor, u: &[f32]) -> (Vec<i64>, Vec<f32>) {
+    let logp = logits.log_softmax(-1, Kind::Float).to_device(Device::Cpu);
+    let logp = Vec::<f32>::try_from(&logp.reshape([-1])).expect("f32");
+    let a = ACTIONS as usize;
+    let mut actions = Vec::with_capacity(u.len());
+    let mut lps = Vec::with_capacity(u.len());
+    for (i, &draw) in u.iter().enumerate() {
+        let row = &logp[i * a..(i + 1) * a];
+        let mut acc = 0f32;
+        let mut pick = a - 1;
+        for (k, lp) in row.iter().enumerate() {
+            acc += lp.exp();
+            if draw < acc {
+                pick = k;
+                break;
+            }
+        }
+        actions.push(pick as i64);
+        lps.push(row[pick]);
+    }
+    (actions, lps)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_matches_hand_computed_values_with_an_episode_end_mid_rollout() {
+        // γ = 0.5, λ = 0.5 keep the arithmetic exact in binary.
+        let r = [1.0, 0.0, 2.0, 1.0];
+        let v = [0.5, 1.0, 0.0, 2.0];
+        let d = [false, true, false, false];
+        let (adv, ret) = gae(&r, &v, &d, 4.0, 0.5, 0.5);
+        // t=3: δ = 1 + 0.5·4 − 2 = 1;            A = 1
+        // t=2: δ = 2 + 0.5·2 − 0 = 3;            A = 3 + 0.25·1 = 3.25
+        // t=1: done: δ = 0 − 1 = −1;             A = −1 (nothing from t=2)
+        // t=0: δ = 1 + 0.5·1 − 0.5 = 1;          A = 1 + 0.25·(−1) = 0.75
+        assert_eq!(adv, vec![0.75, -1.0, 3.25, 1.0]);
+        assert_eq!(ret, vec![1.25, 0.0, 3.25, 3.0]);
+        // λ = 1, γ = 1, no ends: advantages are returns-to-go minus values.
+        let (adv, _) = gae(&[1.0, 1.0], &[0.0, 0.0], &[false, false], 1.0, 1.0, 1.0);
+        assert_eq!(adv, vec![3.0, 2.0]);
+    }
+
+    #[test]
+    fn ppo_loss_matches_hand_computed_values() {
+        // Two samples, logits with known log-softmax: uniform over 4 → ln ¼.
+        let logits = Tensor::from_slice(&[0f32; 8]).reshape([2, 4]);
+        let value = Tensor::from_slice(&[1.0f32, 0.0]);
+        let q = (0.25f64).ln() as f32;
+        // Behaviour log-probs make the ratios 2 and 0.5.
+        let blp = Tensor::from_slice(&[q - 2f32.ln(), q + 2f32.ln()]);
+        let actions = Tensor::from_slice(&[0i64, 3]);
+        let old_value = Tensor::from_slice(&[0.5f32, 0.5]);
+        let advantages = Tensor::from_slice(&[1.0f32, -1.0]);
+        let returns = Tensor::from_slice(&[2.0f32, 0.0]);
+        let cfg = PpoConfig {
+            normalize_advantages: false,
+            ..PpoConfig::default()
+        };
+        let t = Targets {
+            actions: &actions,
+            behaviour_log_prob: &blp,
+            old_value: &old_value,
+            advantages: &advantages,
+            returns: &returns,
+        };
+        let l = ppo_loss(&logits, &value, &t, &cfg);
+        // Sample 0: A=1, r=2: max(−2, −1.2) = −1.2. Sample 1: A=−1, r=0.5:
+        // max(0.5, 0.8) = 0.8. Mean −0.2.
+        assert!((l.policy - -0.2).abs() < 1e-6, "{}", l.policy);
+        // Values: sample 0: v=1, old .5, ret 2: unclipped 1, clipped .7 → 1.69;
+        // max 1.69. Sample 1: v=0, old .5, ret 0: unclipped 0, clipped .3 → .09.
+        // 0.5 · mean(1.69, 0.09) = 0.445.
+        assert!((l.value - 0.445).abs() < 1e-6, "{}", l.value);
+        assert!((l.entropy - 4f64.ln()).abs() < 1e-6);
+        let total = -0.2 - 0.01 * 4f64.ln() + 0.5 * 0.445;
+        assert!((l.total.double_value(&[]) - total).abs() < 1e-6);
+        // Both ratios lie outside [0.8, 1.2].
+        assert_eq!(l.clip_fraction, 1.0);
+        // KL estimate: mean((r−1) − ln r) over r = 2, 0.5.
+        let kl = ((1.0 - 2f64.ln()) + (-0.5 + 2f64.ln())) / 2.0;
+        assert!((l.approx_kl - kl).abs() < 1e-6);
+    }
+
+    #[test]
+    fn adam_matches_pytorchs_first_steps() {
+        // One scalar, gradient 2 then −1: PyTorch's Adam (lr 0.1) gives
+        // p1 = 1 − 0.1 = 0.9 (first step moves by lr·sign), and
+        // m2 = 0.9·0.2 − 0.1 = 0.08, v2 = 0.999·0.004 + 0.001 = 0.004996,
+        // p2 = 0.9 − 0.1/0.19 · 0.08 / (√0.004996/√0.001999 + 1e-8).
+        let p = Tensor::from_slice(&[1.0f64]).set_requires_grad(true);
+        let mut adam = Adam::new(&[&p], 1e-8);
+        for g in [2.0, -1.0] {
+            let loss = &p * g;
+            let mut grad = p.grad();
+            if grad.defined() {
+                let _ = grad.zero_();
+            }
+            loss.sum(Kind::Double).backward();
+            adam.update(&[&p], 0.1);
+            if g == 2.0 {
+                assert!((p.double_value(&[0]) - 0.9).abs() < 1e-9);
+            }
+        }
+        let want = 0.9 - 0.1 / 0.19 * 0.08 / ((0.004996f64).sqrt() / (0.001999f64).sqrt() + 1e-8);
+        assert!(
+            (p.double_value(&[0]) - want).abs() < 1e-9,
+            "{}",
+            p.double_value(&[0])
+        );
+    }
+
+    #[test]
+    fn gradient_clipping_rescales_to_the_limit() {
+        let a = Tensor::from_slice(&[0.0f64, 0.0]).set_requires_grad(true);
+        let loss = (&a * Tensor::from_slice(&[3.0f64, 4.0])).sum(Kind::Double);
+        loss.backward();
+        let norm = clip_grad_norm(&[&a], 1.0);
+        assert!((norm - 5.0).abs() < 1e-12);
+        let g = Vec::<f64>::try_from(&a.grad()).unwrap();
+        assert!(
+            (g[0] - 0.6).abs() < 1e-6 && (g[1] - 0.8).abs() < 1e-6,
+            "{g:?}"
+        );
+    }
+
+    #[test]
+    fn inverse_cdf_sampling_follows_the_probabilities() {
+        // Probabilities ¼ each: draws in [0,¼) give 0, [¾,1) give 3.
+        let logits = Tensor::from_slice(&[0f32; 8]).reshape([2, 4]);
+        let (a, lp) = sample_actions(&logits, &[0.1, 0.9]);
+        assert_eq!(a, vec![0, 3]);
+        assert!(lp.iter().all(|l| (l - 0.25f32.ln()).abs() < 1e-6));
+    }
+}

@@ -1,0 +1,460 @@
+//! `mast-trainer` on the bus: collects rollouts from the observations, maps
+//! and actions the other services publish, runs a PPO update on a learner
+//! thread while collection goes on, then publishes the new ONNX model for
+//! the policy to hot-swap, writes a checkpoint and logs the update.
+//!
+//! The learner thread owns the network; the bus loop never waits for an
+//! update. Samples that arrive during an update were produced by the older
+//! model and carry its version and log-probability, which the PPO ratio
+//! uses. The current model is published at start and again whenever the
+//! policy's status shows an older version (a late or restarted policy).
+
+use crate::checkpoint::{self, CheckpointState};
+use crate::collector::{Collector, EpisodeDone, RewardSpec};
+use crate::network::PolicyNet;
+use crate::ppo::{Learner, PpoConfig, Rollout, UpdateStats};
+use mast_bus::{BusConfig, BusError, Rejects};
+use mast_model::features::Interface;
+use mast_model::{ModelConfig, Preset, SeededInit, Variant};
+use mast_msgs::{
+    decode, ActionMsg, Keys, MapMsg, Observation, Status, WeightsMsg, PROTOCOL_VERSION,
+};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tch::Device;
+
+/// The `[trainer]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainerConfig {
+    /// Which network (and reward) to train. Default `mast`.
+    pub variant: Variant,
+    /// Network sizes. Default `cpu`.
+    pub preset: Preset,
+    /// Envs the sim runs (ids `0..envs`); one rollout takes `T` steps of each.
+    /// Default 4.
+    pub envs: u32,
+    /// Stop after learning from this many env steps. Default 100 000.
+    pub total_steps: u64,
+    /// Seed of the initial weights; the policy's `init_seed` with the same
+    /// value starts from the same model. Default 0.
+    pub init_seed: u64,
+    /// Seed of minibatch shuffling. Default 0.
+    pub seed: u64,
+    /// libtorch threads. Default 1.
+    pub threads: i32,
+    /// Weight of the exploration reward (variants other than `rgbd`). Default 1.0.
+    pub exploration_coef: f32,
+    /// Run directory: `checkpoints/`, `metrics.jsonl`. Default `runs/train`.
+    pub out_dir: PathBuf,
+    /// Write a checkpoint every this many updates. Default 1.
+    pub checkpoint_every: u64,
+    /// Checkpoints kept. Default 3.
+    pub keep_checkpoints: usize,
+    /// Continue from this checkpoint (or run directory). Default none.
+    pub resume: Option<PathBuf>,
+    /// Exit when the budget is spent (otherwise keep serving the last
+    /// model). Default true.
+    pub exit_when_done: bool,
+}
+
+impl Default for TrainerConfig {
+    fn default() -> Self {
+        TrainerConfig {
+            variant: Variant::Mast,
+            preset: Preset::Cpu,
+            envs: 4,
+            total_steps: 100_000,
+            init_seed: 0,
+            seed: 0,
+            threads: 1,
+            exploration_coef: 1.0,
+            out_dir: PathBuf::from("runs/train"),
+            checkpoint_every: 1,
+            keep_checkpoints: 3,
+            resume: None,
+            exit_when_done: true,
+        }
+    }
+}
+
+/// Everything `mast-trainer` reads from its configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainerServiceConfig {
+    pub run_id: String,
+    pub bus: BusConfig,
+    pub trainer: TrainerConfig,
+    pub ppo: PpoConfig,
+    /// Status heartbeat period, ms. Default 1000.
+    pub status_period_ms: u64,
+}
+
+impl Default for TrainerServiceConfig {
+    fn default() -> Self {
+        TrainerServiceConfig {
+            run_id: "run-0".into(),
+            bus: BusConfig::default(),
+            trainer: TrainerConfig::default(),
+            ppo: PpoConfig::default(),
+            status_period_ms: 1000,
+        }
+    }
+}
+
+/// The reward a variant trains with.
+pub fn reward_spec(variant: Variant, coef: f32) -> RewardSpec {
+    RewardSpec {
+        exploration: variant != Variant::Rgbd,
+        exploration_coef: coef,
+    }
+}
+
+/// Lower-case hex SHA-256.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// Builds the learner of `cfg`, from a checkpoint when `trainer.resume` is set.
+pub fn build_learner(
+    cfg: &TrainerServiceConfig,
+) -> Result<(Learner, Option<CheckpointState>), String> {
+    let t = &cfg.trainer;
+    cfg.ppo.validate(t.envs)?;
+    if t.envs == 0 {
+        return Err("trainer.envs must be positive".into());
+    }
+    tch::set_num_threads(t.threads.max(1));
+    let model = ModelConfig::preset(t.variant, t.preset);
+    let net = PolicyNet::new(&model, &mut SeededInit::new(t.init_seed), Device::Cpu)
+        .map_err(|e| e.to_string())?;
+    let per_update = cfg.ppo.rollout_length as u64 * t.envs as u64;
+    let total_updates = t.total_steps.div_ceil(per_update).max(1);
+    let mut learner = Learner::new(net, cfg.ppo.clone(), total_updates, t.seed);
+    let state = match &t.resume {
+        Some(path) => {
+            let dir = checkpoint::resolve(path).map_err(|e| e.to_string())?;
+            let state = checkpoint::load_into(&dir, &mut learner).map_err(|e| e.to_string())?;
+            // The budget is this run's: a larger `total_steps` continues
+            // training (the learning rate decays over the new budget).
+            learner.total_updates = total_updates;
+            if learner.updates >= total_updates {
+                return Err(format!(
+                    "{} is at update {} ({} env steps), the whole budget of trainer.total_steps = {}; raise it to train on",
+                    dir.display(),
+                    state.updates,
+                    state.env_steps,
+                    t.total_steps
+                ));
+            }
+            tracing::info!(
+                "resumed from {} (update {}, {} env steps)",
+                dir.display(),
+                state.updates,
+                state.env_steps
+            );
+            Some(state)
+        }
+        None => None,
+    };
+    Ok((learner, state))
+}
+
+/// What the learner thread sends back after an update.
+struct Updated {
+    stats: UpdateStats,
+    model: Vec<u8>,
+    seconds: f64,
+    checkpoint: Option<PathBuf>,
+}
+
+/// Running episode statistics (since the last update line).
+#[derive(Default)]
+struct EpisodeStats {
+    total: u64,
+    window: Vec<EpisodeDone>,
+}
+
+impl EpisodeStats {
+    fn push(&mut self, e: EpisodeDone) {
+        self.total += 1;
+        self.window.push(e);
+        let n = self.window.len();
+        if n > 100 {
+            self.window.drain(..n - 100);
+        }
+    }
+    fn means(&self) -> (f64, f64, f64) {
+        let n = self.window.len().max(1) as f64;
+        let s = |f: &dyn Fn(&EpisodeDone) -> f64| self.window.iter().map(f).sum::<f64>() / n;
+        (
+            s(&|e| e.metrics.success as u8 as f64),
+            s(&|e| e.metrics.spl as f64),
+            s(&|e| e.reward as f64),
+        )
+    }
+}
+
+/// Runs the trainer until its budget is spent or `shutdown` resolves.
+pub async fn run(
+    cfg: TrainerServiceConfig,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), BusError> {
+    let keys = Keys::new(&cfg.bus.namespace)
+        .map_err(|e| BusError::Config(format!("bus.namespace: {e}")))?;
+    let t = cfg.trainer.clone();
+    let model_cfg = ModelConfig::preset(t.variant, t.preset);
+    let iface = Interface::of(&model_cfg);
+    let (learner, resumed) =
+        tokio::task::block_in_place(|| build_learner(&cfg)).map_err(BusError::Config)?;
+    let total_updates = learner.total_updates;
+    let mut updates = learner.updates;
+    let parameters = learner.net.parameter_count();
+    let mut env_steps = resumed.as_ref().map_or(0, |s| s.env_steps);
+    let mut episodes = EpisodeStats {
+        total: resumed.as_ref().map_or(0, |s| s.episodes),
+        window: vec![],
+    };
+    let steps = cfg.ppo.rollout_length as usize;
+    let mut collector = Collector::new(
+        iface.clone(),
+        reward_spec(t.variant, t.exploration_coef),
+        t.envs as usize,
+        steps,
+    );
+    std::fs::create_dir_all(&t.out_dir)
+        .map_err(|e| BusError::Config(format!("trainer.out_dir {}: {e}", t.out_dir.display())))?;
+    let metrics_path = t.out_dir.join("metrics.jsonl");
+    let mut metrics = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_path)
+        .map_err(|e| BusError::Config(format!("{}: {e}", metrics_path.display())))?;
+
+    // The learner thread: rollouts in, updated models out.
+    let (job_tx, job_rx) = flume::bounded::<(Rollout, u64)>(1);
+    let (done_tx, done_rx) = flume::bounded::<Result<Updated, String>>(1);
+    let first_model = learner
+        .net
+        .export_onnx()
+        .map_err(|e| BusError::Config(e.to_string()))?
+        .bytes;
+    let ckpt_root = t.out_dir.join("checkpoints");
+    let service_cfg = serde_json::to_value(&cfg).expect("config serialises");
+    let (every, keep) = (t.checkpoint_every.max(1), t.keep_checkpoints);
+    let resumed_steps = env_steps;
+    let learner_thread = std::thread::Builder::new()
+        .name("learner".into())
+        .spawn(move || {
+            let mut learner = learner;
+            let mut env_steps_done = resumed_steps;
+            for (rollout, episodes_done) in job_rx.iter() {
+                let start = Instant::now();
+                env_steps_done += (rollout.steps * rollout.envs) as u64;
+                let stats = learner.update(&rollout);
+                let result = learner
+                    .net
+                    .export_onnx()
+                    .map_err(|e| e.to_string())
+                    .and_then(|m| {
+                        let checkpoint = if learner.updates % every == 0
+                            || learner.updates >= learner.total_updates
+                        {
+                            let state = CheckpointState {
+                                updates: learner.updates,
+                                total_updates: learner.total_updates,
+                                adam_step: learner.adam.step,
+                                seed: learner.seed,
+                                env_steps: env_steps_done,
+                                episodes: episodes_done,
+                                weights_version: learner.updates,
+                                model: learner.net.config().clone(),
+                                config: service_cfg.clone(),
+                            };
+                            let dir = checkpoint::save(&ckpt_root, &learner, &state, &m.bytes)
+                                .map_err(|e| e.to_string())?;
+                            checkpoint::prune(&ckpt_root, keep);
+                            Some(dir)
+                        } else {
+                            None
+                        };
+                        Ok(Updated {
+                            stats,
+                            model: m.bytes,
+                            seconds: start.elapsed().as_secs_f64(),
+                            checkpoint,
+                        })
+                    });
+                if done_tx.send(result).is_err() {
+                    break;
+                }
+            }
+        })
+        .map_err(|e| BusError::Config(format!("learner thread: {e}")))?;
+
+    let session = mast_bus::open_session(&cfg.bus).await?;
+    let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 8192).await?;
+    let map_sub = mast_bus::subscribe(&session, &keys.map_all(), 8192).await?;
+    let act_sub = mast_bus::subscribe(&session, &keys.action_all(), 8192).await?;
+    let status_sub = mast_bus::subscribe(&session, &keys.status("policy"), 64).await?;
+    let rejects = Rejects::new();
+    let mut current = (updates, first_model);
+    let publish = |version: u64, model: &[u8]| WeightsMsg {
+        version: PROTOCOL_VERSION,
+        run_id: cfg.run_id.clone(),
+        weights_version: version,
+        variant: t.variant.name().to_string(),
+        model: model.to_vec(),
+        sha256: sha256_hex(model),
+    };
+    mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1)).await?;
+    tracing::info!(
+        "training {} ({} parameters) on {} envs × {steps} steps per update, {} updates for {} env steps; run directory {}",
+        t.variant,
+        parameters,
+        t.envs,
+        total_updates,
+        t.total_steps,
+        t.out_dir.display()
+    );
+    let started = Instant::now();
+    let mut steps_at_last = (env_steps, Instant::now());
+    let mut busy = false;
+    let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
+    let mut last_wait_note = Instant::now();
+    let mut last_republish = Instant::now() - Duration::from_secs(60);
+    let mut result = Ok(());
+    tokio::pin!(shutdown);
+    loop {
+        if !busy && updates < total_updates {
+            if let Some(r) = collector.take_rollout(Device::Cpu) {
+                busy = true;
+                if job_tx.send_async((r, episodes.total)).await.is_err() {
+                    result = Err(BusError::Config("the learner thread stopped".into()));
+                    break;
+                }
+            }
+        }
+        tokio::select! {
+            _ = &mut shutdown => break,
+            s = obs_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                match decode::<Observation>(&s.payload().to_bytes()) {
+                    Ok(o) => match collector.observation(&o) {
+                        Ok(Some(e)) => episodes.push(e),
+                        Ok(None) => {}
+                        Err(e) => { rejects.reject("obs/unusable", &e); }
+                    },
+                    Err(e) => { rejects.reject(&format!("obs/{}", e.kind()), &e); }
+                }
+            }
+            s = map_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                match decode::<MapMsg>(&s.payload().to_bytes()) {
+                    Ok(m) => { if let Err(e) = collector.map(&m) { rejects.reject("map/unusable", &e); } }
+                    Err(e) => { rejects.reject(&format!("map/{}", e.kind()), &e); }
+                }
+            }
+            s = act_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                match decode::<ActionMsg>(&s.payload().to_bytes()) {
+                    Ok(a) => { if let Err(e) = collector.action(&a) { rejects.reject("action/unusable", &e); } }
+                    Err(e) => { rejects.reject(&format!("action/{}", e.kind()), &e); }
+                }
+            }
+            s = status_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
+                    let serving = st.counters.get("weights_version").copied().unwrap_or(0);
+                    if serving < current.0 && last_republish.elapsed() > Duration::from_secs(2) {
+                        tracing::info!("the policy serves version {serving}; publishing version {} again", current.0);
+                        mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1)).await?;
+                        last_republish = Instant::now();
+                    }
+                }
+            }
+            d = done_rx.recv_async() => {
+                busy = false;
+                let u = match d {
+                    Ok(Ok(u)) => u,
+                    Ok(Err(e)) => { result = Err(BusError::Config(format!("update failed: {e}"))); break; }
+                    Err(_) => { result = Err(BusError::Config("the learner thread stopped".into())); break; }
+                };
+                updates = u.stats.update;
+                env_steps += steps as u64 * t.envs as u64;
+                current = (updates, u.model);
+                mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1)).await?;
+                let (success, spl, reward) = episodes.means();
+                let rate = (env_steps - steps_at_last.0) as f64 / steps_at_last.1.elapsed().as_secs_f64().max(1e-9);
+                steps_at_last = (env_steps, Instant::now());
+                let line = serde_json::json!({
+                    "update": updates,
+                    "env_steps": env_steps,
+                    "seconds": started.elapsed().as_secs_f64(),
+                    "steps_per_second": rate,
+                    "update_seconds": u.seconds,
+                    "episodes": episodes.total,
+                    "success": success,
+                    "spl": spl,
+                    "episode_reward": reward,
+                    "policy_loss": u.stats.policy_loss,
+                    "value_loss": u.stats.value_loss,
+                    "entropy": u.stats.entropy,
+                    "approx_kl": u.stats.approx_kl,
+                    "clip_fraction": u.stats.clip_fraction,
+                    "grad_norm": u.stats.grad_norm,
+                    "explained_variance": u.stats.explained_variance,
+                    "learning_rate": u.stats.learning_rate,
+                    "weights_version": updates,
+                });
+                let _ = writeln!(metrics, "{line}");
+                let _ = metrics.flush();
+                tracing::info!(
+                    "update {updates}/{total_updates} | {env_steps} steps | {rate:.0} steps/s | episodes {} | success {success:.2} SPL {spl:.2} reward {reward:.2} | loss π {:.3} v {:.3} H {:.3} kl {:.4} | {:.1}s{}",
+                    episodes.total, u.stats.policy_loss, u.stats.value_loss, u.stats.entropy, u.stats.approx_kl, u.seconds,
+                    u.checkpoint.map(|c| format!(" | {}", c.display())).unwrap_or_default()
+                );
+                if updates >= total_updates && t.exit_when_done {
+                    tracing::info!("budget of {} env steps spent: done", t.total_steps);
+                    break;
+                }
+            }
+            _ = tick.tick() => {
+                let (have, need) = collector.progress();
+                if !busy && have == 0 && last_wait_note.elapsed() > Duration::from_secs(10) {
+                    tracing::info!("waiting for data: no complete transition yet from {} (are the sim and a learning policy running?)", keys.obs_all());
+                    last_wait_note = Instant::now();
+                }
+                let mut counters: BTreeMap<String, u64> = BTreeMap::new();
+                counters.insert("updates".into(), updates);
+                counters.insert("total_updates".into(), total_updates);
+                counters.insert("env_steps".into(), env_steps);
+                counters.insert("total_steps".into(), t.total_steps);
+                counters.insert("episodes".into(), episodes.total);
+                counters.insert("weights_version".into(), current.0);
+                counters.insert("transitions".into(), collector.transitions);
+                for (k, v) in rejects.snapshot() { counters.insert(format!("dropped/{k}"), v); }
+                let status = Status {
+                    version: PROTOCOL_VERSION,
+                    service: "trainer".into(),
+                    run_id: cfg.run_id.clone(),
+                    state: if busy { "updating".into() } else if have == 0 { "waiting".into() } else { "collecting".into() },
+                    detail: format!("update {updates}/{total_updates}, rollout {have}/{need} steps"),
+                    counters,
+                };
+                mast_bus::publish(&session, &keys.status("trainer"), &status).await?;
+            }
+        }
+    }
+    drop(job_tx);
+    let _ = learner_thread.join();
+    let _ = session.close().await;
+    result
+}
