@@ -1,11 +1,15 @@
 //! `mast up` and `mast router`: a Zenoh router on loopback and the services
 //! as child processes connected to it, their logs streamed with a
 //! `[service]` prefix, all stopped together on Ctrl-C or SIGTERM.
+//! [`start`] brings such a system up for callers that drive it themselves
+//! (`mast eval` brings one up per agent and seed).
 
-use mast_bus::{BusConfig, BusError, Mode};
+use mast_bus::{BusConfig, BusError, Mode, QueuedSubscriber};
 use mast_msgs::{decode, EpisodeEnd, Keys};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
@@ -57,10 +61,30 @@ struct Running {
     child: Child,
 }
 
-/// Runs `mast up` until Ctrl-C/SIGTERM, the episode budget, or every child exits.
-pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
+/// The directory `mast up` finds service binaries in: the one holding the
+/// running `mast` executable.
+pub fn service_dir() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe()
+        .map_err(|e| anyhow::anyhow!("cannot find the mast executable: {e}"))?;
+    Ok(exe.parent().unwrap_or(Path::new(".")).to_path_buf())
+}
+
+/// A system brought up by [`start`]: the router, the children connected to
+/// it, and a subscription to every finished episode of the namespace
+/// (declared before any child started, so none is missed). Children are
+/// killed if this is dropped without [`System::stop`].
+pub struct System {
+    router: zenoh::Session,
+    running: Vec<Running>,
+    episodes: QueuedSubscriber,
+    /// Set: the children's output is no longer streamed.
+    mute: Arc<AtomicBool>,
+}
+
+/// Starts the router and the services `opts` asks for (see [`UpOptions`]).
+pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
     let exe = std::env::current_exe()?;
-    let dir = exe.parent().unwrap_or(Path::new(".")).to_path_buf();
+    let dir = service_dir()?;
     for w in &opts.without {
         anyhow::ensure!(
             SERVICES.contains(&w.as_str()),
@@ -68,11 +92,18 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
             SERVICES.join(", ")
         );
     }
+    if let Some(agent) = &opts.agent {
+        anyhow::ensure!(
+            agent == "oracle",
+            "--agent {agent}: unknown agent (known: oracle)"
+        );
+    }
     let keys = Keys::new(&opts.namespace)?;
     let router = open_router(&opts.router).await?;
     tracing::info!("router listening on {}", opts.router);
     let episodes = mast_bus::subscribe(&router, &keys.episode_end_all(), 1024).await?;
 
+    let mute = Arc::new(AtomicBool::new(false));
     let mut running = Vec::new();
     for name in SERVICES {
         if opts.without.iter().any(|w| w == name) {
@@ -97,26 +128,75 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
         cmd.arg("--connect")
             .arg(&opts.router)
             .args(&opts.child_args);
-        running.push(spawn(name, cmd)?);
+        running.push(spawn(name, cmd, &mute)?);
     }
-    if let Some(agent) = &opts.agent {
-        anyhow::ensure!(
-            agent == "oracle",
-            "--agent {agent}: unknown agent (known: oracle)"
-        );
+    if opts.agent.is_some() {
         let mut cmd = Command::new(&exe);
         cmd.arg("oracle")
             .arg("--connect")
             .arg(&opts.router)
             .args(&opts.child_args);
-        running.push(spawn("oracle", cmd)?);
+        running.push(spawn("oracle", cmd, &mute)?);
     }
     anyhow::ensure!(
         !running.is_empty(),
         "nothing to start: no service binary next to {}",
         exe.display()
     );
+    Ok(System {
+        router,
+        running,
+        episodes,
+        mute,
+    })
+}
 
+impl System {
+    /// The router's session, for further subscriptions on the system's bus.
+    pub fn router(&self) -> &zenoh::Session {
+        &self.router
+    }
+
+    /// Every finished episode ([`EpisodeEnd`] samples), in arrival order.
+    pub fn episodes(&self) -> &QueuedSubscriber {
+        &self.episodes
+    }
+
+    /// Forgets the children that have exited and returns their names and
+    /// exit statuses.
+    pub fn reap(&mut self) -> Vec<(String, std::process::ExitStatus)> {
+        let mut gone = Vec::new();
+        self.running.retain_mut(|r| match r.child.try_wait() {
+            Ok(Some(status)) => {
+                gone.push((r.name.clone(), status));
+                false
+            }
+            _ => true,
+        });
+        gone
+    }
+
+    /// Stops every child (SIGTERM, then a kill after a grace period) and
+    /// closes the router.
+    pub async fn stop(mut self) {
+        stop_all(&mut self.running).await;
+        let _ = self.router.close().await;
+    }
+
+    /// [`System::stop`], without streaming what the children print while
+    /// they shut down: for callers done with the system, to whom the
+    /// services' teardown races (Zenoh reporting data for key expressions a
+    /// closing peer already undeclared, a query the stopping sim no longer
+    /// answers) are noise.
+    pub async fn stop_quietly(self) {
+        self.mute.store(true, Ordering::Relaxed);
+        self.stop().await;
+    }
+}
+
+/// Runs `mast up` until Ctrl-C/SIGTERM, the episode budget, or every child exits.
+pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
+    let mut system = start(&opts).await?;
     let shutdown = mast_bus::shutdown_signal();
     tokio::pin!(shutdown);
     let (mut done, mut successes, mut spl) = (0u64, 0u64, 0.0f64);
@@ -124,10 +204,10 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
     loop {
         tokio::select! {
             _ = &mut shutdown => {
-                tracing::info!("stopping ({} services)", running.len());
+                tracing::info!("stopping ({} services)", system.running.len());
                 break;
             }
-            s = episodes.recv_async() => {
+            s = system.episodes.recv_async() => {
                 let Ok(sample) = s else { break };
                 let Ok(end) = decode::<EpisodeEnd>(&sample.payload().to_bytes()) else { continue };
                 done += 1;
@@ -139,21 +219,17 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
                 }
             }
             _ = check.tick() => {
-                running.retain_mut(|r| match r.child.try_wait() {
-                    Ok(Some(status)) => {
-                        tracing::warn!("{} exited ({status}); the others keep running", r.name);
-                        false
-                    }
-                    _ => true,
-                });
-                if running.is_empty() {
+                for (name, status) in system.reap() {
+                    tracing::warn!("{name} exited ({status}); the others keep running");
+                }
+                if system.running.is_empty() {
                     tracing::info!("every service has exited");
                     break;
                 }
             }
         }
     }
-    stop_all(&mut running).await;
+    system.stop().await;
     if done > 0 {
         println!(
             "episodes: {done}  success: {:.3}  SPL: {:.3}",
@@ -161,11 +237,10 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
             spl / done as f64
         );
     }
-    let _ = router.close().await;
     Ok(())
 }
 
-fn spawn(name: &str, mut cmd: Command) -> anyhow::Result<Running> {
+fn spawn(name: &str, mut cmd: Command, mute: &Arc<AtomicBool>) -> anyhow::Result<Running> {
     cmd.stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .stdin(Stdio::null())
@@ -176,10 +251,10 @@ fn spawn(name: &str, mut cmd: Command) -> anyhow::Result<Running> {
     tracing::info!("{name}: started (pid {})", child.id().unwrap_or(0));
     let prefix = format!("[{name}]");
     if let Some(out) = child.stdout.take() {
-        tokio::spawn(stream(prefix.clone(), BufReader::new(out)));
+        tokio::spawn(stream(prefix.clone(), BufReader::new(out), mute.clone()));
     }
     if let Some(err) = child.stderr.take() {
-        tokio::spawn(stream(prefix, BufReader::new(err)));
+        tokio::spawn(stream(prefix, BufReader::new(err), mute.clone()));
     }
     Ok(Running {
         name: name.to_string(),
@@ -187,10 +262,19 @@ fn spawn(name: &str, mut cmd: Command) -> anyhow::Result<Running> {
     })
 }
 
-async fn stream<R: tokio::io::AsyncRead + Unpin>(prefix: String, reader: BufReader<R>) {
+/// Copies a child's output to stderr, each line prefixed, until it ends;
+/// lines read once `mute` is set are dropped (still read, so the child
+/// never blocks on a full pipe).
+async fn stream<R: tokio::io::AsyncRead + Unpin>(
+    prefix: String,
+    reader: BufReader<R>,
+    mute: Arc<AtomicBool>,
+) {
     let mut lines = reader.lines();
     while let Ok(Some(line)) = lines.next_line().await {
-        eprintln!("{prefix} {line}");
+        if !mute.load(Ordering::Relaxed) {
+            eprintln!("{prefix} {line}");
+        }
     }
 }
 
