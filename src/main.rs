@@ -1,4 +1,5 @@
-//! `mast`: bring the system up, run a router, or run the oracle agent.
+//! `mast`: train a variant, bring the system up, run a router, run the
+//! oracle agent, or evaluate agents on held-out episodes.
 
 use clap::{Parser, Subcommand};
 use mast::launcher::{self, UpOptions};
@@ -60,6 +61,10 @@ enum Command {
         #[arg(long)]
         episodes: Option<u64>,
     },
+    /// Score agents on held-out episodes: Success, SPL and soft-SPL, mean ± std over seeds.
+    Eval(mast::eval::EvalArgs),
+    /// Train a variant: sim, mapper, policy and trainer as local processes (the main job).
+    Train(mast::train::TrainArgs),
 }
 
 #[derive(Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -70,8 +75,11 @@ struct AgentConfig {
 }
 
 fn main() -> ExitCode {
-    mast_bus::init_logging();
     let cli = Cli::parse();
+    if matches!(&cli.command, Command::Eval(a) if !a.verbose) {
+        mast::eval::quiet_logs();
+    }
+    mast_bus::init_logging();
     let rt = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -109,6 +117,11 @@ fn main() -> ExitCode {
                     child_args.push("--set".into());
                     child_args.push(s);
                 }
+                // `mast up` runs the control loop; `mast train` adds the trainer.
+                let mut without = without;
+                if !without.iter().any(|w| w == "trainer") {
+                    without.push("trainer".into());
+                }
                 launcher::up(UpOptions {
                     router,
                     without,
@@ -131,6 +144,8 @@ fn main() -> ExitCode {
                 .await?;
                 Ok(())
             }
+            Command::Eval(args) => mast::eval::main(&args).await,
+            Command::Train(args) => mast::train::main(&args).await,
         }
     });
     match result {

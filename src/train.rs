@@ -1,0 +1,243 @@
+//! `mast train`: the project's main job. Brings up the router, the sim, the
+//! mapper (for variants that read or reward maps), the policy and the
+//! trainer as local processes, all configured for one variant and size
+//! preset, runs until the trainer has spent its budget, then stops
+//! everything and says where the model, the checkpoints and the metrics are.
+//!
+//! The settings that must agree between services (envs, variant, preset,
+//! image size, map size, initial weights) are set here from the flags, so a
+//! run cannot start with a policy that serves another network than the one
+//! trained. Everything else comes from `--config` / `--set` as for `mast up`.
+
+use crate::launcher::{self, UpOptions};
+use mast_model::{ModelConfig, Preset, Variant};
+use mast_msgs::{decode, Keys, Status};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// `mast train` flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// Which agent of the paper's Table II to train.
+    #[arg(long, default_value = "mast")]
+    pub variant: Variant,
+    /// Env steps to learn from.
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: u64,
+    /// Network sizes: `cpu` (trains on 2 cores) or `paper`.
+    #[arg(long = "preset", default_value = "cpu")]
+    pub preset: Preset,
+    /// Environments the sim runs in parallel.
+    #[arg(long, default_value_t = 4)]
+    pub envs: u32,
+    /// Run directory (checkpoints, metrics.jsonl, the final model).
+    #[arg(long, default_value = "runs/train")]
+    pub out: PathBuf,
+    /// Continue from a checkpoint or run directory.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Seed of the initial weights, of action sampling and of minibatches.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Endpoint the router listens on.
+    #[arg(long, default_value = mast_bus::config::DEFAULT_ROUTER_ENDPOINT)]
+    pub router: String,
+    /// Configuration file passed to every service (e.g. configs/tiny.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Run id stamped on every message.
+    #[arg(long, default_value = "train-0")]
+    pub run_id: String,
+    /// Key-expression namespace.
+    #[arg(long, default_value = "mast")]
+    pub namespace: String,
+    /// Setting passed to every service as `--set KEY=VALUE` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Show every service's log lines (the sim's per-episode lines included).
+    #[arg(long)]
+    pub verbose: bool,
+}
+
+/// The `--set` arguments that make every service agree on the run.
+pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
+    let model = ModelConfig::preset(a.variant, a.preset);
+    let mut s = vec![
+        format!("sim.num_envs={}", a.envs),
+        format!("sim.camera.width={}", model.image_size),
+        format!("sim.camera.height={}", model.image_size),
+        format!("policy.variant=\"{}\"", a.variant),
+        format!("policy.preset=\"{}\"", preset_name(a.preset)),
+        format!("policy.init_seed={}", a.seed),
+        format!("policy.seed={}", a.seed),
+        format!("trainer.variant=\"{}\"", a.variant),
+        format!("trainer.preset=\"{}\"", preset_name(a.preset)),
+        format!("trainer.envs={}", a.envs),
+        format!("trainer.total_steps={}", a.steps),
+        format!("trainer.init_seed={}", a.seed),
+        format!("trainer.seed={}", a.seed),
+        format!("trainer.out_dir=\"{}\"", a.out.display()),
+    ];
+    if model.map_channels().is_some() {
+        // The mapper's crop is the network's map: r = side / 2. The cpu
+        // preset's 8 cells are the mapper's default 0.5 m ones; the paper's
+        // 32 cells are 0.25 m (±4 m).
+        s.push(format!("mapper.radius={}", model.map_side / 2));
+        if a.preset == Preset::Paper {
+            s.push("mapper.cell_size=0.25".into());
+        }
+    }
+    if a.preset == Preset::Paper {
+        s.extend(["ppo.rollout_length=256", "ppo.learning_rate=0.0001"].map(String::from));
+    }
+    if let Some(r) = &a.resume {
+        s.push(format!("trainer.resume=\"{}\"", r.display()));
+    }
+    s
+}
+
+fn preset_name(p: Preset) -> &'static str {
+    match p {
+        Preset::Cpu => "cpu",
+        Preset::Paper => "paper",
+    }
+}
+
+/// Whether the variant needs the mapper: it reads a map, or is rewarded
+/// for exploring (every variant but `rgbd`).
+pub fn needs_mapper(v: Variant) -> bool {
+    v != Variant::Rgbd
+}
+
+/// Runs `mast train` until the trainer is done, Ctrl-C, or a service fails.
+pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(a.steps > 0, "--steps must be positive");
+    anyhow::ensure!(a.envs > 0, "--envs must be positive");
+    if let Some(c) = &a.config {
+        anyhow::ensure!(c.is_file(), "--config {}: no such file", c.display());
+    }
+    if let Some(r) = &a.resume {
+        anyhow::ensure!(
+            r.exists(),
+            "--resume {}: no such checkpoint or run directory",
+            r.display()
+        );
+    }
+    let dir = launcher::service_dir()?;
+    anyhow::ensure!(
+        launcher::service_binary(&dir, "trainer").is_some(),
+        "no mast-trainer binary next to {} (build the workspace: ./scripts/mast builds it)",
+        dir.display()
+    );
+    if !a.verbose && std::env::var_os("RUST_LOG").is_none() {
+        // The sim logs every episode; training runs thousands.
+        std::env::set_var("RUST_LOG", "info,mast_sim=warn,zenoh=warn");
+    }
+    let mut child_args = vec![
+        "--run-id".to_string(),
+        a.run_id.clone(),
+        "--namespace".into(),
+        a.namespace.clone(),
+    ];
+    if let Some(c) = &a.config {
+        child_args.push("--config".into());
+        child_args.push(c.display().to_string());
+    }
+    // The user's settings first, the agreed ones last (they win).
+    for s in a.set.iter().cloned().chain(agreed_settings(a)) {
+        child_args.push("--set".into());
+        child_args.push(s);
+    }
+    let mut without = vec![];
+    if !needs_mapper(a.variant) {
+        without.push("mapper".to_string());
+    }
+    let opts = UpOptions {
+        router: a.router.clone(),
+        without,
+        agent: None,
+        episodes: None,
+        child_args,
+        namespace: a.namespace.clone(),
+    };
+    eprintln!(
+        "mast train: {} ({:?} preset), {} env steps on {} envs; run directory {}",
+        a.variant,
+        a.preset,
+        a.steps,
+        a.envs,
+        a.out.display()
+    );
+    let keys = Keys::new(&a.namespace)?;
+    let mut system = launcher::start(&opts).await?;
+    let status = mast_bus::subscribe(system.router(), &keys.status("trainer"), 64).await?;
+    let shutdown = mast_bus::shutdown_signal();
+    tokio::pin!(shutdown);
+    let mut check = tokio::time::interval(Duration::from_millis(250));
+    let mut last: Option<Status> = None;
+    let mut outcome = Ok(());
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => {
+                eprintln!("mast train: interrupted; the last checkpoint is in {}", a.out.join("checkpoints").display());
+                break;
+            }
+            s = status.recv_async() => {
+                if let Ok(s) = s {
+                    if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
+                        last = Some(st);
+                    }
+                }
+            }
+            _ = check.tick() => {
+                let gone = system.reap();
+                if let Some((_, st)) = gone.iter().find(|(n, _)| n == "trainer") {
+                    if !st.success() {
+                        outcome = Err(anyhow::anyhow!("the trainer failed ({st}); see its log above"));
+                    }
+                    break;
+                }
+                if let Some((name, st)) = gone.first() {
+                    outcome = Err(anyhow::anyhow!("{name} exited ({st}) during training"));
+                    break;
+                }
+            }
+        }
+    }
+    system.stop_quietly().await;
+    outcome?;
+    let model = final_model(&a.out);
+    let metrics = std::fs::read_to_string(a.out.join("metrics.jsonl")).unwrap_or_default();
+    match metrics.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()) {
+        Some(m) => eprintln!(
+            "mast train: update {} | {} env steps | {} episodes | success {:.2} SPL {:.2} (last 100 training episodes)",
+            m["update"], m["env_steps"], m["episodes"],
+            m["success"].as_f64().unwrap_or(0.0), m["spl"].as_f64().unwrap_or(0.0)
+        ),
+        None => {
+            if let Some(st) = last {
+                eprintln!("mast train: {}", st.detail);
+            }
+        }
+    }
+    match model {
+        Some(m) => {
+            let side = ModelConfig::preset(a.variant, a.preset).image_size;
+            println!(
+                "model: {m}\nmetrics: {metrics}\nevaluate: mast eval --model {m} --set sim.camera.width={side} --set sim.camera.height={side}",
+                m = m.display(),
+                metrics = a.out.join("metrics.jsonl").display(),
+            )
+        }
+        None => println!("no checkpoint was written (the budget ended before the first update)"),
+    }
+    Ok(())
+}
+
+/// The newest checkpoint's ONNX model under a run directory.
+pub fn final_model(out: &std::path::Path) -> Option<PathBuf> {
+    let root = out.join("checkpoints");
+    let name = std::fs::read_to_string(root.join("latest")).ok()?;
+    let m = root.join(name.trim()).join("model.onnx");
+    m.is_file().then_some(m)
+}

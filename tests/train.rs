@@ -1,0 +1,214 @@
+//! `mast train` for real: every service as a local process, PPO updates
+//! over the bus, models hot-swapped into the policy, checkpoints resumed;
+//! and the learning check: on the tiny task (configs/tiny.toml) a trained
+//! agent succeeds clearly more often than the random baseline, scored by
+//! `mast eval` on held-out episodes.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn mast(args: &[&str]) -> Output {
+    for s in ["mast-sim", "mast-mapper", "mast-policy", "mast-trainer"] {
+        common::binary(s);
+    }
+    Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args(args)
+        .output()
+        .expect("mast runs")
+}
+
+fn metrics(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .expect("metrics.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+        .collect()
+}
+
+fn router() -> String {
+    format!("tcp/127.0.0.1:{}", common::free_port())
+}
+
+#[test]
+fn train_updates_publishes_checkpoints_and_resumes() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().join("run");
+    let d = dir.to_str().unwrap();
+    let r = router();
+    // MaAST (map input, exploration reward: the mapper runs), 2 envs × 16
+    // steps per update, 3 updates.
+    let base = [
+        "train",
+        "--variant",
+        "mast",
+        "--envs",
+        "2",
+        "--config",
+        "configs/tiny.toml",
+        "--set",
+        "ppo.rollout_length=16",
+        "--namespace",
+        "e2e/train",
+        "--out",
+        d,
+        "--router",
+        &r,
+    ];
+    let o = mast(&[&base[..], &["--steps", "96"]].concat());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "mast train failed: {stderr}");
+    assert!(stderr.contains("[mapper] "), "map variants run the mapper");
+    let m = metrics(&dir);
+    assert_eq!(m.len(), 3, "{m:?}");
+    for (i, line) in m.iter().enumerate() {
+        assert_eq!(line["update"], i as u64 + 1);
+        assert_eq!(line["env_steps"], 32 * (i as u64 + 1));
+        for k in ["policy_loss", "value_loss", "entropy", "learning_rate"] {
+            assert!(line[k].as_f64().is_some_and(f64::is_finite), "{k}: {line}");
+        }
+    }
+    // The linear decay reaches 0 at the budget: 3 updates, lr ∝ 1, 2/3, 1/3.
+    let lr0 = m[0]["learning_rate"].as_f64().unwrap();
+    assert!((m[2]["learning_rate"].as_f64().unwrap() - lr0 / 3.0).abs() < 1e-12);
+    // The policy swapped in every published version.
+    assert!(stderr.contains("now serving weights version 3"), "{stderr}");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let ckpts = dir.join("checkpoints");
+    let latest = std::fs::read_to_string(ckpts.join("latest")).unwrap();
+    assert_eq!(latest.trim(), "update-000003");
+    let model = ckpts.join("update-000003/model.onnx");
+    assert!(stdout.contains(&model.display().to_string()), "{stdout}");
+    let state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ckpts.join("update-000003/state.json")).unwrap())
+            .unwrap();
+    assert_eq!(state["updates"], 3);
+    assert_eq!(state["env_steps"], 96);
+    // The trained model is a valid MaAST model and not the initial one.
+    let session = mast_policy::runtime::PolicySession::new(&std::fs::read(&model).unwrap(), 1)
+        .expect("ort loads the trained model");
+    assert_eq!(session.interface.map, Some((42, 8)));
+    let initial = mast_model::export(
+        &mast_model::ModelConfig::preset(mast_model::Variant::Mast, mast_model::Preset::Cpu),
+        &mut mast_model::SeededInit::new(0),
+    )
+    .unwrap()
+    .bytes;
+    assert_ne!(std::fs::read(&model).unwrap(), initial);
+
+    // Resume with a larger budget: one more update, counters carried on.
+    let o = mast(&[&base[..], &["--steps", "128", "--resume", d]].concat());
+    assert!(
+        o.status.success(),
+        "resume failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let m = metrics(&dir);
+    assert_eq!(m.len(), 4);
+    assert_eq!(m[3]["update"], 4);
+    assert_eq!(m[3]["env_steps"], 128);
+    assert_eq!(
+        std::fs::read_to_string(ckpts.join("latest"))
+            .unwrap()
+            .trim(),
+        "update-000004"
+    );
+}
+
+#[test]
+fn bad_train_arguments_stop_before_anything_starts() {
+    let o = mast(&["train", "--variant", "maast"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("rgbd-occ-att"));
+    let o = mast(&[
+        "train",
+        "--resume",
+        "/nonexistent/run",
+        "--router",
+        &router(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume /nonexistent/run"));
+    let o = mast(&["train", "--steps", "0", "--router", &router()]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--steps must be positive"));
+}
+
+/// The learning check the issue asks for, in CI: rgbd on the tiny task for
+/// 24 000 env steps (about two minutes on 2 cores), then `mast
+/// eval` of the final model against the random agent on the same held-out
+/// episodes. Asserts on success, never on time.
+#[test]
+fn the_trained_agent_beats_the_random_baseline_on_the_tiny_task() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().join("run");
+    let d = dir.to_str().unwrap();
+    let o = mast(&[
+        "train",
+        "--variant",
+        "rgbd",
+        "--steps",
+        "24000",
+        "--envs",
+        "4",
+        "--config",
+        "configs/tiny.toml",
+        "--namespace",
+        "e2e/learn",
+        "--out",
+        d,
+        "--router",
+        &router(),
+    ]);
+    assert!(
+        o.status.success(),
+        "training failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let model = dir.join("checkpoints/update-000094/model.onnx");
+    assert!(
+        model.is_file(),
+        "24000 / 256 → 94 updates (the last one rounds up)"
+    );
+    let json = out.path().join("eval.json");
+    let o = mast(&[
+        "eval",
+        "--model",
+        model.to_str().unwrap(),
+        "--agents",
+        "model,random",
+        "--episodes",
+        "40",
+        "--seeds",
+        "1",
+        "--envs",
+        "4",
+        "--config",
+        "configs/tiny.toml",
+        "--set",
+        "sim.camera.width=64",
+        "--set",
+        "sim.camera.height=64",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        o.status.success(),
+        "eval failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let success = |agent: &str| -> f64 {
+        v["rows"]
+            .as_array()
+            .and_then(|rows| rows.iter().find(|r| r["agent"] == agent))
+            .and_then(|r| r["success"]["mean"].as_f64())
+            .unwrap_or_else(|| panic!("no {agent} row in {v}"))
+    };
+    let (trained, random) = (success("model"), success("random"));
+    eprintln!("tiny task, 40 val episodes: trained success {trained:.2}, random {random:.2}");
+    assert!(
+        trained >= random + 0.25,
+        "trained {trained:.2} is not clearly above random {random:.2}"
+    );
+}
