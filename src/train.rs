@@ -241,3 +241,69 @@ pub fn final_model(out: &std::path::Path) -> Option<PathBuf> {
     let m = root.join(name.trim()).join("model.onnx");
     m.is_file().then_some(m)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+
+    fn args(extra: &[&str]) -> TrainArgs {
+        Cli::parse_from(std::iter::once("train").chain(extra.iter().copied())).train
+    }
+
+    fn has(settings: &[String], s: &str) -> bool {
+        settings.iter().any(|x| x == s)
+    }
+
+    #[test]
+    fn the_services_agree_on_the_network_they_serve_and_train() {
+        let s = agreed_settings(&args(&[
+            "--variant",
+            "mast",
+            "--envs",
+            "3",
+            "--steps",
+            "99",
+        ]));
+        for want in [
+            "sim.num_envs=3",
+            "trainer.envs=3",
+            "sim.camera.width=64",
+            "policy.variant=\"mast\"",
+            "trainer.variant=\"mast\"",
+            "policy.preset=\"cpu\"",
+            "trainer.total_steps=99",
+            "mapper.radius=4",
+        ] {
+            assert!(has(&s, want), "{want} missing from {s:?}");
+        }
+        // The paper preset: 128² images, a 32-cell map of 0.25 m cells, the
+        // paper's rollout and learning rate.
+        let s = agreed_settings(&args(&["--variant", "rgbd-occ-att", "--preset", "paper"]));
+        for want in [
+            "sim.camera.height=128",
+            "mapper.radius=16",
+            "mapper.cell_size=0.25",
+            "ppo.rollout_length=256",
+            "ppo.learning_rate=0.0001",
+        ] {
+            assert!(has(&s, want), "{want} missing from {s:?}");
+        }
+        // No map, no mapper settings; rgbd alone runs without the mapper.
+        let s = agreed_settings(&args(&["--variant", "rgbd"]));
+        assert!(!s.iter().any(|x| x.starts_with("mapper.")), "{s:?}");
+        assert!(!needs_mapper(Variant::Rgbd));
+        assert!(
+            needs_mapper(Variant::RgbdExp),
+            "exploration reward reads coverage"
+        );
+        let s = agreed_settings(&args(&["--resume", "runs/a"]));
+        assert!(has(&s, "trainer.resume=\"runs/a\""), "{s:?}");
+    }
+}

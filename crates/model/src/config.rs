@@ -378,6 +378,7 @@ mod tests {
         // The yardstick: 256 tokens of width 128 (feed-forward 128), two
         // layers, about 0.2 GFLOP per sample forward.
         let mut c = ModelConfig::preset(Variant::Mast, Preset::Cpu);
+        c.map_side = 16;
         c.embed = 128;
         c.feed_forward = 128;
         let t = 256u64;

@@ -597,15 +597,21 @@ mod tests {
         assert!(names(Variant::Mast)
             .iter()
             .any(|n| n == "map.position_embedding"));
-        let pos = param_specs(&ModelConfig::preset(Variant::Mast, Preset::Cpu)).unwrap();
-        let p = pos
-            .iter()
-            .find(|p| p.name == "map.position_embedding")
-            .unwrap();
+        let rows = |side: u32| {
+            let mut cfg = ModelConfig::preset(Variant::Mast, Preset::Cpu);
+            cfg.map_side = side;
+            param_specs(&cfg)
+                .unwrap()
+                .into_iter()
+                .find(|p| p.name == "map.position_embedding")
+                .unwrap()
+                .shape
+        };
         assert_eq!(
-            p.shape,
+            rows(16),
             vec![32, 64],
             "one row per distinct kernel value of a 16×16 map"
         );
+        assert_eq!(rows(8), vec![9, 64], "and of the cpu preset's 8×8 map");
     }
 }
