@@ -38,7 +38,7 @@ fn init_model_writes_a_seeded_loadable_model() {
     assert_eq!(a, b, "same seed, same bytes");
     assert_ne!(a, c);
     let s = PolicySession::new(&a, 1).unwrap();
-    assert_eq!(s.interface.map, Some((3, 16)), "occupancy map, 16 cells");
+    assert_eq!(s.interface.map, Some((3, 8)), "occupancy map, 8 cells");
     assert!(s.interface.attention);
     let o = policy(&["init-model", "--variant", "maast", "--out", "/tmp/x.onnx"]);
     assert!(!o.status.success());
