@@ -386,6 +386,16 @@ impl Message for ActionMsg {
     }
 }
 
+/// Lower-case hex SHA-256 of `bytes`: the checksum a [`WeightsMsg`]
+/// carries, computed by the trainer and checked by the policy.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
 /// New policy weights on `{ns}/trainer/weights`: a whole ONNX model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WeightsMsg {
@@ -523,6 +533,16 @@ impl Message for SceneInfo {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_weights_checksum_is_lower_case_hex_sha256() {
+        // FIPS 180-2's "abc" test vector.
+        assert_eq!(
+            sha256_hex(b"abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+        assert_eq!(sha256_hex(b"").len(), 64);
+    }
     use crate::{decode, encode, DecodeError};
 
     fn observation(w: u32, h: u32) -> Observation {

@@ -16,7 +16,6 @@ use mast_msgs::{
     decode, encode, ActionMsg, Keys, MapMsg, Observation, Status, WeightsMsg, PROTOCOL_VERSION,
 };
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -81,13 +80,8 @@ impl Default for PolicyServiceConfig {
     }
 }
 
-/// Lower-case hex SHA-256.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
-}
+/// Lower-case hex SHA-256 (the weights checksum, defined with the message).
+pub use mast_msgs::sha256_hex;
 
 /// The start model: the configured file, or seeded weights of the variant.
 pub fn start_model(cfg: &PolicyConfig) -> Result<Vec<u8>, String> {

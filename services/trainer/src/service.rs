@@ -20,7 +20,6 @@ use mast_msgs::{
     decode, ActionMsg, Keys, MapMsg, Observation, Status, WeightsMsg, PROTOCOL_VERSION,
 };
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
@@ -114,13 +113,8 @@ pub fn reward_spec(variant: Variant, coef: f32) -> RewardSpec {
     }
 }
 
-/// Lower-case hex SHA-256.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
-}
+/// Lower-case hex SHA-256 (the weights checksum, defined with the message).
+pub use mast_msgs::sha256_hex;
 
 /// Builds the learner of `cfg`, from a checkpoint when `trainer.resume` is set.
 pub fn build_learner(
