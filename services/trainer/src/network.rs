@@ -9,7 +9,7 @@
 //! episode masks, which is what recurrent PPO needs: one call evaluates an
 //! env's sequence from the recurrent state it started with.
 
-use mast_model::config::{CnnSpec, MapEncoder, GOAL_FEATURES, NUM_ACTIONS};
+use mast_model::config::{CnnSpec, MapEncoder, GOAL_FEATURES};
 use mast_model::network::LN_EPS;
 use mast_model::position::position_index;
 use mast_model::{
@@ -324,9 +324,6 @@ pub fn check_inputs(cfg: &ModelConfig, inputs: &NetInputs, n: i64) -> Result<(),
         (None, Some(_)) => Err(format!("variant {} takes no `map`", cfg.variant)),
     }
 }
-
-/// Number of actions, as a tensor dimension.
-pub const ACTIONS: i64 = NUM_ACTIONS as i64;
 
 #[cfg(test)]
 mod tests {

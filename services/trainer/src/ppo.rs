@@ -20,12 +20,12 @@
 //! - Minibatch order comes from a generator seeded by (seed, update, epoch),
 //!   so a resumed run shuffles exactly as the uninterrupted one.
 
-use crate::network::{NetInputs, PolicyNet, ACTIONS};
+use crate::network::{NetInputs, PolicyNet};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
 /// The `[ppo]` section: every hyperparameter, once, with its default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -524,32 +524,6 @@ impl Learner {
     }
 }
 
-/// Samples an action from `logits` `[N,4]` with uniform draws `u` in [0,1)
-/// (inverse CDF), returning (actions, log-probabilities). Used where the
-/// trainer acts itself (tests, the in-process learning check).
-pub fn sample_actions(logits: &Tensor, u: &[f32]) -> (Vec<i64>, Vec<f32>) {
-    let logp = logits.log_softmax(-1, Kind::Float).to_device(Device::Cpu);
-    let logp = Vec::<f32>::try_from(&logp.reshape([-1])).expect("f32");
-    let a = ACTIONS as usize;
-    let mut actions = Vec::with_capacity(u.len());
-    let mut lps = Vec::with_capacity(u.len());
-    for (i, &draw) in u.iter().enumerate() {
-        let row = &logp[i * a..(i + 1) * a];
-        let mut acc = 0f32;
-        let mut pick = a - 1;
-        for (k, lp) in row.iter().enumerate() {
-            acc += lp.exp();
-            if draw < acc {
-                pick = k;
-                break;
-            }
-        }
-        actions.push(pick as i64);
-        lps.push(row[pick]);
-    }
-    (actions, lps)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -653,14 +627,5 @@ mod tests {
             (g[0] - 0.6).abs() < 1e-6 && (g[1] - 0.8).abs() < 1e-6,
             "{g:?}"
         );
-    }
-
-    #[test]
-    fn inverse_cdf_sampling_follows_the_probabilities() {
-        // Probabilities ¼ each: draws in [0,¼) give 0, [¾,1) give 3.
-        let logits = Tensor::from_slice(&[0f32; 8]).reshape([2, 4]);
-        let (a, lp) = sample_actions(&logits, &[0.1, 0.9]);
-        assert_eq!(a, vec![0, 3]);
-        assert!(lp.iter().all(|l| (l - 0.25f32.ln()).abs() < 1e-6));
     }
 }
