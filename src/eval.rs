@@ -733,6 +733,8 @@ async fn run_job(plan: &Plan, job: &Job) -> anyhow::Result<SeedRun> {
         episodes: None,
         child_args: plan.child_args(job),
         namespace: job.namespace.clone(),
+        record: None,
+        record_topics: Vec::new(),
     };
     eprintln!(
         "eval: {} {} seed {}: starting (episodes {}..{} of {}, run {})",

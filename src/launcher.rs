@@ -37,7 +37,15 @@ pub struct UpOptions {
     pub child_args: Vec<String>,
     /// Namespace (for the launcher's own subscriptions).
     pub namespace: String,
+    /// Record the session into this MCAP file: `mast record` starts first
+    /// and the services only once it is subscribed.
+    pub record: Option<PathBuf>,
+    /// Key expressions the recording is limited to (default everything).
+    pub record_topics: Vec<String>,
 }
+
+/// How long `start` waits for the recorder to report that it records.
+const RECORDER_READY: Duration = Duration::from_secs(20);
 
 /// A directory's `mast-<name>` binary, if built.
 pub fn service_binary(dir: &Path, name: &str) -> Option<PathBuf> {
@@ -105,6 +113,31 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
 
     let mute = Arc::new(AtomicBool::new(false));
     let mut running = Vec::new();
+    if let Some(out) = &opts.record {
+        // The recorder's first status comes after its subscriptions are
+        // declared; Zenoh gives them to each service as it connects.
+        let ready = mast_bus::subscribe(&router, &keys.status("recorder"), 16).await?;
+        let mut cmd = Command::new(&exe);
+        cmd.arg("record")
+            .arg("--connect")
+            .arg(&opts.router)
+            .arg("--out")
+            .arg(out)
+            .args(&opts.child_args);
+        for t in &opts.record_topics {
+            cmd.arg("--topics").arg(t);
+        }
+        running.push(spawn("recorder", cmd, &mute)?);
+        match tokio::time::timeout(RECORDER_READY, ready.recv_async()).await {
+            Ok(Ok(_)) => tracing::info!("recorder: recording into {}", out.display()),
+            _ => {
+                stop_all(&mut running).await;
+                anyhow::bail!(
+                    "the recorder did not report within {RECORDER_READY:?}; see its output above"
+                );
+            }
+        }
+    }
     for name in SERVICES {
         if opts.without.iter().any(|w| w == name) {
             tracing::info!(

@@ -1,11 +1,13 @@
 //! The `mast` launcher: brings the services up as local processes around a
 //! loopback Zenoh router ([`launcher`]), the built-in oracle agent
 //! ([`oracle`], [`agent`]) that can stand in for the policy, and the
-//! evaluation of agents on held-out episodes ([`eval`]), and training
-//! ([`train`], the project's main job).
+//! evaluation of agents on held-out episodes ([`eval`]), training
+//! ([`train`], the project's main job), and recording the bus to MCAP and
+//! replaying it ([`recorder`]).
 
 pub mod agent;
 pub mod eval;
 pub mod launcher;
 pub mod oracle;
+pub mod recorder;
 pub mod train;

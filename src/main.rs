@@ -47,7 +47,18 @@ enum Command {
         /// Setting passed to every service as `--set KEY=VALUE` (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// Record the session into this MCAP file (a `mast record` started
+        /// before the services, so it misses nothing).
+        #[arg(long, value_name = "FILE.mcap")]
+        record: Option<std::path::PathBuf>,
+        /// What --record records, repeatable; default everything.
+        #[arg(long = "record-topics", value_name = "PATTERN", requires = "record")]
+        record_topics: Vec<String>,
     },
+    /// Record the bus into an MCAP file until Ctrl-C/SIGTERM.
+    Record(mast::recorder::RecordArgs),
+    /// Publish an MCAP recording back onto the bus (paced, or in lockstep in the sim's place).
+    Replay(mast::recorder::ReplayArgs),
     /// Run only the Zenoh router (to start services one by one).
     Router {
         #[arg(long, default_value = DEFAULT_ROUTER_ENDPOINT)]
@@ -101,6 +112,8 @@ fn main() -> ExitCode {
                 run_id,
                 namespace,
                 set,
+                record,
+                record_topics,
             } => {
                 let mut child_args = vec![
                     "--run-id".to_string(),
@@ -129,9 +142,13 @@ fn main() -> ExitCode {
                     episodes,
                     child_args,
                     namespace,
+                    record,
+                    record_topics,
                 })
                 .await
             }
+            Command::Record(args) => mast::recorder::record(&args).await,
+            Command::Replay(args) => mast::recorder::replay(&args).await,
             Command::Router { listen } => launcher::router_only(&listen).await,
             Command::Oracle { common, episodes } => {
                 let cfg: AgentConfig = mast_bus::config::load(&common)?;

@@ -159,6 +159,8 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         episodes: None,
         child_args,
         namespace: a.namespace.clone(),
+        record: None,
+        record_topics: Vec::new(),
     };
     eprintln!(
         "mast train: {} ({:?} preset), {} env steps on {} envs; run directory {}",

@@ -21,6 +21,16 @@ pub use tensor::{DType, Tensor, TensorError};
 
 use serde::{de::DeserializeOwned, Serialize};
 
+/// How MCAP files (and any other tool) name the encoding of our payloads:
+/// the MCAP registry's well-known message encoding for CBOR.
+pub const MESSAGE_ENCODING: &str = "cbor";
+
+/// How the schemas of [`json_schema_of`] are written: JSON Schema
+/// (2020-12) of the CBOR data model. CBOR and JSON share it except for byte
+/// strings, which the schemas mark with `contentMediaType:
+/// application/octet-stream`.
+pub const SCHEMA_ENCODING: &str = "jsonschema";
+
 /// Version of the wire schema. Bumped on any incompatible change; a receiver
 /// rejects messages of another version (they are counted, not applied).
 pub const PROTOCOL_VERSION: u16 = 1;
@@ -42,6 +52,40 @@ pub trait Message: Serialize + DeserializeOwned {
     fn schema_id() -> String {
         format!("{}/v{}", Self::NAME, PROTOCOL_VERSION)
     }
+}
+
+/// A message's wire schema as a JSON Schema document, derived from the type
+/// itself (so it cannot drift from what is encoded), titled with its schema id.
+pub fn json_schema_of<M: Message + schemars::JsonSchema>() -> String {
+    let mut schema = schemars::SchemaGenerator::default().into_root_schema_for::<M>();
+    schema.insert("title".into(), <M as Message>::schema_id().into());
+    serde_json::to_string_pretty(&schema).expect("a JSON Schema serialises")
+}
+
+/// Every message type's schema id and JSON Schema, for tools that meet a
+/// schema id on the bus (the MCAP recorder writes these as schema records).
+pub fn wire_schemas() -> Vec<(String, String)> {
+    fn one<M: Message + schemars::JsonSchema>() -> (String, String) {
+        (<M as Message>::schema_id(), json_schema_of::<M>())
+    }
+    vec![
+        one::<Observation>(),
+        one::<EpisodeEnd>(),
+        one::<MapMsg>(),
+        one::<ActionMsg>(),
+        one::<WeightsMsg>(),
+        one::<Status>(),
+        one::<SceneInfo>(),
+    ]
+}
+
+/// The JSON Schema of a byte-string field (`serde_bytes`): CBOR major type 2.
+pub(crate) fn byte_string_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+    schemars::json_schema!({
+        "type": "string",
+        "contentMediaType": "application/octet-stream",
+        "description": "a CBOR byte string (major type 2), never an array of numbers"
+    })
 }
 
 /// Why a received payload was not accepted. The variants are the "kinds"
@@ -120,6 +164,13 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
     Ok(msg)
 }
 
+/// Decodes only the fields `T` names from a CBOR map (the others are
+/// skipped), without checks: for tools that need, say, a message's header
+/// whatever its type.
+pub fn decode_fields<T: DeserializeOwned>(bytes: &[u8]) -> Option<T> {
+    ciborium::from_reader(bytes).ok()
+}
+
 /// Deserialises any CBOR value, for tools that print messages generically.
 pub fn decode_value(bytes: &[u8]) -> Result<ciborium::Value, String> {
     ciborium::from_reader(bytes).map_err(|e| e.to_string())
@@ -130,3 +181,35 @@ pub use serde;
 
 #[doc(hidden)]
 pub fn _assert_message<M: Message + DeserializeOwned>() {}
+
+#[cfg(test)]
+mod schema_tests {
+    use super::*;
+
+    #[test]
+    fn every_schema_names_its_fields_and_byte_strings() {
+        let all = wire_schemas();
+        assert_eq!(all.len(), 7);
+        for (id, json) in &all {
+            let v: serde_json::Value = serde_json::from_str(json).unwrap();
+            assert_eq!(v["title"], id.as_str(), "{id}");
+            assert_eq!(v["type"], "object", "{id}");
+        }
+        let obs: serde_json::Value =
+            serde_json::from_str(&json_schema_of::<Observation>()).unwrap();
+        let props = obs["properties"].as_object().unwrap();
+        for field in ["header", "rgb", "depth", "semantic", "pose", "goal", "done"] {
+            assert!(
+                props.contains_key(field),
+                "Observation schema lacks {field}"
+            );
+        }
+        // Tensor.data is a byte string, not a list of numbers.
+        let data = &obs["$defs"]["Tensor"]["properties"]["data"];
+        assert_eq!(
+            data["contentMediaType"], "application/octet-stream",
+            "{data}"
+        );
+        assert_eq!(data["type"], "string");
+    }
+}

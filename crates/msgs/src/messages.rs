@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 /// Identifies which step of which episode of which env a message is about.
 /// Every message of the control loop carries one; consumers join and
 /// de-duplicate on it, never on arrival time.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Header {
     /// Protocol version ([`PROTOCOL_VERSION`]).
     pub version: u16,
@@ -39,7 +39,7 @@ impl Header {
 }
 
 /// The discrete actions of PointNav v1.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[repr(u8)]
 pub enum Action {
     /// End the episode (success if the goal is within the success distance).
@@ -78,7 +78,7 @@ impl Action {
 }
 
 /// An agent's base pose: a point on the floor and a heading.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Pose {
     /// World position of the agent's base (on the floor), metres.
     pub position: [f32; 3],
@@ -87,7 +87,7 @@ pub struct Pose {
 }
 
 /// Pinhole intrinsics and mounting of the camera that made an observation.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CameraInfo {
     pub width: u32,
     pub height: u32,
@@ -105,7 +105,7 @@ pub struct CameraInfo {
 }
 
 /// The goal in the agent's frame (Habitat's PointGoal with GPS+compass).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PolarGoal {
     /// Euclidean distance from the agent's base to the goal on the floor plane, metres.
     pub distance: f32,
@@ -115,7 +115,7 @@ pub struct PolarGoal {
 
 /// The reward terms of the last transition, published separately so each
 /// trainer variant composes its own reward. All zero on step 0.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RewardTerms {
     /// Decrease of the geodesic distance to the goal over the last action, metres.
     pub progress: f32,
@@ -135,7 +135,7 @@ impl RewardTerms {
 }
 
 /// Dataset position of an episode: episodes are a pure function of these.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeRef {
     /// `train`, `val` or `test`, or `file` for a scene loaded from a file.
     pub split: String,
@@ -146,7 +146,7 @@ pub struct EpisodeRef {
 }
 
 /// Habitat's episode measures, sent on the last observation of an episode.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeMetrics {
     /// STOP was called within the success distance of the goal.
     pub success: bool,
@@ -168,7 +168,7 @@ pub struct EpisodeMetrics {
 
 /// One env's observation at one step: the sim's output, the mapper's,
 /// policy's and trainer's input.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Observation {
     pub header: Header,
     pub episode: EpisodeRef,
@@ -237,7 +237,7 @@ impl Message for Observation {
 
 /// Sent once per finished episode on `{ns}/sim/{env}/episode`: a small
 /// message for loggers, evaluators and launchers that do not want images.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeEnd {
     /// Header of the episode's final observation.
     pub header: Header,
@@ -263,7 +263,7 @@ pub mod occupancy {
 }
 
 /// How much of the episode's map has been revealed.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Coverage {
     /// Map cells observed so far in this episode (allocentric, any kind).
     pub revealed: u32,
@@ -279,7 +279,7 @@ pub struct Coverage {
 /// agent (row 0 is farthest ahead), column `j` grows to the agent's right;
 /// the agent sits at the centre, between rows and columns `r − 1` and `r`,
 /// heading up (towards row 0).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct MapMsg {
     /// The header of the observation the maps were built from.
     pub header: Header,
@@ -330,7 +330,7 @@ impl Message for MapMsg {
 
 /// What the policy that chose an action knew, so the trainer can do correct
 /// PPO on samples from a policy swapped mid-rollout.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct BehaviourInfo {
     /// Version of the weights that produced the action.
     pub weights_version: u64,
@@ -343,7 +343,7 @@ pub struct BehaviourInfo {
 }
 
 /// The action for one env at one step; `header` repeats the observation's.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ActionMsg {
     pub header: Header,
     /// Index into [`Action::ALL`].
@@ -397,7 +397,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 }
 
 /// New policy weights on `{ns}/trainer/weights`: a whole ONNX model.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct WeightsMsg {
     pub version: u16,
     pub run_id: String,
@@ -407,6 +407,7 @@ pub struct WeightsMsg {
     pub variant: String,
     /// The ONNX model bytes.
     #[serde(with = "serde_bytes")]
+    #[schemars(schema_with = "crate::byte_string_schema")]
     pub model: Vec<u8>,
     /// SHA-256 of `model`, lower-case hex.
     pub sha256: String,
@@ -429,7 +430,7 @@ impl Message for WeightsMsg {
 }
 
 /// A service's periodic heartbeat on `{ns}/{service}/status`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Status {
     pub version: u16,
     /// Service name (`sim`, `mapper`, …).
@@ -452,7 +453,7 @@ impl Message for Status {
 
 /// The navigation grid of a scene: which floor cells the agent's centre may
 /// occupy.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct NavGridInfo {
     /// World `[x, z]` of the corner of cell (0, 0).
     pub origin: [f32; 2],
@@ -467,7 +468,7 @@ pub struct NavGridInfo {
 }
 
 /// One object of a scene, by bounding box.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ObjectInfo {
     pub class: u8,
     pub min: [f32; 3],
@@ -475,7 +476,7 @@ pub struct ObjectInfo {
 }
 
 /// The episode an env is running.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeInfo {
     pub episode: EpisodeRef,
     pub episode_id: u64,
@@ -490,7 +491,7 @@ pub struct EpisodeInfo {
 
 /// Reply of the `{ns}/sim/{env}/scene` queryable: the env's scene and current
 /// episode, for oracles, tests and viewers.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SceneInfo {
     pub version: u16,
     pub env_id: u32,

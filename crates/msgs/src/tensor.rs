@@ -8,7 +8,7 @@ use crate::InvalidMessage;
 use serde::{Deserialize, Serialize};
 
 /// Element type of a [`Tensor`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum DType {
     U8,
@@ -31,7 +31,7 @@ impl DType {
 }
 
 /// A dense array.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Tensor {
     /// Dimensions, outermost first.
     pub shape: Vec<u32>,
@@ -39,6 +39,7 @@ pub struct Tensor {
     pub dtype: DType,
     /// Elements, little-endian, row-major.
     #[serde(with = "serde_bytes")]
+    #[schemars(schema_with = "crate::byte_string_schema")]
     pub data: Vec<u8>,
 }
 

@@ -1,0 +1,457 @@
+//! MCAP files of bus samples: [`McapSink`] writes them, [`Recording`] reads
+//! them back (see the crate docs for the layout).
+
+use crate::RecordingError;
+use mast_msgs::{Header, MESSAGE_ENCODING, SCHEMA_ENCODING};
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Channel metadata key holding the sample's full Zenoh encoding.
+pub const ENCODING_KEY: &str = "zenoh.encoding";
+
+/// One bus sample on its way into a file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Incoming {
+    /// The key expression it was published on.
+    pub topic: String,
+    /// The sample's Zenoh encoding, e.g. `application/cbor;mast.Observation/v1`.
+    pub encoding: String,
+    pub payload: Vec<u8>,
+    /// Receive time, ns since the Unix epoch.
+    pub log_time: u64,
+    /// Zenoh timestamp of the sample, ns since the Unix epoch, if it had one.
+    pub publish_time: Option<u64>,
+}
+
+/// How a sink writes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SinkOptions {
+    /// A chunk is closed once it holds this many (uncompressed) bytes.
+    pub chunk_size: u64,
+    /// ...and at least this often, so a killed recorder loses at most this
+    /// much. Zero closes a chunk after every message.
+    pub flush_every: Duration,
+    /// zstd level (1 fast … 19 small).
+    pub zstd_level: u32,
+    /// Written as an MCAP metadata record named `mast` (what was recorded,
+    /// by which version).
+    pub metadata: BTreeMap<String, String>,
+}
+
+impl Default for SinkOptions {
+    fn default() -> Self {
+        SinkOptions {
+            chunk_size: 1 << 20,
+            flush_every: Duration::from_secs(1),
+            zstd_level: 3,
+            metadata: BTreeMap::new(),
+        }
+    }
+}
+
+/// Writes bus samples into an MCAP file. [`McapSink::finish`] (or dropping
+/// the sink) writes the summary; a killed process leaves a file without one,
+/// whose complete chunks [`Recording::open`] still reads.
+pub struct McapSink {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    /// Schema id (`mast.Observation/v1`) → MCAP schema id (0: none known).
+    schemas: HashMap<String, u16>,
+    /// (topic, encoding) → MCAP channel id.
+    channels: HashMap<(String, String), u16>,
+    known: HashMap<String, String>,
+    flush_every: Duration,
+    last_flush: Instant,
+    messages: u64,
+    bytes: u64,
+}
+
+impl McapSink {
+    /// Creates (or truncates) `path`.
+    pub fn create(path: &Path, opts: SinkOptions) -> Result<McapSink, RecordingError> {
+        let io = |source| RecordingError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let file = File::create(path).map_err(io)?;
+        let mut writer = mcap::WriteOptions::new()
+            .profile("")
+            .library(format!("mast-recording {}", env!("CARGO_PKG_VERSION")))
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(opts.zstd_level)
+            .chunk_size(Some(opts.chunk_size))
+            .create(BufWriter::new(file))
+            .map_err(|e| mcap_err(path, e))?;
+        if !opts.metadata.is_empty() {
+            writer
+                .write_metadata(&mcap::records::Metadata {
+                    name: "mast".into(),
+                    metadata: opts.metadata.clone(),
+                })
+                .map_err(|e| mcap_err(path, e))?;
+        }
+        Ok(McapSink {
+            path: path.to_path_buf(),
+            writer,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            known: mast_msgs::wire_schemas().into_iter().collect(),
+            flush_every: opts.flush_every,
+            last_flush: Instant::now(),
+            messages: 0,
+            bytes: 0,
+        })
+    }
+
+    /// Messages written so far.
+    pub fn messages(&self) -> u64 {
+        self.messages
+    }
+
+    /// Payload bytes written so far (before compression).
+    pub fn payload_bytes(&self) -> u64 {
+        self.bytes
+    }
+
+    /// Writes one sample, adding its schema and channel on first sight.
+    pub fn write(&mut self, m: &Incoming) -> Result<(), RecordingError> {
+        let channel = self.channel(&m.topic, &m.encoding)?;
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: step_of(&m.payload).unwrap_or(0),
+            log_time: m.log_time,
+            publish_time: m.publish_time.unwrap_or(m.log_time),
+        };
+        self.writer
+            .write_to_known_channel(&header, &m.payload)
+            .map_err(|e| mcap_err(&self.path, e))?;
+        self.messages += 1;
+        self.bytes += m.payload.len() as u64;
+        if self.last_flush.elapsed() >= self.flush_every {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Closes the open chunk and pushes everything to the OS, so it survives
+    /// the process.
+    pub fn flush(&mut self) -> Result<(), RecordingError> {
+        self.writer.flush().map_err(|e| mcap_err(&self.path, e))?;
+        self.last_flush = Instant::now();
+        Ok(())
+    }
+
+    /// Writes the summary and footer and closes the file.
+    pub fn finish(mut self) -> Result<(), RecordingError> {
+        self.writer.finish().map_err(|e| mcap_err(&self.path, e))?;
+        Ok(())
+    }
+
+    fn channel(&mut self, topic: &str, encoding: &str) -> Result<u16, RecordingError> {
+        if let Some(&id) = self
+            .channels
+            .get(&(topic.to_string(), encoding.to_string()))
+        {
+            return Ok(id);
+        }
+        let (message_encoding, schema_id) = split_encoding(encoding);
+        let schema = match schema_id {
+            Some(sid) => match self.schemas.get(sid) {
+                Some(&id) => id,
+                None => {
+                    let id = match self.known.get(sid) {
+                        Some(json) => self
+                            .writer
+                            .add_schema(sid, SCHEMA_ENCODING, json.as_bytes())
+                            .map_err(|e| mcap_err(&self.path, e))?,
+                        None => 0,
+                    };
+                    self.schemas.insert(sid.to_string(), id);
+                    id
+                }
+            },
+            None => 0,
+        };
+        let metadata = BTreeMap::from([(ENCODING_KEY.to_string(), encoding.to_string())]);
+        let id = self
+            .writer
+            .add_channel(schema, topic, message_encoding, &metadata)
+            .map_err(|e| mcap_err(&self.path, e))?;
+        self.channels
+            .insert((topic.to_string(), encoding.to_string()), id);
+        Ok(id)
+    }
+}
+
+/// `application/cbor;mast.Observation/v1` → (`cbor`, `Some("mast.Observation/v1")`).
+/// Encodings other than CBOR keep their own name as the MCAP message encoding.
+fn split_encoding(encoding: &str) -> (&str, Option<&str>) {
+    let (mime, schema) = match encoding.split_once(';') {
+        Some((m, s)) => (m, Some(s).filter(|s| !s.is_empty())),
+        None => (encoding, None),
+    };
+    let name = if mime == "application/cbor" {
+        MESSAGE_ENCODING
+    } else if mime.is_empty() {
+        "application/octet-stream"
+    } else {
+        mime
+    };
+    (name, schema)
+}
+
+/// The sim step in a control-loop message's header, if it has one.
+fn step_of(payload: &[u8]) -> Option<u32> {
+    #[derive(serde::Deserialize)]
+    struct WithHeader {
+        header: Header,
+    }
+    mast_msgs::decode_fields::<WithHeader>(payload).map(|w| w.header.step)
+}
+
+fn mcap_err(path: &Path, e: mcap::McapError) -> RecordingError {
+    RecordingError::Mcap {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    }
+}
+
+/// One message of a recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedMessage {
+    pub topic: String,
+    /// The Zenoh encoding to publish it with (from the channel metadata, or
+    /// rebuilt from the MCAP encodings for files other tools wrote).
+    pub encoding: String,
+    /// The schema name, if the channel had a schema.
+    pub schema: Option<String>,
+    pub log_time: u64,
+    pub publish_time: u64,
+    pub sequence: u32,
+    pub data: Vec<u8>,
+}
+
+/// A recording read into memory, in file order (the order received).
+#[derive(Debug, Clone)]
+pub struct Recording {
+    pub path: PathBuf,
+    pub messages: Vec<RecordedMessage>,
+    /// Set when the file ends early (a recorder that was killed): what the
+    /// reader met after the last complete message.
+    pub truncated: Option<String>,
+}
+
+impl Recording {
+    /// Reads every message of `path`. A truncated tail is not an error: the
+    /// messages before it are kept and [`Recording::truncated`] says why it
+    /// stopped.
+    pub fn open(path: &Path) -> Result<Recording, RecordingError> {
+        let bytes = std::fs::read(path).map_err(|source| RecordingError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        if !bytes.starts_with(mcap::MAGIC) {
+            return Err(RecordingError::NotMcap {
+                path: path.display().to_string(),
+            });
+        }
+        let stream = mcap::MessageStream::new(&bytes).map_err(|e| mcap_err(path, e))?;
+        let mut messages = Vec::new();
+        let mut truncated = None;
+        for m in stream {
+            match m {
+                Ok(m) => {
+                    let ch = &m.channel;
+                    let schema = ch.schema.as_ref().map(|s| s.name.clone());
+                    let encoding = ch.metadata.get(ENCODING_KEY).cloned().unwrap_or_else(|| {
+                        let mime = if ch.message_encoding == MESSAGE_ENCODING {
+                            "application/cbor"
+                        } else {
+                            ch.message_encoding.as_str()
+                        };
+                        match &schema {
+                            Some(s) => format!("{mime};{s}"),
+                            None => mime.to_string(),
+                        }
+                    });
+                    messages.push(RecordedMessage {
+                        topic: ch.topic.clone(),
+                        encoding,
+                        schema,
+                        log_time: m.log_time,
+                        publish_time: m.publish_time,
+                        sequence: m.sequence,
+                        data: m.data.into_owned(),
+                    });
+                }
+                Err(e) => {
+                    truncated = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        Ok(Recording {
+            path: path.to_path_buf(),
+            messages,
+            truncated,
+        })
+    }
+
+    /// Message count per topic.
+    pub fn topics(&self) -> BTreeMap<String, usize> {
+        let mut out = BTreeMap::new();
+        for m in &self.messages {
+            *out.entry(m.topic.clone()).or_default() += 1;
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mast_msgs::{encode, ActionMsg, Message, Status, PROTOCOL_VERSION};
+
+    fn action(env: u32, step: u32) -> Incoming {
+        let msg = ActionMsg {
+            header: Header::new("r", env, 0, step),
+            action: 1,
+            behaviour: None,
+        };
+        Incoming {
+            topic: format!("mast/policy/{env}/action"),
+            encoding: format!("application/cbor;{}", ActionMsg::schema_id()),
+            payload: encode(&msg),
+            log_time: 1_000 + step as u64,
+            publish_time: None,
+        }
+    }
+
+    #[test]
+    fn messages_round_trip_with_schemas_channels_and_steps() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.mcap");
+        let mut sink = McapSink::create(&path, SinkOptions::default()).unwrap();
+        for step in 0..5 {
+            sink.write(&action(0, step)).unwrap();
+            sink.write(&action(1, step)).unwrap();
+        }
+        let status = Status {
+            version: PROTOCOL_VERSION,
+            service: "sim".into(),
+            run_id: "r".into(),
+            state: "running".into(),
+            detail: String::new(),
+            counters: Default::default(),
+        };
+        let foreign = Incoming {
+            topic: "mast/other".into(),
+            encoding: "text/plain".into(),
+            payload: b"hello".to_vec(),
+            log_time: 9,
+            publish_time: Some(7),
+        };
+        sink.write(&Incoming {
+            topic: "mast/sim/status".into(),
+            encoding: format!("application/cbor;{}", Status::schema_id()),
+            payload: encode(&status),
+            log_time: 2_000,
+            publish_time: None,
+        })
+        .unwrap();
+        sink.write(&foreign).unwrap();
+        assert_eq!(sink.messages(), 12);
+        sink.finish().unwrap();
+
+        let rec = Recording::open(&path).unwrap();
+        assert!(rec.truncated.is_none(), "{:?}", rec.truncated);
+        assert_eq!(rec.messages.len(), 12);
+        let topics = rec.topics();
+        assert_eq!(topics["mast/policy/0/action"], 5);
+        assert_eq!(topics["mast/policy/1/action"], 5);
+        let a = &rec.messages[6];
+        assert_eq!(a.topic, "mast/policy/0/action");
+        assert_eq!(a.sequence, 3, "the sequence is the header's step");
+        assert_eq!(a.log_time, 1_003);
+        assert_eq!(a.publish_time, 1_003);
+        assert_eq!(a.schema.as_deref(), Some("mast.Action/v1"));
+        assert_eq!(a.encoding, "application/cbor;mast.Action/v1");
+        assert_eq!(a.data, action(0, 3).payload);
+        let f = rec.messages.last().unwrap();
+        assert_eq!(
+            (f.schema.as_deref(), f.encoding.as_str()),
+            (None, "text/plain")
+        );
+        assert_eq!((f.publish_time, f.data.as_slice()), (7, &b"hello"[..]));
+    }
+
+    #[test]
+    fn a_file_cut_anywhere_reads_up_to_its_last_complete_chunk() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.mcap");
+        let opts = SinkOptions {
+            flush_every: Duration::ZERO,
+            ..SinkOptions::default()
+        };
+        let mut sink = McapSink::create(&path, opts).unwrap();
+        for step in 0..20 {
+            sink.write(&action(0, step)).unwrap();
+        }
+        // Never finished, as if the process were killed: no summary, no footer.
+        std::mem::forget(sink);
+        let full = std::fs::read(&path).unwrap();
+        let rec = Recording::open(&path).unwrap();
+        assert_eq!(rec.messages.len(), 20);
+        assert!(rec.truncated.is_some(), "no footer must be reported");
+        // Cut the file at every length: the messages read are a prefix of
+        // what was written and never fewer than the chunks that fit.
+        let mut last = 0;
+        for cut in (8..full.len()).step_by(7) {
+            std::fs::write(&path, &full[..cut]).unwrap();
+            let rec = Recording::open(&path).unwrap();
+            let n = rec.messages.len();
+            assert!(n >= last && n <= 20, "cut {cut}: {n} after {last}");
+            for (i, m) in rec.messages.iter().enumerate() {
+                assert_eq!(m.sequence, i as u32);
+            }
+            last = n;
+        }
+        assert!(
+            last >= 19,
+            "a cut in the final chunk keeps the others ({last})"
+        );
+    }
+
+    #[test]
+    fn files_that_are_not_mcap_are_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.mcap");
+        std::fs::write(&path, b"not an mcap file at all").unwrap();
+        let err = Recording::open(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("x.mcap") && err.contains("not an MCAP"),
+            "{err}"
+        );
+        let err = Recording::open(&dir.path().join("absent.mcap"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("absent.mcap"), "{err}");
+    }
+
+    #[test]
+    fn encodings_split_into_mcap_fields() {
+        assert_eq!(
+            split_encoding("application/cbor;mast.Map/v1"),
+            ("cbor", Some("mast.Map/v1"))
+        );
+        assert_eq!(split_encoding("application/cbor"), ("cbor", None));
+        assert_eq!(split_encoding("text/plain"), ("text/plain", None));
+        assert_eq!(split_encoding(""), ("application/octet-stream", None));
+    }
+}

@@ -1,0 +1,269 @@
+//! The recorder: subscribes to key expressions and writes every sample it
+//! receives into an MCAP file until shut down (SIGINT/SIGTERM finish the
+//! file properly). Disk writes run on their own thread, so a slow disk
+//! never holds up Zenoh's delivery; what was received is queued, not
+//! dropped.
+
+use crate::file::{Incoming, McapSink, SinkOptions};
+use crate::{parse_patterns, RecordingError};
+use mast_msgs::{Keys, Status, PROTOCOL_VERSION};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// The `[recorder]` section (`mast record` flags override it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderConfig {
+    /// File to write. Default `recordings/session.mcap`.
+    pub out: PathBuf,
+    /// Key expressions to record. Default none: everything under the
+    /// namespace (`{ns}/**`).
+    pub topics: Vec<String>,
+    /// A chunk is closed at least this often, ms: what a SIGKILL can cost.
+    /// Default 1000.
+    pub flush_ms: u64,
+    /// A chunk is closed once it holds this much, KiB. Default 1024.
+    pub chunk_kib: u64,
+    /// zstd compression level, 1–19. Default 3.
+    pub zstd_level: u32,
+    /// Status heartbeat period on `{ns}/recorder/status`, ms. Default 1000.
+    pub status_period_ms: u64,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        RecorderConfig {
+            out: PathBuf::from("recordings/session.mcap"),
+            topics: Vec::new(),
+            flush_ms: 1000,
+            chunk_kib: 1024,
+            zstd_level: 3,
+            status_period_ms: 1000,
+        }
+    }
+}
+
+impl RecorderConfig {
+    /// Checks the values that have a range.
+    pub fn validate(&self) -> Result<(), RecordingError> {
+        if !(1..=19).contains(&self.zstd_level) {
+            return Err(RecordingError::Invalid(format!(
+                "recorder.zstd_level = {}: expected 1 to 19",
+                self.zstd_level
+            )));
+        }
+        if self.chunk_kib == 0 {
+            return Err(RecordingError::Invalid(
+                "recorder.chunk_kib = 0: expected at least 1".into(),
+            ));
+        }
+        parse_patterns(&self.topics)?;
+        Ok(())
+    }
+}
+
+/// What a finished recording holds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordSummary {
+    pub path: PathBuf,
+    pub messages: u64,
+    /// Payload bytes, before compression.
+    pub payload_bytes: u64,
+    /// Size of the finished file.
+    pub file_bytes: u64,
+    pub elapsed: Duration,
+}
+
+/// Records until `shutdown` resolves, then finishes the file.
+pub async fn record(
+    session: &zenoh::Session,
+    keys: &Keys,
+    run_id: &str,
+    cfg: &RecorderConfig,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<RecordSummary, RecordingError> {
+    cfg.validate()?;
+    let topics = if cfg.topics.is_empty() {
+        vec![format!("{}/**", keys.namespace())]
+    } else {
+        cfg.topics.clone()
+    };
+    let patterns = without_overlaps(parse_patterns(&topics)?);
+    let mut metadata = BTreeMap::new();
+    metadata.insert("namespace".into(), keys.namespace().to_string());
+    metadata.insert("run_id".into(), run_id.to_string());
+    metadata.insert(
+        "topics".into(),
+        patterns
+            .iter()
+            .map(|p| p.to_string())
+            .collect::<Vec<_>>()
+            .join(" "),
+    );
+    metadata.insert("started_unix_ns".into(), now_ns().to_string());
+    metadata.insert("mast_version".into(), env!("CARGO_PKG_VERSION").into());
+    let mut sink = McapSink::create(
+        &cfg.out,
+        SinkOptions {
+            chunk_size: cfg.chunk_kib * 1024,
+            flush_every: Duration::from_millis(cfg.flush_ms),
+            zstd_level: cfg.zstd_level,
+            metadata,
+        },
+    )?;
+
+    // Zenoh's callbacks only queue; this thread does the disk work.
+    let (tx, rx) = flume::unbounded::<Incoming>();
+    let flush_every = Duration::from_millis(cfg.flush_ms.max(1));
+    let writer = std::thread::Builder::new()
+        .name("mcap-writer".into())
+        .spawn(move || -> Result<McapSink, RecordingError> {
+            loop {
+                match rx.recv_timeout(flush_every) {
+                    Ok(m) => sink.write(&m)?,
+                    // Nothing arrived for a while: close the open chunk so a
+                    // kill now loses nothing already received.
+                    Err(flume::RecvTimeoutError::Timeout) => sink.flush()?,
+                    Err(flume::RecvTimeoutError::Disconnected) => return Ok(sink),
+                }
+            }
+        })
+        .map_err(|e| RecordingError::Invalid(format!("cannot start the writer thread: {e}")))?;
+
+    let received = Arc::new(AtomicU64::new(0));
+    let mut subscribers = Vec::new();
+    for p in &patterns {
+        let tx = tx.clone();
+        let received = received.clone();
+        let sub = session
+            .declare_subscriber(p.clone())
+            .callback(move |sample| {
+                let log_time = now_ns();
+                let publish_time = sample
+                    .timestamp()
+                    .map(|t| t.get_time().to_duration().as_nanos() as u64);
+                received.fetch_add(1, Ordering::Relaxed);
+                let _ = tx.send(Incoming {
+                    topic: sample.key_expr().to_string(),
+                    encoding: sample.encoding().to_string(),
+                    payload: sample.payload().to_bytes().into_owned(),
+                    log_time,
+                    publish_time,
+                });
+            })
+            .await
+            .map_err(|e| mast_bus::BusError::Zenoh(format!("subscribe {p}: {e}")))?;
+        subscribers.push(sub);
+    }
+    drop(tx);
+    tracing::info!(
+        "recording {} into {}",
+        patterns
+            .iter()
+            .map(|p| p.as_str())
+            .collect::<Vec<_>>()
+            .join(" "),
+        cfg.out.display()
+    );
+
+    let started = Instant::now();
+    let status_key = keys.status("recorder");
+    let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            _ = tick.tick() => {
+                if writer.is_finished() {
+                    // The writer only stops early on an error: joined below.
+                    break;
+                }
+                let n = received.load(Ordering::Relaxed);
+                let status = Status {
+                    version: PROTOCOL_VERSION,
+                    service: "recorder".into(),
+                    run_id: run_id.to_string(),
+                    state: "recording".into(),
+                    detail: format!("{n} messages into {}", cfg.out.display()),
+                    counters: BTreeMap::from([("received".to_string(), n)]),
+                };
+                mast_bus::publish(session, &status_key, &status).await?;
+            }
+        }
+    }
+    // Stop the callbacks (they hold the senders), then let the writer drain.
+    for s in subscribers {
+        let _ = s.undeclare().await;
+    }
+    let sink = writer
+        .join()
+        .map_err(|_| RecordingError::Invalid("the MCAP writer thread panicked".into()))??;
+    let (messages, payload_bytes) = (sink.messages(), sink.payload_bytes());
+    sink.finish()?;
+    let file_bytes = std::fs::metadata(&cfg.out).map(|m| m.len()).unwrap_or(0);
+    Ok(RecordSummary {
+        path: cfg.out.clone(),
+        messages,
+        payload_bytes,
+        file_bytes,
+        elapsed: started.elapsed(),
+    })
+}
+
+/// Drops patterns that another pattern includes, so no sample is recorded twice.
+fn without_overlaps(
+    patterns: Vec<zenoh::key_expr::OwnedKeyExpr>,
+) -> Vec<zenoh::key_expr::OwnedKeyExpr> {
+    let mut kept: Vec<zenoh::key_expr::OwnedKeyExpr> = Vec::new();
+    for (i, p) in patterns.iter().enumerate() {
+        let covered = patterns
+            .iter()
+            .enumerate()
+            .any(|(j, q)| j != i && q.includes(p) && (q != p || j < i));
+        if !covered {
+            kept.push(p.clone());
+        }
+    }
+    kept
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn included_patterns_are_dropped() {
+        let p = parse_patterns(&[
+            "mast/sim/*/obs".into(),
+            "mast/**".into(),
+            "other/x".into(),
+            "mast/**".into(),
+        ])
+        .unwrap();
+        let kept: Vec<String> = without_overlaps(p).iter().map(|k| k.to_string()).collect();
+        assert_eq!(kept, vec!["mast/**".to_string(), "other/x".to_string()]);
+    }
+
+    #[test]
+    fn bad_settings_are_refused_by_key() {
+        let mut c = RecorderConfig {
+            zstd_level: 0,
+            ..RecorderConfig::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("zstd_level"));
+        c.zstd_level = 3;
+        c.topics = vec!["a/#".into()];
+        assert!(c.validate().unwrap_err().to_string().contains("a/#"));
+    }
+}
