@@ -735,6 +735,7 @@ async fn run_job(plan: &Plan, job: &Job) -> anyhow::Result<SeedRun> {
         namespace: job.namespace.clone(),
         record: None,
         record_topics: Vec::new(),
+        telemetry: None,
     };
     eprintln!(
         "eval: {} {} seed {}: starting (episodes {}..{} of {}, run {})",

@@ -42,6 +42,66 @@ pub struct UpOptions {
     pub record: Option<PathBuf>,
     /// Key expressions the recording is limited to (default everything).
     pub record_topics: Vec<String>,
+    /// Where the services' Rerun telemetry goes (default: their config).
+    pub telemetry: Option<TelemetryTarget>,
+}
+
+/// Telemetry for every service of a system, set by the launcher.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TelemetryTarget {
+    /// Start the Rerun viewer and stream to it.
+    Viewer,
+    /// Save one `.rrd` per service into this directory.
+    Save(PathBuf),
+}
+
+/// The Rerun viewer executable: `MAST_RERUN`, else `.venv/bin/rerun` (what
+/// `scripts/python-env` installs), else `rerun` on PATH.
+pub fn rerun_viewer() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("MAST_RERUN") {
+        return Some(PathBuf::from(p));
+    }
+    let venv = PathBuf::from(".venv/bin/rerun");
+    if venv.is_file() {
+        return Some(venv);
+    }
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join("rerun"))
+            .find(|p| p.is_file())
+    })
+}
+
+/// The port the viewer `--viewer` starts listens on (Rerun's default, and
+/// `telemetry.url`'s default).
+const RERUN_PORT: u16 = 9876;
+
+/// Starts the Rerun viewer on [`RERUN_PORT`] unless one already listens
+/// there. The viewer is not one of the system's processes: it stays open
+/// when the run ends, so the recording can still be looked at, and is
+/// closed by the user.
+fn start_viewer(viewer: &Path) -> anyhow::Result<()> {
+    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], RERUN_PORT));
+    if std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(300)).is_ok() {
+        eprintln!("viewer: one already listens on port {RERUN_PORT}; streaming to it");
+        return Ok(());
+    }
+    let child = std::process::Command::new(viewer)
+        .arg("--port")
+        .arg(RERUN_PORT.to_string())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .map_err(|e| anyhow::anyhow!("viewer: cannot start {}: {e}", viewer.display()))?;
+    eprintln!(
+        "viewer: started {} (pid {}) on port {RERUN_PORT}; it stays open after the run",
+        viewer.display(),
+        child.id()
+    );
+    // Services connecting before the viewer listens are buffered by the SDK
+    // and flushed once it does, so there is nothing to wait for here.
+    Ok(())
 }
 
 /// How long `start` waits for the recorder to report that it records.
@@ -113,6 +173,47 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
 
     let mute = Arc::new(AtomicBool::new(false));
     let mut running = Vec::new();
+    // One Rerun recording for the whole system: every child logs under the
+    // same recording id.
+    let recording_id = format!(
+        "{}-{}",
+        opts.child_args
+            .iter()
+            .position(|a| a == "--run-id")
+            .and_then(|i| opts.child_args.get(i + 1))
+            .map(String::as_str)
+            .unwrap_or("run"),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0)
+    );
+    let mut child_args = opts.child_args.clone();
+    match &opts.telemetry {
+        None => {}
+        Some(TelemetryTarget::Viewer) => {
+            let viewer = rerun_viewer().ok_or_else(|| {
+                anyhow::anyhow!(
+                    "--viewer: the Rerun viewer is not installed; ./scripts/python-env installs it \
+                     into .venv (pip install rerun-sdk==0.36.3), or set MAST_RERUN to its path"
+                )
+            })?;
+            start_viewer(&viewer)?;
+            child_args.extend(["--set".into(), "telemetry.sink=\"connect\"".into()]);
+        }
+        Some(TelemetryTarget::Save(dir)) => {
+            child_args.extend([
+                "--set".into(),
+                "telemetry.sink=\"save\"".into(),
+                "--set".into(),
+                format!("telemetry.save_dir={:?}", dir.display().to_string()),
+            ]);
+        }
+    }
+    let opts = &UpOptions {
+        child_args,
+        ..opts.clone()
+    };
     if let Some(out) = &opts.record {
         // The recorder's first status comes after its subscriptions are
         // declared; Zenoh gives them to each service as it connects.
@@ -158,6 +259,7 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
             continue;
         };
         let mut cmd = Command::new(&bin);
+        cmd.env(mast_telemetry::RECORDING_ID_ENV, &recording_id);
         cmd.arg("--connect")
             .arg(&opts.router)
             .args(&opts.child_args);
@@ -165,6 +267,7 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
     }
     if opts.agent.is_some() {
         let mut cmd = Command::new(&exe);
+        cmd.env(mast_telemetry::RECORDING_ID_ENV, &recording_id);
         cmd.arg("oracle")
             .arg("--connect")
             .arg(&opts.router)
@@ -332,8 +435,15 @@ async fn stop_all(running: &mut [Running]) {
 }
 
 /// `mast router`: only the router, for running single services by hand.
-pub async fn router_only(listen: &str) -> anyhow::Result<()> {
-    let session = open_router(listen).await?;
+pub async fn router_only(listen: &str, zenoh_config: Option<PathBuf>) -> anyhow::Result<()> {
+    let bus = BusConfig {
+        mode: Mode::Router,
+        listen: vec![listen.to_string()],
+        connect: vec![],
+        zenoh_config,
+        ..BusConfig::default()
+    };
+    let session = mast_bus::open_session(&bus).await?;
     tracing::info!("router listening on {listen}; Ctrl-C to stop");
     mast_bus::shutdown_signal().await;
     let _ = session.close().await;

@@ -54,6 +54,12 @@ enum Command {
         /// What --record records, repeatable; default everything.
         #[arg(long = "record-topics", value_name = "PATTERN", requires = "record")]
         record_topics: Vec<String>,
+        /// Watch live: start the Rerun viewer (rerun-sdk) and stream every service to it.
+        #[arg(long, conflicts_with = "rrd")]
+        viewer: bool,
+        /// Save the services' Rerun telemetry, one `.rrd` each, into this directory.
+        #[arg(long, value_name = "DIR")]
+        rrd: Option<std::path::PathBuf>,
     },
     /// Record the bus into an MCAP file until Ctrl-C/SIGTERM.
     Record(mast::recorder::RecordArgs),
@@ -63,6 +69,10 @@ enum Command {
     Router {
         #[arg(long, default_value = DEFAULT_ROUTER_ENDPOINT)]
         listen: String,
+        /// A Zenoh JSON5 file to start from (access control, …); `--listen`
+        /// and router mode are applied on top (see docker/zenoh-acl.json5).
+        #[arg(long, value_name = "FILE.json5")]
+        zenoh_config: Option<std::path::PathBuf>,
     },
     /// Run the oracle agent: geodesic shortest path, then STOP.
     Oracle {
@@ -83,6 +93,48 @@ enum Command {
 struct AgentConfig {
     run_id: String,
     bus: mast_bus::BusConfig,
+    /// The task the oracle plans for: read from the same `[sim.task]` the
+    /// sim reads (other `[sim]` keys are the sim's and ignored here).
+    sim: OracleSimSection,
+}
+
+#[derive(Debug, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+struct OracleSimSection {
+    task: OracleTask,
+}
+
+/// The `[sim.task]` keys the oracle's moves depend on (defaults: the sim's).
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+struct OracleTask {
+    forward_step: f32,
+    turn_deg: f32,
+    success_distance: f32,
+}
+
+impl Default for OracleTask {
+    fn default() -> Self {
+        let p = OracleParams::default();
+        OracleTask {
+            forward_step: p.forward_step,
+            turn_deg: p.turn_deg,
+            success_distance: p.success_distance,
+        }
+    }
+}
+
+impl OracleTask {
+    fn params(&self) -> OracleParams {
+        let d = OracleParams::default();
+        OracleParams {
+            forward_step: self.forward_step,
+            turn_deg: self.turn_deg,
+            // Stop a little inside the success radius (the default margin).
+            stop_distance: self.success_distance * d.stop_distance / d.success_distance,
+            success_distance: self.success_distance,
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -114,6 +166,8 @@ fn main() -> ExitCode {
                 set,
                 record,
                 record_topics,
+                viewer,
+                rrd,
             } => {
                 let mut child_args = vec![
                     "--run-id".to_string(),
@@ -144,17 +198,21 @@ fn main() -> ExitCode {
                     namespace,
                     record,
                     record_topics,
+                    telemetry: mast::train::telemetry_target(viewer, rrd.as_ref()),
                 })
                 .await
             }
             Command::Record(args) => mast::recorder::record(&args).await,
             Command::Replay(args) => mast::recorder::replay(&args).await,
-            Command::Router { listen } => launcher::router_only(&listen).await,
+            Command::Router {
+                listen,
+                zenoh_config,
+            } => launcher::router_only(&listen, zenoh_config).await,
             Command::Oracle { common, episodes } => {
                 let cfg: AgentConfig = mast_bus::config::load(&common)?;
                 mast::agent::run(
                     cfg.bus,
-                    OracleParams::default(),
+                    cfg.sim.task.params(),
                     episodes,
                     mast_bus::shutdown_signal(),
                 )

@@ -9,7 +9,7 @@
 //! run cannot start with a policy that serves another network than the one
 //! trained. Everything else comes from `--config` / `--set` as for `mast up`.
 
-use crate::launcher::{self, UpOptions};
+use crate::launcher::{self, TelemetryTarget, UpOptions};
 use mast_model::{ModelConfig, Preset, Variant};
 use mast_msgs::{decode, Keys, Status};
 use std::path::PathBuf;
@@ -57,6 +57,24 @@ pub struct TrainArgs {
     /// Show every service's log lines (the sim's per-episode lines included).
     #[arg(long)]
     pub verbose: bool,
+    /// Watch the run live: start the Rerun viewer (rerun-sdk) and stream every service to it.
+    #[arg(long, conflicts_with = "rrd")]
+    pub viewer: bool,
+    /// Save the run's Rerun telemetry, one `.rrd` per service, into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub rrd: Option<PathBuf>,
+    /// Record the run's bus into this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+}
+
+/// The launcher's telemetry target for `--viewer` / `--rrd DIR`.
+pub fn telemetry_target(viewer: bool, rrd: Option<&PathBuf>) -> Option<TelemetryTarget> {
+    match (viewer, rrd) {
+        (true, _) => Some(TelemetryTarget::Viewer),
+        (false, Some(dir)) => Some(TelemetryTarget::Save(dir.clone())),
+        (false, None) => None,
+    }
 }
 
 /// The `--set` arguments that make every service agree on the run.
@@ -159,8 +177,9 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         episodes: None,
         child_args,
         namespace: a.namespace.clone(),
-        record: None,
+        record: a.record.clone(),
         record_topics: Vec::new(),
+        telemetry: telemetry_target(a.viewer, a.rrd.as_ref()),
     };
     eprintln!(
         "mast train: {} ({:?} preset), {} env steps on {} envs; run directory {}",

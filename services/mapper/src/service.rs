@@ -11,6 +11,7 @@
 use crate::map::{EnvMapper, MapperConfig};
 use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
 use mast_msgs::{decode, encode, Keys, MapMsg, Observation, Status, PROTOCOL_VERSION};
+use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -25,6 +26,8 @@ pub struct MapperServiceConfig {
     pub mapper: MapperConfig,
     /// Status heartbeat period, ms. Default 1000.
     pub status_period_ms: u64,
+    /// Rerun logging (off by default).
+    pub telemetry: TelemetryConfig,
 }
 
 impl Default for MapperServiceConfig {
@@ -34,6 +37,7 @@ impl Default for MapperServiceConfig {
             bus: BusConfig::default(),
             mapper: MapperConfig::default(),
             status_period_ms: 1000,
+            telemetry: TelemetryConfig::default(),
         }
     }
 }
@@ -49,6 +53,8 @@ pub async fn run(
     cfg.mapper.validate().map_err(BusError::Config)?;
     let keys = Keys::new(&cfg.bus.namespace)
         .map_err(|e| BusError::Config(format!("bus.namespace: {e}")))?;
+    let telemetry = Telemetry::start("mapper", &cfg.run_id, &cfg.telemetry)
+        .map_err(|e| BusError::Config(e.to_string()))?;
     let session = mast_bus::open_session(&cfg.bus).await?;
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
     let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), INBOX).await?;
@@ -107,6 +113,10 @@ pub async fn run(
                         continue;
                     }
                 };
+                if telemetry.wants_env(env) {
+                    let m = map.clone();
+                    telemetry.log(move |l| entities::log_map(l, &m));
+                }
                 let bytes = encode(&map);
                 session
                     .put(keys.map(env), bytes.clone())
@@ -122,6 +132,9 @@ pub async fn run(
                 let mut all = counters.clone();
                 for (k, v) in rejects.snapshot() {
                     all.insert(format!("dropped/{k}"), v);
+                }
+                if telemetry.enabled() {
+                    all.insert("telemetry/dropped".into(), telemetry.dropped());
                 }
                 let status = Status {
                     version: PROTOCOL_VERSION,
@@ -143,6 +156,7 @@ pub async fn run(
         "stopping after {} maps",
         counters.get("maps").copied().unwrap_or(0)
     );
+    telemetry.close();
     let _ = session.close().await;
     Ok(())
 }

@@ -54,6 +54,17 @@ pub struct Loaded {
     pub version: u64,
 }
 
+/// What the model computed for an env's latest answer, beyond the action:
+/// for telemetry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Diagnostics {
+    /// The action distribution (softmax of the logits), in action order.
+    pub probabilities: [f32; 4],
+    /// Transformer variants: the attention each map cell received (mean
+    /// over heads and queries, the most attended cell = 1), row-major.
+    pub attention: Option<Vec<f32>>,
+}
+
 /// Chooses actions for every env.
 pub struct Policy {
     kind: AgentKind,
@@ -61,6 +72,9 @@ pub struct Policy {
     envs: BTreeMap<u32, EnvState>,
     seed: u64,
     deterministic: bool,
+    /// Envs `0..diagnose` keep [`Diagnostics`] (telemetry); 0: none.
+    diagnose: u32,
+    diagnostics: BTreeMap<u32, Diagnostics>,
 }
 
 fn mix(mut z: u64) -> u64 {
@@ -68,6 +82,34 @@ fn mix(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
+}
+
+/// The action distribution of `logits` and, when the model gave attention
+/// `[rows, heads, T, T]`, row `r`'s attention per map cell.
+fn diagnostics(
+    logits: &[f32],
+    attention: Option<&[f32]>,
+    r: usize,
+    rows: usize,
+    map: Option<(usize, usize)>,
+) -> Diagnostics {
+    let max = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+    let exp: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
+    let sum: f32 = exp.iter().sum();
+    let attention = attention.and_then(|att| {
+        let (_, side) = map?;
+        let tokens = side * side;
+        let per_sample = att.len() / rows.max(1);
+        let heads = per_sample / (tokens * tokens).max(1);
+        let mine = att.get(r * per_sample..(r + 1) * per_sample)?;
+        Some(mast_telemetry::entities::attention_per_cell(
+            mine, heads, tokens,
+        ))
+    });
+    Diagnostics {
+        probabilities: [exp[0] / sum, exp[1] / sum, exp[2] / sum, exp[3] / sum],
+        attention,
+    }
 }
 
 impl Policy {
@@ -78,7 +120,21 @@ impl Policy {
             envs: BTreeMap::new(),
             seed,
             deterministic,
+            diagnose: 0,
+            diagnostics: BTreeMap::new(),
         }
+    }
+
+    /// Keeps [`Diagnostics`] for envs `0..envs` from now on (0, the
+    /// default: for none, so an unobserved policy computes nothing extra).
+    pub fn diagnose_envs(&mut self, envs: u32) {
+        self.diagnose = envs;
+    }
+
+    /// What the model computed for env `env`'s latest answer (learned
+    /// agents only).
+    pub fn diagnostics(&self, env: u32) -> Option<&Diagnostics> {
+        self.diagnostics.get(&env)
     }
 
     /// The weights version in use (0 for baselines).
@@ -181,6 +237,16 @@ impl Policy {
                             rng = self.rng(&obs.header);
                         }
                         let (a, log_prob) = choose(logits, self.deterministic, &mut rng);
+                        if obs.header.env_id < self.diagnose {
+                            let diag = diagnostics(
+                                logits,
+                                out.attention.as_deref(),
+                                r,
+                                rows.len(),
+                                iface.map,
+                            );
+                            self.diagnostics.insert(obs.header.env_id, diag);
+                        }
                         let started_from = batch.h0[r * hidden..(r + 1) * hidden].to_vec();
                         let state_from = if batch.not_done[r] == 0.0 {
                             vec![0.0; hidden]

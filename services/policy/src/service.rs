@@ -15,6 +15,7 @@ use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
 use mast_msgs::{
     decode, encode, ActionMsg, Keys, MapMsg, Observation, Status, WeightsMsg, PROTOCOL_VERSION,
 };
+use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -67,6 +68,8 @@ pub struct PolicyServiceConfig {
     pub policy: PolicyConfig,
     /// Status heartbeat period, ms. Default 1000.
     pub status_period_ms: u64,
+    /// Rerun logging (off by default).
+    pub telemetry: TelemetryConfig,
 }
 
 impl Default for PolicyServiceConfig {
@@ -76,6 +79,7 @@ impl Default for PolicyServiceConfig {
             bus: BusConfig::default(),
             policy: PolicyConfig::default(),
             status_period_ms: 1000,
+            telemetry: TelemetryConfig::default(),
         }
     }
 }
@@ -139,6 +143,9 @@ pub async fn run(
         None
     };
     let mut policy = Policy::new(p.agent, model, p.seed, p.deterministic);
+    let telemetry = Telemetry::start("policy", &cfg.run_id, &cfg.telemetry)
+        .map_err(|e| BusError::Config(e.to_string()))?;
+    policy.diagnose_envs(telemetry.envs());
     let session = mast_bus::open_session(&cfg.bus).await?;
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
     let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 4096).await?;
@@ -214,6 +221,9 @@ pub async fn run(
             _ = tick.tick() => {
                 let mut all = counters.clone();
                 for (k, v) in rejects.snapshot() { all.insert(format!("dropped/{k}"), v); }
+                if telemetry.enabled() {
+                    all.insert("telemetry/dropped".into(), telemetry.dropped());
+                }
                 all.insert("weights_version".into(), policy.version());
                 let status = Status {
                     version: PROTOCOL_VERSION,
@@ -245,7 +255,12 @@ pub async fn run(
         let mut out: Vec<ActionMsg> = Vec::new();
         for (k, r) in ready.iter().zip(results) {
             match r {
-                Ok(a) => out.push(a),
+                Ok(a) => {
+                    if telemetry.wants_env(k.0) {
+                        log_decision(&telemetry, &policy, &a, &observations[k], maps.get(k));
+                    }
+                    out.push(a)
+                }
                 Err(e) => {
                     rejects.reject(
                         "obs/unusable",
@@ -272,6 +287,33 @@ pub async fn run(
             *counters.entry("actions".into()).or_default() += 1;
         }
     }
+    telemetry.close();
     let _ = session.close().await;
     Ok(())
+}
+
+/// Logs an answer with what the model computed for it (probabilities,
+/// value, and for Transformer variants the map attention over the map and
+/// the camera image).
+fn log_decision(
+    telemetry: &Telemetry,
+    policy: &Policy,
+    action: &ActionMsg,
+    obs: &Observation,
+    map: Option<&MapMsg>,
+) {
+    let diag = policy.diagnostics(action.header.env_id).cloned();
+    let action = action.clone();
+    let images = telemetry.wants_images(&action.header);
+    let camera = obs.camera;
+    let geometry = map.map(|m| (m.semantic.shape.first().copied().unwrap_or(0), m.cell_size));
+    telemetry.log(move |l| {
+        entities::log_action(l, &action, diag.as_ref().map(|d| d.probabilities));
+        if let (Some(att), Some((side, cell))) =
+            (diag.as_ref().and_then(|d| d.attention.as_ref()), geometry)
+        {
+            let cam = images.then_some(&camera);
+            entities::log_attention(l, &action.header, att, side, cell, cam);
+        }
+    });
 }

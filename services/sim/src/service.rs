@@ -13,6 +13,7 @@ use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
 use mast_msgs::{
     decode, encode, ActionMsg, EpisodeEnd, Keys, Observation, SceneInfo, Status, PROTOCOL_VERSION,
 };
+use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -27,6 +28,8 @@ pub struct SimServiceConfig {
     pub run_id: String,
     pub bus: BusConfig,
     pub sim: SimConfig,
+    /// Rerun logging (off by default).
+    pub telemetry: TelemetryConfig,
 }
 
 impl Default for SimServiceConfig {
@@ -35,6 +38,7 @@ impl Default for SimServiceConfig {
             run_id: "run-0".into(),
             bus: BusConfig::default(),
             sim: SimConfig::default(),
+            telemetry: TelemetryConfig::default(),
         }
     }
 }
@@ -79,6 +83,8 @@ pub async fn run(
     let mut sim = tokio::task::spawn_blocking(move || Simulator::new(sim_cfg, &rid))
         .await
         .expect("simulator construction panicked")?;
+    let telemetry = Telemetry::start("sim", &run_id, &cfg.telemetry)
+        .map_err(|e| ServiceError::Config(e.to_string()))?;
     let session = mast_bus::open_session(&cfg.bus).await?;
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
 
@@ -143,6 +149,7 @@ pub async fn run(
 
     let first = tokio::task::block_in_place(|| sim.observe_all());
     for obs in first {
+        log_observation(&telemetry, &sim, &obs);
         send(&publishers, &mut last, &mut since, obs).await?;
     }
     tracing::info!("serving {} envs on {}", sim.num_envs(), keys.obs_all());
@@ -193,7 +200,11 @@ pub async fn run(
                             end.episode.index, m.success, m.spl, m.steps
                         );
                         episode_pubs[end.header.env_id as usize].put(encode(&end)).await.map_err(zerr)?;
+                        if telemetry.wants_env(end.header.env_id) {
+                            telemetry.log(move |l| entities::log_episode_end(l, &end));
+                        }
                     }
+                    log_observation(&telemetry, &sim, &obs);
                     send(&publishers, &mut last, &mut since, obs).await?;
                 }
             }
@@ -214,6 +225,9 @@ pub async fn run(
                 let mut all = counters.clone();
                 for (k, v) in rejects.snapshot() {
                     all.insert(format!("dropped/{k}"), v);
+                }
+                if telemetry.enabled() {
+                    all.insert("telemetry/dropped".into(), telemetry.dropped());
                 }
                 let detail = format!(
                     "{steps} steps ({:.1}/s), {} episodes, success {:.2}, SPL {:.2}",
@@ -247,8 +261,26 @@ pub async fn run(
         counters,
     };
     let _ = mast_bus::publish(&session, &status_key, &status).await;
+    telemetry.close();
     let _ = session.close().await;
     Ok(())
+}
+
+/// Logs an observation (and, at an episode's start, the house and goal)
+/// when its env is logged.
+fn log_observation(telemetry: &Telemetry, sim: &Simulator, obs: &Observation) {
+    let env = obs.header.env_id;
+    if !telemetry.wants_env(env) {
+        return;
+    }
+    if obs.header.step == 0 {
+        let scene = sim.scene_info(env);
+        let header = obs.header.clone();
+        telemetry.log(move |l| entities::log_scene(l, &scene, &header));
+    }
+    let images = telemetry.wants_images(&obs.header);
+    let obs = obs.clone();
+    telemetry.log(move |l| entities::log_observation(l, &obs, images));
 }
 
 async fn send(

@@ -19,6 +19,7 @@ use mast_model::{ModelConfig, Preset, SeededInit, Variant};
 use mast_msgs::{
     decode, ActionMsg, Keys, MapMsg, Observation, Status, WeightsMsg, PROTOCOL_VERSION,
 };
+use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -91,6 +92,8 @@ pub struct TrainerServiceConfig {
     pub ppo: PpoConfig,
     /// Status heartbeat period, ms. Default 1000.
     pub status_period_ms: u64,
+    /// Rerun logging of the training curves (off by default).
+    pub telemetry: TelemetryConfig,
 }
 
 impl Default for TrainerServiceConfig {
@@ -101,6 +104,7 @@ impl Default for TrainerServiceConfig {
             trainer: TrainerConfig::default(),
             ppo: PpoConfig::default(),
             status_period_ms: 1000,
+            telemetry: TelemetryConfig::default(),
         }
     }
 }
@@ -293,6 +297,8 @@ pub async fn run(
         })
         .map_err(|e| BusError::Config(format!("learner thread: {e}")))?;
 
+    let telemetry = Telemetry::start("trainer", &cfg.run_id, &cfg.telemetry)
+        .map_err(|e| BusError::Config(e.to_string()))?;
     let session = mast_bus::open_session(&cfg.bus).await?;
     let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 8192).await?;
     let map_sub = mast_bus::subscribe(&session, &keys.map_all(), 8192).await?;
@@ -410,6 +416,19 @@ pub async fn run(
                 });
                 let _ = writeln!(metrics, "{line}");
                 let _ = metrics.flush();
+                let scalars = [
+                    ("loss/policy", u.stats.policy_loss as f64),
+                    ("loss/value", u.stats.value_loss as f64),
+                    ("entropy", u.stats.entropy as f64),
+                    ("approx_kl", u.stats.approx_kl as f64),
+                    ("learning_rate", u.stats.learning_rate as f64),
+                    ("steps_per_s", rate),
+                    ("episode/success", success),
+                    ("episode/spl", spl),
+                    ("reward", reward),
+                ];
+                let (update, steps_now) = (updates, env_steps);
+                telemetry.log(move |l| entities::log_trainer(l, update, steps_now, &scalars));
                 tracing::info!(
                     "update {updates}/{total_updates} | {env_steps} steps | {rate:.0} steps/s | episodes {} | success {success:.2} SPL {spl:.2} reward {reward:.2} | loss π {:.3} v {:.3} H {:.3} kl {:.4} | {:.1}s{}",
                     episodes.total, u.stats.policy_loss, u.stats.value_loss, u.stats.entropy, u.stats.approx_kl, u.seconds,
@@ -449,6 +468,7 @@ pub async fn run(
     }
     drop(job_tx);
     let _ = learner_thread.join();
+    telemetry.close();
     let _ = session.close().await;
     result
 }

@@ -1,0 +1,65 @@
+//! The viewer's default layout for the `mast` application: env `e`'s house
+//! and agent in 3D beside its camera (with the attention overlay), its maps,
+//! the policy's decision, episode metrics, and the trainer's curves.
+//! Every service sends it with its stream (the viewer keeps one); a user's
+//! own layout in the viewer wins over it.
+
+use rerun::blueprint::{
+    BarChartView, Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, Tabs,
+    TextLogView, TimeSeriesView, Vertical,
+};
+
+/// The layout, showing env `env`.
+pub fn default_blueprint(env: u32) -> Blueprint {
+    let e = format!("env/{env}");
+    let world: ContainerLike = Spatial3DView::new("house")
+        .with_origin(format!("{e}/world"))
+        .into();
+    let camera: ContainerLike = Tabs::new([
+        Spatial2DView::new("rgb + attention")
+            .with_origin(format!("{e}/camera"))
+            .with_contents([format!("{e}/camera/rgb"), format!("{e}/camera/attention")])
+            .into(),
+        Spatial2DView::new("depth")
+            .with_origin(format!("{e}/camera/depth"))
+            .into(),
+        Spatial2DView::new("semantic")
+            .with_origin(format!("{e}/camera/semantic"))
+            .into(),
+    ])
+    .into();
+    let maps: ContainerLike = Horizontal::new([
+        Spatial2DView::new("semantic map + attention")
+            .with_origin(format!("{e}/map"))
+            .with_contents([format!("{e}/map/semantic"), format!("{e}/map/attention")])
+            .into(),
+        Spatial2DView::new("occupancy map")
+            .with_origin(format!("{e}/map/occupancy"))
+            .into(),
+    ])
+    .into();
+    let policy: ContainerLike = Horizontal::new([
+        BarChartView::new("action probabilities")
+            .with_origin(format!("{e}/policy/probabilities"))
+            .into(),
+        TimeSeriesView::new("value")
+            .with_origin(format!("{e}/policy/value"))
+            .into(),
+        TextLogView::new("actions")
+            .with_origin(format!("{e}/policy/action"))
+            .into(),
+    ])
+    .into();
+    let curves: ContainerLike = Tabs::new([
+        TimeSeriesView::new("episodes")
+            .with_origin(format!("{e}/episode"))
+            .into(),
+        TimeSeriesView::new("trainer").with_origin("trainer").into(),
+    ])
+    .into();
+    Blueprint::new(Vertical::new([
+        Horizontal::new([world, camera]).into(),
+        Horizontal::new([maps, policy]).into(),
+        curves,
+    ]))
+}
