@@ -1,0 +1,546 @@
+//! The system as containers (compose.yaml, docker/), and the router's access
+//! control (docker/zenoh-acl.json5).
+//!
+//! - `compose_up_swap_policy_for_oracle`: builds the images from this build's
+//!   binaries with docker/build (no registry), brings up router, sim,
+//!   mapper, policy and recorder under a project name of its own, watches
+//!   the sim's episodes from the host through the router's published port,
+//!   swaps the policy for the oracle (`stop policy`, `up -d oracle`), checks
+//!   that episodes go on and now succeed (mean SPL > 0.9), reads the
+//!   recorder's file, and tears everything down (`down -v`), on failure too.
+//!   Skipped, with a message, where docker, a compose tool or a base image
+//!   is missing, or with `MAST_SKIP_COMPOSE=1`.
+//! - `acl_only_the_sim_publishes_observations_and_the_trainer_weights`: a
+//!   router loading docker/zenoh-acl.json5, a sim with the sim's Zenoh id and
+//!   an intruding second sim without it (both the real binary), and sessions
+//!   standing in for the trainer and a foreign publisher: only the owners'
+//!   observations and weights get through, everything else does.
+
+mod common;
+
+use common::{binary, free_port, Service};
+use mast_bus::config::Mode;
+use mast_bus::BusConfig;
+use mast_msgs::{decode, EpisodeEnd, Keys, Observation, Status};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Whether `cmd args` runs and exits 0.
+fn works(cmd: &str, args: &[&str]) -> bool {
+    Command::new(cmd)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// The compose tool: `docker compose` (the plugin) or `docker-compose`, or
+/// why the test cannot run.
+fn compose_tool() -> Result<Vec<String>, String> {
+    if std::env::var("MAST_SKIP_COMPOSE").is_ok_and(|v| v == "1") {
+        return Err("MAST_SKIP_COMPOSE=1".into());
+    }
+    if !works("docker", &["info"]) {
+        return Err("no docker (or its daemon is not reachable: `docker info` fails)".into());
+    }
+    let tool = if works("docker", &["compose", "version"]) {
+        vec!["docker".to_string(), "compose".to_string()]
+    } else if works("docker-compose", &["version"]) {
+        vec!["docker-compose".to_string()]
+    } else {
+        return Err("neither `docker compose` nor `docker-compose` is installed".into());
+    };
+    // docker/build's base: MAST_BASE, debian:bookworm-slim if present, else
+    // mast-base:bookworm, which docker/base-image makes with debootstrap.
+    let has = |image: &str| works("docker", &["image", "inspect", image]);
+    let can_debootstrap = works("sh", &["-c", "command -v debootstrap && [ $(id -u) = 0 ]"]);
+    if std::env::var_os("MAST_BASE").is_none()
+        && !has("debian:bookworm-slim")
+        && !has("mast-base:bookworm")
+        && !can_debootstrap
+    {
+        return Err(
+            "no base image: set MAST_BASE (e.g. debian:bookworm-slim), pull \
+                    debian:bookworm-slim, or run docker/base-image (debootstrap, root)"
+                .into(),
+        );
+    }
+    Ok(tool)
+}
+
+/// A compose project, taken down with its volumes when dropped.
+struct Project {
+    tool: Vec<String>,
+    name: String,
+    env: Vec<(String, String)>,
+}
+
+impl Project {
+    fn command(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(&self.tool[0]);
+        c.args(&self.tool[1..])
+            .arg("-f")
+            .arg(repo().join("compose.yaml"))
+            .args(["-p", &self.name])
+            .args(args)
+            .envs(self.env.iter().map(|(k, v)| (k, v)))
+            .stdin(Stdio::null());
+        c
+    }
+
+    /// Runs `compose args`, panicking with its output unless it succeeds.
+    fn run(&self, args: &[&str]) -> Output {
+        let out = self
+            .command(args)
+            .output()
+            .unwrap_or_else(|e| panic!("cannot run {:?}: {e}", self.tool));
+        assert!(
+            out.status.success(),
+            "compose {args:?} failed: {}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out
+    }
+
+    fn stdout(&self, args: &[&str]) -> String {
+        String::from_utf8_lossy(&self.run(args).stdout)
+            .trim()
+            .to_string()
+    }
+}
+
+impl Drop for Project {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            if let Ok(out) = self
+                .command(&["logs", "--no-color", "--tail", "40"])
+                .output()
+            {
+                eprintln!(
+                    "--- compose logs (last 40 lines per service) ---\n{}",
+                    String::from_utf8_lossy(&out.stdout)
+                );
+            }
+        }
+        let _ = self
+            .command(&["down", "-v", "--remove-orphans", "--timeout", "10"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status();
+    }
+}
+
+/// A Zenoh client of the router at `endpoint`, as the services join it.
+async fn client(endpoint: &str, zenoh_config: Option<PathBuf>) -> zenoh::Session {
+    let bus = BusConfig {
+        mode: Mode::Client,
+        connect: vec![endpoint.to_string()],
+        listen: vec![],
+        zenoh_config,
+        ..BusConfig::default()
+    };
+    mast_bus::open_session(&bus)
+        .await
+        .expect("a client session")
+}
+
+/// Episodes that end on `sub` within `limit`, until `want` of them pass `keep`.
+async fn collect(
+    sub: &common::Sub,
+    want: usize,
+    limit: Duration,
+    mut keep: impl FnMut(&EpisodeEnd) -> bool,
+) -> Vec<EpisodeEnd> {
+    let start = Instant::now();
+    let mut kept = Vec::new();
+    while kept.len() < want {
+        let left = limit.saturating_sub(start.elapsed());
+        let sample = tokio::time::timeout(left, sub.recv_async())
+            .await
+            .unwrap_or_else(|_| {
+                panic!(
+                    "{} of {want} episodes within {} s",
+                    kept.len(),
+                    limit.as_secs()
+                )
+            })
+            .expect("subscriber open");
+        let end: EpisodeEnd = decode(&sample.payload().to_bytes()).expect("a valid EpisodeEnd");
+        if keep(&end) {
+            kept.push(end);
+        }
+    }
+    kept
+}
+
+fn summary(eps: &[EpisodeEnd]) -> (f32, f32) {
+    let n = eps.len().max(1) as f32;
+    let success = eps.iter().filter(|e| e.metrics.success).count() as f32 / n;
+    let spl = eps.iter().map(|e| e.metrics.spl).sum::<f32>() / n;
+    (success, spl)
+}
+
+/// The task of the test: configs/tiny.toml's one house, short goals and 30°
+/// turns (the oracle reads `[sim.task]` from the same mounted file), with
+/// longer episodes; 2 envs of 64 px (set by compose.yaml's variables).
+const TASK: &str = r#"
+[sim]
+houses = 1
+action_timeout_ms = 1000
+
+[sim.task]
+min_geodesic = 0.5
+max_geodesic = 1.5
+min_ratio = 1.0
+max_steps = 100
+turn_deg = 30.0
+"#;
+
+#[test]
+fn compose_up_swap_policy_for_oracle() {
+    let tool = match compose_tool() {
+        Ok(t) => t,
+        Err(why) => {
+            // Straight to stderr, past the test harness's capture, so that
+            // `cargo test` shows it.
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stderr(),
+                "SKIPPED compose_up_swap_policy_for_oracle: {why}"
+            );
+            return;
+        }
+    };
+    let t0 = Instant::now();
+
+    // The images, from the binaries next to this test (docker/stage copies them).
+    let bin_dir = binary("mast").parent().unwrap().to_path_buf();
+    let build = Command::new(repo().join("docker/build"))
+        .arg("--no-trainer")
+        .env("MAST_BIN_DIR", &bin_dir)
+        .env(
+            "CARGO_TARGET_DIR",
+            bin_dir.parent().expect("the target directory"),
+        )
+        .output()
+        .expect("docker/build runs");
+    assert!(
+        build.status.success(),
+        "docker/build failed:\n{}{}",
+        String::from_utf8_lossy(&build.stdout),
+        String::from_utf8_lossy(&build.stderr)
+    );
+    println!(
+        "{} (built in {:.1} s)",
+        String::from_utf8_lossy(&build.stdout).trim(),
+        t0.elapsed().as_secs_f32()
+    );
+
+    // The configuration, mounted read-only as /etc/mast (readable by the
+    // containers' non-root user).
+    let config = tempfile::tempdir().expect("a temporary directory");
+    std::fs::write(config.path().join("test.toml"), TASK).unwrap();
+    set_mode(config.path(), 0o755);
+    set_mode(&config.path().join("test.toml"), 0o644);
+
+    let name = format!(
+        "mast-test-{}-{}",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_millis()
+            % 1_000_000
+    );
+    let env = [
+        ("MAST_CONFIG_DIR", config.path().display().to_string()),
+        ("MAST_CONFIG_FILE", "test.toml".to_string()),
+        ("MAST_ENVS", "2".into()),
+        ("MAST_IMAGE_SIZE", "64".into()),
+        ("MAST_RUN_ID", "compose-test".into()),
+        // A free host port for the router: the test watches through it.
+        ("MAST_ROUTER_PUBLISH", "127.0.0.1:".into()),
+        ("COMPOSE_PROFILES", "oracle".into()),
+    ];
+    let project = Project {
+        tool,
+        name,
+        env: env
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .collect(),
+    };
+
+    let t_up = Instant::now();
+    project.run(&["up", "-d", "router", "sim", "mapper", "policy", "recorder"]);
+    let up_s = t_up.elapsed().as_secs_f32();
+    let port = project.stdout(&["port", "router", "7447"]);
+    let port = port.rsplit(':').next().expect("HOST:PORT").to_string();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    println!("compose up: {up_s:.1} s; router published on {endpoint}");
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let keys = Keys::new("mast").unwrap();
+    let session = rt.block_on(client(&endpoint, None));
+    let episodes = rt
+        .block_on(mast_bus::subscribe(&session, &keys.episode_end_all(), 4096))
+        .unwrap();
+
+    // The policy's seeded start model acts: episodes end (rarely well).
+    let t_policy = Instant::now();
+    let before = rt.block_on(collect(&episodes, 6, Duration::from_secs(120), |_| true));
+    let (success, spl) = summary(&before);
+    println!(
+        "policy: {} episodes in {:.1} s, success {success:.2}, SPL {spl:.3}",
+        before.len(),
+        t_policy.elapsed().as_secs_f32()
+    );
+
+    // The swap. Episodes the policy had started end under the oracle: per
+    // env, the first episode that ends after the policy stopped is skipped.
+    let t_swap = Instant::now();
+    project.run(&["stop", "policy"]);
+    while episodes.try_recv().is_ok() {}
+    project.run(&["up", "-d", "oracle"]);
+    let swap_s = t_swap.elapsed().as_secs_f32();
+    let ps = project.stdout(&["ps", "--services", "--filter", "status=running"]);
+    assert!(
+        ps.lines().any(|l| l == "oracle") && !ps.lines().any(|l| l == "policy"),
+        "after the swap the oracle runs and the policy does not: {ps}"
+    );
+    let mut skipped = std::collections::BTreeSet::new();
+    let after = rt.block_on(collect(&episodes, 10, Duration::from_secs(180), |e| {
+        !skipped.insert(e.header.env_id)
+    }));
+    let (success, spl) = summary(&after);
+    println!(
+        "oracle: {} episodes in {:.1} s after the swap (stop + up took {swap_s:.1} s), success {success:.2}, SPL {spl:.3}",
+        after.len(),
+        t_swap.elapsed().as_secs_f32()
+    );
+    let envs: std::collections::BTreeSet<u32> = after.iter().map(|e| e.header.env_id).collect();
+    assert_eq!(envs.len(), 2, "both envs go on after the swap: {envs:?}");
+    assert!(
+        spl > 0.9,
+        "the oracle's mean SPL {spl} > 0.9 over {} episodes",
+        after.len()
+    );
+    rt.block_on(async {
+        drop(episodes);
+        let _ = session.close().await;
+    });
+
+    // The recorder's file: stop it (SIGTERM: it finishes the file), copy
+    // it out of its volume, and find the episodes in it.
+    project.run(&["stop", "recorder"]);
+    let id = project.stdout(&["ps", "-a", "-q", "recorder"]);
+    let out = tempfile::tempdir().unwrap();
+    let copied = Command::new("docker")
+        .args([
+            "cp",
+            &format!("{id}:/data/recordings"),
+            &out.path().display().to_string(),
+        ])
+        .status()
+        .expect("docker cp runs");
+    assert!(copied.success(), "docker cp of the recordings");
+    let files: Vec<PathBuf> = std::fs::read_dir(out.path().join("recordings"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    assert_eq!(files.len(), 1, "one recording: {files:?}");
+    let rec = mast_recording::Recording::open(&files[0]).unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        rec.truncated.is_none(),
+        "the recording is complete: {:?}",
+        rec.truncated
+    );
+    let recorded = rec
+        .messages
+        .iter()
+        .filter(|m| m.topic.ends_with("/episode"))
+        .count();
+    assert!(
+        recorded >= before.len() + after.len(),
+        "the recording holds the episodes seen ({recorded} recorded)"
+    );
+    println!(
+        "recorder: {} messages, {recorded} episode ends in {}",
+        rec.messages.len(),
+        files[0].file_name().unwrap().to_string_lossy()
+    );
+
+    let t_down = Instant::now();
+    drop(project);
+    println!(
+        "compose down -v: {:.1} s; whole test {:.1} s",
+        t_down.elapsed().as_secs_f32(),
+        t0.elapsed().as_secs_f32()
+    );
+}
+
+fn set_mode(path: &Path, mode: u32) {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn acl_only_the_sim_publishes_observations_and_the_trainer_weights() {
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let docker = repo().join("docker");
+    // The router as `mast router` opens it, plus the ACL file.
+    let router = mast_bus::open_session(&BusConfig {
+        mode: Mode::Router,
+        listen: vec![endpoint.clone()],
+        connect: vec![],
+        zenoh_config: Some(docker.join("zenoh-acl.json5")),
+        ..BusConfig::default()
+    })
+    .await
+    .expect("a router with docker/zenoh-acl.json5");
+    let keys = Keys::new("mast").unwrap();
+    let listener = client(&endpoint, None).await;
+    let obs = mast_bus::subscribe(&listener, &keys.obs_all(), 4096)
+        .await
+        .unwrap();
+    let status = mast_bus::subscribe(&listener, &keys.status("sim"), 256)
+        .await
+        .unwrap();
+    let weights = mast_bus::subscribe(&listener, &keys.weights(), 64)
+        .await
+        .unwrap();
+
+    let sim_args = |run: &str, zid_file: Option<&Path>| {
+        let mut a: Vec<String> = [
+            "--mode",
+            "client",
+            "--connect",
+            &endpoint,
+            "--run-id",
+            run,
+            "--set",
+            "bus.listen=[]",
+            "--set",
+            "sim.num_envs=1",
+            "--set",
+            "sim.camera.width=16",
+            "--set",
+            "sim.camera.height=16",
+            "--set",
+            "sim.action_timeout_ms=200",
+            "--set",
+            "sim.status_period_ms=200",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        if let Some(f) = zid_file {
+            a.extend([
+                "--set".into(),
+                format!("bus.zenoh_config={:?}", f.display().to_string()),
+            ]);
+        }
+        a
+    };
+    let _sim = Service::spawn(
+        "mast-sim",
+        &sim_args("owner", Some(&docker.join("zenoh/sim.json5"))),
+    );
+    let _intruder = Service::spawn("mast-sim", &sim_args("intruder", None));
+
+    // The trainer (its Zenoh id) and a foreign publisher.
+    let trainer = client(&endpoint, Some(docker.join("zenoh/trainer.json5"))).await;
+    let foreign = client(&endpoint, None).await;
+    assert_eq!(
+        trainer.zid().to_string(),
+        "ac1d0072",
+        "docker/zenoh/trainer.json5's id"
+    );
+
+    // Both sims run: their statuses pass (status is not protected) ...
+    let start = Instant::now();
+    let mut status_runs = std::collections::BTreeSet::new();
+    let mut obs_runs = std::collections::BTreeMap::<String, usize>::new();
+    while start.elapsed() < Duration::from_secs(30)
+        && !(status_runs.contains("owner")
+            && status_runs.contains("intruder")
+            && obs_runs.get("owner").is_some_and(|&n| n >= 3))
+    {
+        tokio::select! {
+            s = status.recv_async() => {
+                let s: Status = decode(&s.unwrap().payload().to_bytes()).unwrap();
+                status_runs.insert(s.run_id);
+            }
+            o = obs.recv_async() => {
+                let o: Observation = decode(&o.unwrap().payload().to_bytes()).unwrap();
+                *obs_runs.entry(o.header.run_id).or_default() += 1;
+            }
+        }
+    }
+    assert!(
+        status_runs.contains("owner") && status_runs.contains("intruder"),
+        "both sims reach the router: statuses of {status_runs:?}"
+    );
+    for (who, s) in [("trainer", &trainer), ("foreign", &foreign)] {
+        s.put(keys.weights(), who.as_bytes().to_vec())
+            .await
+            .unwrap();
+        s.put(keys.status("probe"), who.as_bytes().to_vec())
+            .await
+            .unwrap();
+        s.put(keys.obs(5), who.as_bytes().to_vec()).await.unwrap();
+    }
+    // ... and observations keep coming for a while: none of the intruder's.
+    let until = Instant::now() + Duration::from_secs(2);
+    while let Ok(Ok(o)) = tokio::time::timeout_at(until.into(), obs.recv_async()).await {
+        match decode::<Observation>(&o.payload().to_bytes()) {
+            Ok(o) => *obs_runs.entry(o.header.run_id).or_default() += 1,
+            Err(_) => {
+                *obs_runs
+                    .entry(String::from_utf8_lossy(&o.payload().to_bytes()).into())
+                    .or_default() += 1
+            }
+        }
+    }
+    let mut from: Vec<String> = Vec::new();
+    while let Ok(w) = weights.try_recv() {
+        from.push(String::from_utf8_lossy(&w.payload().to_bytes()).into());
+    }
+    println!("observations by run/publisher: {obs_runs:?}; weights from {from:?}");
+    assert!(
+        obs_runs.get("owner").is_some_and(|&n| n >= 3),
+        "the sim's observations pass: {obs_runs:?}"
+    );
+    assert!(
+        !obs_runs.contains_key("intruder"),
+        "a sim without the sim's id is refused: {obs_runs:?}"
+    );
+    assert!(
+        !obs_runs.contains_key("trainer") && !obs_runs.contains_key("foreign"),
+        "{obs_runs:?}"
+    );
+    assert_eq!(
+        from,
+        vec!["trainer".to_string()],
+        "only the trainer's weights pass"
+    );
+
+    for s in [listener, trainer, foreign, router] {
+        let _ = s.close().await;
+    }
+}
