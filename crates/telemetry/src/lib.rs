@@ -480,10 +480,11 @@ mod tests {
             });
         }
         let logged = ran.load(Ordering::Relaxed);
-        assert_eq!(
-            logged + t.dropped() + 4 >= 200,
-            true,
-            "every job ran, waits or was dropped"
+        // Each job ran, is running (1), waits in the queue (4) or was dropped.
+        let dropped = t.dropped();
+        assert!(
+            logged + dropped + 5 >= 200,
+            "ran {logged}, dropped {dropped}"
         );
         // Closing and dropping return (this test would hang otherwise).
         t.close();
