@@ -123,6 +123,10 @@ def main():
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", f'["{args.connect}"]')
     conf.insert_json5("scouting/multicast/enabled", "false")
+    # Wait for the router however long it takes to come up (a client gives
+    # up at once by default), so the agent can start before `mast up`.
+    conf.insert_json5("connect/timeout_ms", "-1")
+    conf.insert_json5("connect/exit_on_failure", "false")
     session = zenoh.open(conf)
     agent = Agent(args, session)
     ns = args.namespace
