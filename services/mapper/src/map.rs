@@ -557,20 +557,23 @@ impl EnvMapper {
     /// Integrates `obs` and returns the maps to publish, tagged with
     /// `obs.header` and `obs.episode`.
     ///
-    /// `Ok(None)` when the observation is stale: an older `episode_id` than
-    /// the current one, or a step ≤ the last applied step of the current
-    /// episode (a repeat); it is ignored, never applied twice. A newer
-    /// `episode_id`, or another `run_id`/`env_id` than the current
-    /// episode's, starts a new episode: the maps are cleared and coverage
-    /// starts again. Errors leave the state untouched.
+    /// `Ok(None)` when the observation is stale: a step > 0 of an older
+    /// `episode_id` than the current one, or a step ≤ the last applied step
+    /// of the current episode (a repeat); it is ignored, never applied
+    /// twice. A newer `episode_id`, step 0 of an older one (a restarted sim
+    /// numbers its episodes from 0 again), or another `run_id`/`env_id`
+    /// than the current episode's, starts a new episode: the maps are
+    /// cleared and coverage starts again. Errors leave the state untouched.
     pub fn update(&mut self, obs: &Observation) -> Result<Option<MapMsg>, MapError> {
         let h = &obs.header;
         let new_episode = match &self.episode {
             None => true,
             Some(e) if e.run_id != h.run_id || e.env_id != h.env_id => true,
-            Some(e) if h.episode_id < e.episode_id => return Ok(None),
+            // Step 0 of an older episode: a restarted sim numbering its
+            // episodes from 0 again; it starts a new episode below.
+            Some(e) if h.episode_id < e.episode_id && h.step > 0 => return Ok(None),
             Some(e) if h.episode_id == e.episode_id && h.step <= e.last_step => return Ok(None),
-            Some(e) => h.episode_id > e.episode_id,
+            Some(e) => h.episode_id != e.episode_id,
         };
         self.check(obs)?;
 
@@ -1464,6 +1467,13 @@ mod tests {
         assert_eq!(m.current(), Some((4, 0)));
         // Step 0 of the new episode is now a repeat.
         assert_eq!(m.update(&next).unwrap(), None);
+        // A restarted sim: step 0 of episode 0 again starts a new episode.
+        let mut restarted = seq[0].clone();
+        restarted.header.episode_id = 0;
+        let msg = m.update(&restarted).unwrap().unwrap();
+        let alone = EnvMapper::new(fine()).update(&restarted).unwrap().unwrap();
+        assert_eq!(msg, alone, "a restart resets the map");
+        assert_eq!(m.current(), Some((0, 0)));
     }
 
     #[test]

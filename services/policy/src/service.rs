@@ -175,7 +175,7 @@ pub async fn run(
                     Ok(o) => {
                         let h = &o.header;
                         let key = (h.env_id, h.episode_id, h.step);
-                        if answered.get(&h.env_id).is_none_or(|&a| (h.episode_id, h.step) > a) {
+                        if unanswered(answered.get(&h.env_id), h.episode_id, h.step) {
                             observations.insert(key, o);
                         }
                     }
@@ -274,9 +274,8 @@ pub async fn run(
             observations.remove(k);
         }
         // Forget maps and observations that can no longer be answered.
-        maps.retain(|&(env, ep, step), _| answered.get(&env).is_none_or(|&a| (ep, step) > a));
-        observations
-            .retain(|&(env, ep, step), _| answered.get(&env).is_none_or(|&a| (ep, step) > a));
+        maps.retain(|&(env, ep, step), _| unanswered(answered.get(&env), ep, step));
+        observations.retain(|&(env, ep, step), _| unanswered(answered.get(&env), ep, step));
         for a in out {
             session
                 .put(keys.action(a.header.env_id), encode(&a))
@@ -290,6 +289,14 @@ pub async fn run(
     telemetry.close();
     let _ = session.close().await;
     Ok(())
+}
+
+/// Whether an env's observation at `(episode, step)` still needs an answer,
+/// given the last one answered: it comes later in the episode order, or it
+/// starts another episode than the last answered one. The second case is a
+/// restarted sim, which numbers its episodes from 0 again (docs/protocol.md).
+fn unanswered(last: Option<&(u64, u32)>, episode: u64, step: u32) -> bool {
+    last.is_none_or(|&(ep, st)| (episode, step) > (ep, st) || (step == 0 && episode != ep))
 }
 
 /// Logs an answer with what the model computed for it (probabilities,
@@ -316,4 +323,23 @@ fn log_decision(
             entities::log_attention(l, &action.header, att, side, cell, cam);
         }
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::unanswered;
+
+    #[test]
+    fn answered_observations_are_not_answered_again_but_a_restarted_sim_is() {
+        assert!(unanswered(None, 0, 0));
+        assert!(unanswered(Some(&(3, 7)), 3, 8), "the next step");
+        assert!(unanswered(Some(&(3, 7)), 4, 0), "the next episode");
+        assert!(!unanswered(Some(&(3, 7)), 3, 7), "a re-sent observation");
+        assert!(!unanswered(Some(&(3, 7)), 3, 2), "an old step");
+        assert!(!unanswered(Some(&(3, 7)), 2, 5), "an old episode's step");
+        assert!(
+            unanswered(Some(&(3, 7)), 0, 0),
+            "a restarted sim's first episode"
+        );
+    }
 }
