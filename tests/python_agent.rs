@@ -8,19 +8,6 @@ mod common;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 
-fn python() -> PathBuf {
-    // scripts/test sets MAST_PYTHON (scripts/python-env installs eclipse-zenoh).
-    let py = std::env::var_os("MAST_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"));
-    assert!(
-        py.is_file(),
-        "{} is missing: run ./scripts/python-env (or ./scripts/test)",
-        py.display()
-    );
-    py
-}
-
 #[test]
 fn a_python_agent_takes_the_policys_place() {
     common::binary("mast-sim");
@@ -42,7 +29,7 @@ fn a_python_agent_takes_the_policys_place() {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/python/random_agent.py");
     // The agent retries its connection until the launcher's router is up.
     let mut agent = common::Service {
-        child: Command::new(python())
+        child: Command::new(common::python())
             .arg(&script)
             .args(["--connect", &router, "--namespace", ns])
             .args(["--turn-deg", "30"]) // configs/tiny.toml's turns

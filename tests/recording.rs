@@ -307,18 +307,6 @@ fn a_fresh_run_of_the_golden_session_reproduces_it() {
     );
 }
 
-fn python() -> PathBuf {
-    let p = std::env::var_os("MAST_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"));
-    assert!(
-        p.exists(),
-        "{} is missing: run ./scripts/python-env (scripts/test does) to install the mcap library",
-        p.display()
-    );
-    p
-}
-
 #[test]
 fn the_reference_mcap_library_reads_schemas_channels_and_counts() {
     let path = data("golden.mcap");
@@ -342,7 +330,7 @@ with open(sys.argv[1], "rb") as f:
                       "chunk_count": stats.chunk_count,
                       "compression": sorted({c.compression for c in summary.chunk_indexes})}))
 "#;
-    let out = Command::new(python())
+    let out = Command::new(common::python())
         .arg("-c")
         .arg(script)
         .arg(&path)

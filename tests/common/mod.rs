@@ -21,6 +21,21 @@ pub fn binary(name: &str) -> PathBuf {
     path
 }
 
+/// The Python interpreter of the project's venv: `MAST_PYTHON` (set by
+/// scripts/test), else `.venv/bin/python`, where scripts/python-env
+/// installs the reference MCAP reader, the Rerun SDK and eclipse-zenoh.
+pub fn python() -> PathBuf {
+    let p = std::env::var_os("MAST_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"));
+    assert!(
+        p.is_file(),
+        "{} is missing: run ./scripts/python-env (scripts/test does)",
+        p.display()
+    );
+    p
+}
+
 /// A loopback TCP port that was free a moment ago.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
