@@ -69,15 +69,22 @@ x-mast: &mast
     MAST_TELEMETRY__SAVE_DIR: /data/rrd
     # What the recorder records (key expressions; [] = everything).
     MAST_RECORDER__TOPICS: ${MAST_RECORD_TOPICS:-[]}
-  # Healthy = holds an established TCP link to the router's port 7447
-  # (0x1D17 in /proc/net/tcp, state 01). There is no health subcommand yet;
-  # this says the service has joined the bus, not that it makes progress.
+  # Healthy = the service's status heartbeat arrives (`mast health NAME`,
+  # which joins the router as a client; see src/health.rs). Each service
+  # names itself below; this default (the oracle's, which publishes no
+  # status) only says the container holds a TCP link to the router's 7447.
   healthcheck:
     test: ["CMD-SHELL", "grep -Eq '^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ' /proc/net/tcp /proc/net/tcp6"]
     interval: 5s
     timeout: 3s
     retries: 3
     start_period: 10s
+
+x-health: &health
+  interval: 10s
+  timeout: 8s
+  retries: 3
+  start_period: 20s
 
 services:
   router:
@@ -100,18 +107,30 @@ services:
 
   sim:
     <<: *mast
+    healthcheck:
+      <<: *health
+      test: ["CMD", "mast", "health", "sim", "--timeout-ms", "5000"]
     command: ["mast-sim"]
 
   mapper:
     <<: *mast
+    healthcheck:
+      <<: *health
+      test: ["CMD", "mast", "health", "mapper", "--timeout-ms", "5000"]
     command: ["mast-mapper"]
 
   policy:
     <<: *mast
+    healthcheck:
+      <<: *health
+      test: ["CMD", "mast", "health", "policy", "--timeout-ms", "5000"]
     command: ["mast-policy"]
 
   trainer:
     <<: *mast
+    healthcheck:
+      <<: *health
+      test: ["CMD", "mast", "health", "trainer", "--timeout-ms", "5000"]
     image: ${MAST_TRAINER_IMAGE:-mast-trainer:local}
     command: ["mast-trainer"]
     # Done at its budget (exit 0): stays down; restarted only after a failure.
@@ -122,6 +141,9 @@ services:
   # restart never overwrites a recording.
   recorder:
     <<: *mast
+    healthcheck:
+      <<: *health
+      test: ["CMD", "mast", "health", "recorder", "--timeout-ms", "5000"]
     command: ["bash", "-c", "exec mast record --out /data/recordings/$${MAST_RUN_ID}-$$(date -u +%Y%m%dT%H%M%SZ).mcap"]
 
   # The geodesic oracle in the policy's place:

@@ -7,6 +7,7 @@
 
 pub mod agent;
 pub mod eval;
+pub mod health;
 pub mod launcher;
 pub mod oracle;
 pub mod recorder;

@@ -74,6 +74,17 @@ enum Command {
         #[arg(long, value_name = "FILE.json5")]
         zenoh_config: Option<std::path::PathBuf>,
     },
+    /// Check that a service of a running system is alive (exit 0) or not
+    /// (exit 1, with the reason): for container health checks.
+    Health {
+        /// `sim`, `mapper`, `policy`, `trainer`, `recorder`, or `router`.
+        service: String,
+        #[command(flatten)]
+        common: CommonArgs,
+        /// How long to wait for the service's status heartbeat, ms.
+        #[arg(long, default_value_t = 5000)]
+        timeout_ms: u64,
+    },
     /// Run the oracle agent: geodesic shortest path, then STOP.
     Oracle {
         #[command(flatten)]
@@ -218,6 +229,21 @@ fn main() -> ExitCode {
                 )
                 .await?;
                 Ok(())
+            }
+            Command::Health {
+                service,
+                common,
+                timeout_ms,
+            } => {
+                let cfg: AgentConfig = mast_bus::config::load(&common)?;
+                let timeout = std::time::Duration::from_millis(timeout_ms);
+                match mast::health::check(&cfg.bus, &cfg.run_id, &service, timeout).await {
+                    Ok(line) => {
+                        println!("{service}: healthy ({line})");
+                        Ok(())
+                    }
+                    Err(e) => Err(anyhow::anyhow!("{service}: unhealthy: {e}")),
+                }
             }
             Command::Eval(args) => mast::eval::main(&args).await,
             Command::Train(args) => mast::train::main(&args).await,

@@ -308,6 +308,29 @@ fn compose_up_swap_policy_for_oracle() {
         t_policy.elapsed().as_secs_f32()
     );
 
+    // Their health checks (`mast health NAME` in each container) pass.
+    let deadline = Instant::now() + Duration::from_secs(90);
+    for service in ["sim", "mapper", "policy", "recorder"] {
+        let id = project.stdout(&["ps", "-q", service]);
+        loop {
+            let out = Command::new("docker")
+                .args(["inspect", "--format", "{{.State.Health.Status}}", &id])
+                .output()
+                .expect("docker inspect runs");
+            let state = String::from_utf8_lossy(&out.stdout).trim().to_string();
+            if state == "healthy" {
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{service} is {state:?}, not healthy: {}",
+                project.stdout(&["logs", "--tail", "20", service])
+            );
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+    println!("sim, mapper, policy, recorder: healthy");
+
     // The swap. Episodes the policy had started end under the oracle: per
     // env, the first episode that ends after the policy stopped is skipped.
     let t_swap = Instant::now();
