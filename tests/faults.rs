@@ -1,7 +1,9 @@
 //! Surviving faults: the policy, the mapper and the sim are each killed
 //! (SIGKILL) during a run and started again. While one is down the others
-//! keep running and the sim advances no env (it says it has no action and
-//! publishes the observation again); once it is back the run goes on. Over
+//! keep running and say they wait (the sim that it has no action and
+//! publishes the observation again, the mapper and the policy that no
+//! observations come), the sim advances no env, and once the service is
+//! back the run goes on. Over
 //! the whole run, no observation past an episode's first step appears
 //! without the action for the step before it.
 
@@ -202,6 +204,17 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     assert!(mapper.running() && policy.running());
+    // While the sim was down they said they were waiting, and then that
+    // it was back.
+    for name in ["mapper-2", "policy-2"] {
+        let text = std::fs::read_to_string(log(name)).unwrap();
+        let waiting = text.find("; waiting (is it down or restarting?)");
+        let back = text.find(" again; going on");
+        assert!(
+            waiting.is_some() && back > waiting,
+            "{name} logs waiting for observations, then going on:\n{text}"
+        );
+    }
 
     // Never a step without its action, for each sim's run on its own (the
     // restarted sim numbers its episodes from 0 again).

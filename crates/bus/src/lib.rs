@@ -1,13 +1,16 @@
 //! What every service shares to sit on the bus: the layered configuration
 //! ([`config`]), opening a Zenoh session from it ([`session`]), typed
 //! publishing with the right encoding ([`publish`]), counting and logging bad
-//! input once per kind ([`Rejects`]), and log set-up ([`init_logging`]).
+//! input once per kind ([`Rejects`]), saying when an input went silent
+//! ([`IdleWatch`]), and log set-up ([`init_logging`]).
 
 pub mod config;
+pub mod idle;
 pub mod rejects;
 pub mod session;
 
 pub use config::{BusConfig, CommonArgs, ConfigError, Mode};
+pub use idle::IdleWatch;
 pub use rejects::Rejects;
 pub use session::{encoding_of, open_session, publish, subscribe, BusError, QueuedSubscriber};
 

@@ -66,6 +66,7 @@ pub async fn run(
     let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
     let status_key = keys.status("mapper");
     let started = Instant::now();
+    let mut input = mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all()));
     tracing::info!(
         "mapping {} into {}x{} maps of {} m cells",
         keys.obs_all(),
@@ -87,6 +88,7 @@ pub async fn run(
                         continue;
                     }
                 };
+                input.seen();
                 if keys.env_of(&key) != Some(obs.header.env_id) {
                     rejects.reject("obs/key-mismatch", &format!("{key} carries env {}", obs.header.env_id));
                     continue;
@@ -129,6 +131,7 @@ pub async fn run(
             }
             _ = tick.tick() => {
                 let maps = counters.get("maps").copied().unwrap_or(0);
+                let waiting = input.check();
                 let mut all = counters.clone();
                 for (k, v) in rejects.snapshot() {
                     all.insert(format!("dropped/{k}"), v);
@@ -140,7 +143,7 @@ pub async fn run(
                     version: PROTOCOL_VERSION,
                     service: "mapper".into(),
                     run_id: cfg.run_id.clone(),
-                    state: if maps == 0 { "waiting".into() } else { "running".into() },
+                    state: if maps == 0 || waiting { "waiting".into() } else { "running".into() },
                     detail: format!(
                         "{maps} maps ({:.1}/s) for {} envs",
                         maps as f64 / started.elapsed().as_secs_f64().max(1e-9),

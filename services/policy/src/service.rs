@@ -155,6 +155,7 @@ pub async fn run(
     let mut observations: BTreeMap<Key, Observation> = BTreeMap::new();
     let mut maps: BTreeMap<Key, MapMsg> = BTreeMap::new();
     let mut answered: BTreeMap<u32, (u64, u32)> = BTreeMap::new();
+    let mut input = mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all()));
     let mut counters: BTreeMap<String, u64> = BTreeMap::new();
     let (loaded_tx, loaded_rx) = flume::bounded::<Result<Loaded, String>>(4);
     let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
@@ -170,6 +171,7 @@ pub async fn run(
             _ = &mut shutdown => break,
             s = obs_sub.recv_async() => {
                 let Ok(s) = s else { break };
+                input.seen();
                 match decode::<Observation>(&s.payload().to_bytes()) {
                     Ok(o) if o.done => {}
                     Ok(o) => {
@@ -219,6 +221,7 @@ pub async fn run(
                 }
             }
             _ = tick.tick() => {
+                let waiting = input.check();
                 let mut all = counters.clone();
                 for (k, v) in rejects.snapshot() { all.insert(format!("dropped/{k}"), v); }
                 if telemetry.enabled() {
@@ -229,7 +232,7 @@ pub async fn run(
                     version: PROTOCOL_VERSION,
                     service: "policy".into(),
                     run_id: cfg.run_id.clone(),
-                    state: "running".into(),
+                    state: if waiting { "waiting".into() } else { "running".into() },
                     detail: format!("weights version {}, {} actions", policy.version(), counters.get("actions").copied().unwrap_or(0)),
                     counters: all,
                 };
