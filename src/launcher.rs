@@ -115,10 +115,20 @@ pub fn service_binary(dir: &Path, name: &str) -> Option<PathBuf> {
 
 /// The router's Zenoh session.
 pub async fn open_router(listen: &str) -> Result<zenoh::Session, BusError> {
+    open_router_with(listen, None).await
+}
+
+/// The router's Zenoh session, starting from a Zenoh JSON5 file (access
+/// control, …) when given; router mode and `listen` are applied on top.
+pub async fn open_router_with(
+    listen: &str,
+    zenoh_config: Option<PathBuf>,
+) -> Result<zenoh::Session, BusError> {
     let bus = BusConfig {
         mode: Mode::Router,
         listen: vec![listen.to_string()],
         connect: vec![],
+        zenoh_config,
         ..BusConfig::default()
     };
     mast_bus::open_session(&bus).await
@@ -436,14 +446,7 @@ async fn stop_all(running: &mut [Running]) {
 
 /// `mast router`: only the router, for running single services by hand.
 pub async fn router_only(listen: &str, zenoh_config: Option<PathBuf>) -> anyhow::Result<()> {
-    let bus = BusConfig {
-        mode: Mode::Router,
-        listen: vec![listen.to_string()],
-        connect: vec![],
-        zenoh_config,
-        ..BusConfig::default()
-    };
-    let session = mast_bus::open_session(&bus).await?;
+    let session = open_router_with(listen, zenoh_config).await?;
     tracing::info!("router listening on {listen}; Ctrl-C to stop");
     mast_bus::shutdown_signal().await;
     let _ = session.close().await;

@@ -427,15 +427,9 @@ async fn acl_only_the_sim_publishes_observations_and_the_trainer_weights() {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let docker = repo().join("docker");
     // The router as `mast router` opens it, plus the ACL file.
-    let router = mast_bus::open_session(&BusConfig {
-        mode: Mode::Router,
-        listen: vec![endpoint.clone()],
-        connect: vec![],
-        zenoh_config: Some(docker.join("zenoh-acl.json5")),
-        ..BusConfig::default()
-    })
-    .await
-    .expect("a router with docker/zenoh-acl.json5");
+    let router = mast::launcher::open_router_with(&endpoint, Some(docker.join("zenoh-acl.json5")))
+        .await
+        .expect("a router with docker/zenoh-acl.json5");
     let keys = Keys::new("mast").unwrap();
     let listener = client(&endpoint, None).await;
     let obs = mast_bus::subscribe(&listener, &keys.obs_all(), 4096)
