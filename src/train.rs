@@ -33,7 +33,8 @@ pub struct TrainArgs {
     /// Run directory (checkpoints, metrics.jsonl, the final model).
     #[arg(long, default_value = "runs/train")]
     pub out: PathBuf,
-    /// Continue from a checkpoint or run directory.
+    /// Continue from a checkpoint or run directory. Without it the run
+    /// starts over, and an earlier run's checkpoints in --out are removed.
     #[arg(long)]
     pub resume: Option<PathBuf>,
     /// Seed of the initial weights, of action sampling and of minibatches.
@@ -108,8 +109,11 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
     if a.preset == Preset::Paper {
         s.extend(["ppo.rollout_length=256", "ppo.learning_rate=0.0001"].map(String::from));
     }
-    if let Some(r) = &a.resume {
-        s.push(format!("trainer.resume=\"{}\"", r.display()));
+    match &a.resume {
+        Some(r) => s.push(format!("trainer.resume=\"{}\"", r.display())),
+        // A new `mast train` is a new run: it does not continue the one
+        // in the same --out by itself (a restarted trainer service does).
+        None => s.push("trainer.auto_resume=false".into()),
     }
     s
 }
@@ -326,5 +330,9 @@ mod tests {
         );
         let s = agreed_settings(&args(&["--resume", "runs/a"]));
         assert!(has(&s, "trainer.resume=\"runs/a\""), "{s:?}");
+        assert!(!s.iter().any(|x| x.starts_with("trainer.auto_resume")));
+        // Without --resume a run starts over, whatever --out holds.
+        let s = agreed_settings(&args(&[]));
+        assert!(has(&s, "trainer.auto_resume=false"), "{s:?}");
     }
 }

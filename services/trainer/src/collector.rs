@@ -124,6 +124,9 @@ struct EnvQueue {
     /// Actions seen, for previous-action lookups on a late start.
     last_actions: BTreeMap<Key, i64>,
     cursor: Option<Cursor>,
+    /// The newest observation's key: a step-0 observation before it means
+    /// the sim restarted and numbers its episodes from 0 again.
+    latest: Option<Key>,
     steps: Vec<Step>,
     h0: Option<Vec<f32>>,
     ready: VecDeque<Sequence>,
@@ -193,7 +196,40 @@ impl Collector {
         let mut rgbd = Vec::new();
         features::push_rgbd(obs, &self.iface, &mut rgbd).map_err(|e| Unusable(e.to_string()))?;
         let h = &obs.header;
+        let key = (h.episode_id, h.step);
         let q = self.env(h.env_id)?;
+        let restarted = match q.latest {
+            Some(before) if h.step == 0 && key < before => {
+                // A restarted sim (docs/protocol.md: step 0 of any other
+                // episode starts a new one). Its episode ids may repeat old
+                // ones, so the old numbering's messages go, and with them
+                // the unfinished sequence; only the new episode's first
+                // steps stay (its map or action may have come first).
+                let dropped = q.steps.len() as u64;
+                q.steps.clear();
+                q.h0 = None;
+                q.cursor = Some(Cursor::Waiting);
+                q.latest = None;
+                q.obs.clear();
+                q.last_actions.clear();
+                let fresh = |k: &Key| k.0 == key.0 && k.1 <= GAP_STEPS as u32;
+                q.maps.retain(|k, _| fresh(k));
+                q.acts.retain(|k, _| fresh(k));
+                Some((before, dropped))
+            }
+            _ => None,
+        };
+        if let Some((before, dropped)) = restarted {
+            *self.skipped.entry("sim-restart").or_default() += 1;
+            *self.skipped.entry("sim-restart-steps-dropped").or_default() += dropped;
+            self.returns.remove(&h.env_id);
+            tracing::info!(
+                "env {}: episode {} step 0 after episode {} step {}: the sim restarted; {dropped} unfinished steps dropped",
+                h.env_id, h.episode_id, before.0, before.1
+            );
+        }
+        let q = self.queues.get_mut(&h.env_id).expect("env queue");
+        q.latest = q.latest.max(Some(key));
         q.obs.insert(
             (h.episode_id, h.step),
             ObsPart {
@@ -758,5 +794,43 @@ mod tests {
             h0.iter().all(|&v| v == 6.0),
             "the state action 6 started from"
         );
+    }
+
+    #[test]
+    fn a_restarted_sim_that_numbers_episodes_from_zero_again_is_followed() {
+        let (mut c, hidden) = collector(Variant::Rgbd, 3);
+        // The first sim: episode 4, steps 0..=2 (two transitions).
+        c.observation(&obs(0, 4, 0, 0.0, false)).unwrap();
+        for step in 0..2 {
+            c.action(&act(0, 4, step, 1, hidden)).unwrap();
+            c.observation(&obs(0, 4, step + 1, 0.0, false)).unwrap();
+        }
+        c.action(&act(0, 4, 2, 1, hidden)).unwrap();
+        assert_eq!(c.transitions, 2);
+        // It dies before step 3; the new one starts at episode 0 (its map
+        // of step 0 would come first for map variants; the action can too).
+        c.action(&act(0, 0, 0, 2, hidden)).unwrap();
+        c.observation(&obs(0, 0, 0, 0.0, false)).unwrap();
+        assert_eq!(c.skipped["sim-restart"], 1);
+        assert_eq!(c.skipped["sim-restart-steps-dropped"], 2);
+        // The new sim re-sends step 0 while it waits: no second restart.
+        c.observation(&obs(0, 0, 0, 0.0, false)).unwrap();
+        assert_eq!(c.skipped["sim-restart"], 1);
+        for step in 1..4 {
+            c.observation(&obs(0, 0, step, 0.1, false)).unwrap();
+            c.action(&act(0, 0, step, 3, hidden)).unwrap();
+        }
+        let r = c
+            .take_rollout(Device::Cpu)
+            .expect("steps 0..=2 of the new episode 0");
+        assert_eq!(
+            Vec::<i64>::try_from(&r.inputs.prev_action).unwrap(),
+            vec![NO_ACTION, 2, 3, 3]
+        );
+        assert_eq!(
+            Vec::<f32>::try_from(&r.not_done).unwrap(),
+            vec![0.0, 1.0, 1.0, 1.0]
+        );
+        assert_eq!(Vec::<i64>::try_from(&r.actions).unwrap(), vec![2, 3, 3]);
     }
 }

@@ -57,6 +57,12 @@ pub struct TrainerConfig {
     pub keep_checkpoints: usize,
     /// Continue from this checkpoint (or run directory). Default none.
     pub resume: Option<PathBuf>,
+    /// Without `resume`: continue from the newest checkpoint in `out_dir`
+    /// if there is one, so that a restarted trainer (a crash, a container
+    /// restart) goes on where it stopped; a run already done there exits
+    /// at once. `false` starts over and removes that run's checkpoints
+    /// (what `mast train` does unless given `--resume`). Default true.
+    pub auto_resume: bool,
     /// Exit when the budget is spent (otherwise keep serving the last
     /// model). Default true.
     pub exit_when_done: bool,
@@ -77,6 +83,7 @@ impl Default for TrainerConfig {
             checkpoint_every: 1,
             keep_checkpoints: 3,
             resume: None,
+            auto_resume: true,
             exit_when_done: true,
         }
     }
@@ -120,7 +127,32 @@ pub fn reward_spec(variant: Variant, coef: f32) -> RewardSpec {
 /// Lower-case hex SHA-256 (the weights checksum, defined with the message).
 pub use mast_msgs::sha256_hex;
 
-/// Builds the learner of `cfg`, from a checkpoint when `trainer.resume` is set.
+/// The checkpoint a run continues from: `trainer.resume`, else with
+/// `trainer.auto_resume` the newest one in `trainer.out_dir` (flagged
+/// `true`), else none.
+pub fn resume_point(t: &TrainerConfig) -> Result<Option<(PathBuf, bool)>, String> {
+    if let Some(path) = &t.resume {
+        let dir = checkpoint::resolve(path).map_err(|e| e.to_string())?;
+        return Ok(Some((dir, false)));
+    }
+    let latest = t.out_dir.join("checkpoints").join("latest");
+    if !t.auto_resume || !latest.exists() {
+        return Ok(None);
+    }
+    checkpoint::resolve(&t.out_dir)
+        .map(|dir| Some((dir, true)))
+        .map_err(|e| {
+            format!(
+                "{e}; trainer.out_dir {} has a `checkpoints/latest` but no checkpoint to resume from: repair or remove it, or set trainer.auto_resume = false to start over",
+                t.out_dir.display()
+            )
+        })
+}
+
+/// Builds the learner of `cfg`: from [`resume_point`]'s checkpoint if
+/// there is one, else from the seeded initial weights. A checkpoint found
+/// by `auto_resume` that already spent the budget loads too (the run then
+/// has nothing left to train); one named by `resume` is an error.
 pub fn build_learner(
     cfg: &TrainerServiceConfig,
 ) -> Result<(Learner, Option<CheckpointState>), String> {
@@ -136,33 +168,67 @@ pub fn build_learner(
     let per_update = cfg.ppo.rollout_length as u64 * t.envs as u64;
     let total_updates = t.total_steps.div_ceil(per_update).max(1);
     let mut learner = Learner::new(net, cfg.ppo.clone(), total_updates, t.seed);
-    let state = match &t.resume {
-        Some(path) => {
-            let dir = checkpoint::resolve(path).map_err(|e| e.to_string())?;
-            let state = checkpoint::load_into(&dir, &mut learner).map_err(|e| e.to_string())?;
-            // The budget is this run's: a larger `total_steps` continues
-            // training (the learning rate decays over the new budget).
-            learner.total_updates = total_updates;
-            if learner.updates >= total_updates {
-                return Err(format!(
-                    "{} is at update {} ({} env steps), the whole budget of trainer.total_steps = {}; raise it to train on",
-                    dir.display(),
-                    state.updates,
-                    state.env_steps,
-                    t.total_steps
-                ));
-            }
-            tracing::info!(
-                "resumed from {} (update {}, {} env steps)",
-                dir.display(),
-                state.updates,
-                state.env_steps
-            );
-            Some(state)
-        }
-        None => None,
+    let Some((dir, auto)) = resume_point(t)? else {
+        return Ok((learner, None));
     };
-    Ok((learner, state))
+    let state = checkpoint::load_into(&dir, &mut learner).map_err(|e| {
+        if auto {
+            format!(
+                "{e}; it is the newest checkpoint in trainer.out_dir {}, which this run would continue: use another out_dir, or set trainer.auto_resume = false to start over",
+                t.out_dir.display()
+            )
+        } else {
+            e.to_string()
+        }
+    })?;
+    // The budget is this run's: a larger `total_steps` continues
+    // training (the learning rate decays over the new budget).
+    learner.total_updates = total_updates;
+    if learner.updates >= total_updates && !auto {
+        return Err(format!(
+            "{} is at update {} ({} env steps), the whole budget of trainer.total_steps = {}; raise it to train on",
+            dir.display(),
+            state.updates,
+            state.env_steps,
+            t.total_steps
+        ));
+    }
+    tracing::info!(
+        "resumed from {}{} (update {}, {} env steps)",
+        dir.display(),
+        if auto {
+            " (the newest checkpoint in trainer.out_dir; trainer.auto_resume = false starts over)"
+        } else {
+            ""
+        },
+        state.updates,
+        state.env_steps
+    );
+    Ok((learner, Some(state)))
+}
+
+/// Before a fresh start in `out_dir`: removes an earlier run's checkpoints
+/// and metrics (so that `latest` and pruning only ever see this run's);
+/// returns how many checkpoints went.
+pub fn clear_earlier_run(out_dir: &std::path::Path) -> std::io::Result<usize> {
+    let root = out_dir.join("checkpoints");
+    let mut removed = 0;
+    if let Ok(entries) = std::fs::read_dir(&root) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with("update-") {
+                std::fs::remove_dir_all(e.path())?;
+                removed += 1;
+            } else if name == "latest" {
+                std::fs::remove_file(e.path())?;
+            }
+        }
+    }
+    let metrics = out_dir.join("metrics.jsonl");
+    if metrics.exists() {
+        std::fs::remove_file(metrics)?;
+    }
+    Ok(removed)
 }
 
 /// What the learner thread sends back after an update.
@@ -229,6 +295,27 @@ pub async fn run(
     );
     std::fs::create_dir_all(&t.out_dir)
         .map_err(|e| BusError::Config(format!("trainer.out_dir {}: {e}", t.out_dir.display())))?;
+    if resumed.is_none() {
+        let removed = clear_earlier_run(&t.out_dir).map_err(|e| {
+            BusError::Config(format!("trainer.out_dir {}: {e}", t.out_dir.display()))
+        })?;
+        if removed > 0 {
+            tracing::warn!(
+                "starting over in {}: removed {removed} checkpoints and the metrics of an earlier run there",
+                t.out_dir.display()
+            );
+        }
+    }
+    if updates >= total_updates {
+        // Only an auto-resumed run gets here (build_learner refuses the rest).
+        tracing::info!(
+            "the run in {} is already done (update {updates} of {total_updates}, {env_steps} env steps); nothing to train",
+            t.out_dir.display()
+        );
+        if t.exit_when_done {
+            return Ok(());
+        }
+    }
     let metrics_path = t.out_dir.join("metrics.jsonl");
     let mut metrics = std::fs::OpenOptions::new()
         .create(true)
@@ -454,6 +541,8 @@ pub async fn run(
                 counters.insert("weights_version".into(), current.0);
                 counters.insert("transitions".into(), collector.transitions);
                 for (k, v) in rejects.snapshot() { counters.insert(format!("dropped/{k}"), v); }
+                // Why messages or steps went unused (gaps, restarted sims).
+                for (k, v) in &collector.skipped { counters.insert(format!("skipped/{k}"), *v); }
                 let status = Status {
                     version: PROTOCOL_VERSION,
                     service: "trainer".into(),
@@ -471,4 +560,108 @@ pub async fn run(
     telemetry.close();
     let _ = session.close().await;
     result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    /// A run of `updates` updates of 2 envs × 8 steps in `out`.
+    fn config(out: &Path, variant: Variant, updates: u64) -> TrainerServiceConfig {
+        let mut c = TrainerServiceConfig::default();
+        c.trainer.variant = variant;
+        c.trainer.envs = 2;
+        c.trainer.total_steps = updates * 16;
+        c.trainer.out_dir = out.to_path_buf();
+        c.ppo.rollout_length = 8;
+        c.ppo.minibatches = 1;
+        c
+    }
+
+    /// Saves `learner` as if it had reached update `at`.
+    fn checkpoint_at(out: &Path, learner: &mut Learner, at: u64) {
+        learner.updates = at;
+        let state = CheckpointState {
+            updates: at,
+            total_updates: learner.total_updates,
+            adam_step: learner.adam.step,
+            seed: learner.seed,
+            env_steps: at * 16,
+            episodes: 3,
+            weights_version: at,
+            model: learner.net.config().clone(),
+            config: serde_json::json!({}),
+        };
+        checkpoint::save(&out.join("checkpoints"), learner, &state, b"onnx").unwrap();
+    }
+
+    #[test]
+    fn a_restarted_trainer_continues_from_the_newest_checkpoint_in_its_run_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = config(dir.path(), Variant::Rgbd, 5);
+        let (mut learner, state) = build_learner(&cfg).unwrap();
+        assert!(
+            state.is_none(),
+            "nothing to resume in an empty run directory"
+        );
+        assert_eq!(learner.updates, 0);
+        checkpoint_at(dir.path(), &mut learner, 1);
+        checkpoint_at(dir.path(), &mut learner, 2);
+
+        // Restarted with the same configuration: on from update 2.
+        let (again, state) = build_learner(&cfg).unwrap();
+        assert_eq!(state.map(|s| (s.updates, s.env_steps)), Some((2, 32)));
+        assert_eq!(again.updates, 2);
+        assert_eq!(again.total_updates, 5);
+        assert_eq!(
+            resume_point(&cfg.trainer).unwrap(),
+            Some((dir.path().join("checkpoints/update-000002"), true))
+        );
+
+        // auto_resume = false starts over, and the earlier run is cleared.
+        cfg.trainer.auto_resume = false;
+        let (fresh, state) = build_learner(&cfg).unwrap();
+        assert!(state.is_none());
+        assert_eq!(fresh.updates, 0);
+        std::fs::write(dir.path().join("metrics.jsonl"), "{}\n").unwrap();
+        assert_eq!(clear_earlier_run(dir.path()).unwrap(), 2);
+        assert!(!dir.path().join("checkpoints/latest").exists());
+        assert!(!dir.path().join("metrics.jsonl").exists());
+        assert_eq!(clear_earlier_run(dir.path()).unwrap(), 0);
+    }
+
+    #[test]
+    fn a_done_run_is_no_error_when_found_but_is_when_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = config(dir.path(), Variant::Rgbd, 2);
+        let (mut learner, _) = build_learner(&cfg).unwrap();
+        checkpoint_at(dir.path(), &mut learner, 2);
+        let (done, state) = build_learner(&cfg).unwrap();
+        assert_eq!(state.unwrap().updates, 2);
+        assert!(done.updates >= done.total_updates, "nothing left to train");
+        cfg.trainer.resume = Some(dir.path().to_path_buf());
+        let err = build_learner(&cfg).err().unwrap();
+        assert!(err.contains("whole budget"), "{err}");
+    }
+
+    #[test]
+    fn a_run_directory_this_run_cannot_continue_is_a_clear_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let mast = config(dir.path(), Variant::Mast, 4);
+        let (mut learner, _) = build_learner(&mast).unwrap();
+        checkpoint_at(dir.path(), &mut learner, 1);
+        // Another variant in the same directory.
+        let err = build_learner(&config(dir.path(), Variant::Rgbd, 4))
+            .err()
+            .unwrap();
+        assert!(
+            err.contains("mast network") && err.contains("auto_resume = false"),
+            "{err}"
+        );
+        // A `latest` that names nothing.
+        std::fs::write(dir.path().join("checkpoints/latest"), "update-000009").unwrap();
+        let err = build_learner(&mast).err().unwrap();
+        assert!(err.contains("checkpoints/latest"), "{err}");
+    }
 }
