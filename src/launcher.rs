@@ -234,7 +234,10 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
             .arg(&opts.router)
             .arg("--out")
             .arg(out)
-            .args(&opts.child_args);
+            .args(&opts.child_args)
+            // --record names this run's file: replace an older one there
+            // (a recorder started on its own picks a free name instead).
+            .args(["--set", "recorder.overwrite=true"]);
         for t in &opts.record_topics {
             cmd.arg("--topics").arg(t);
         }

@@ -9,7 +9,7 @@ use crate::{parse_patterns, RecordingError};
 use mast_msgs::{Keys, Status, PROTOCOL_VERSION};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -32,6 +32,10 @@ pub struct RecorderConfig {
     pub zstd_level: u32,
     /// Status heartbeat period on `{ns}/recorder/status`, ms. Default 1000.
     pub status_period_ms: u64,
+    /// Replace `out` if it exists. Default false: record into the first
+    /// free `NAME.1.mcap`, `NAME.2.mcap`, … next to it instead, so that a
+    /// restarted recorder never destroys the recording before it.
+    pub overwrite: bool,
 }
 
 impl Default for RecorderConfig {
@@ -43,6 +47,7 @@ impl Default for RecorderConfig {
             chunk_kib: 1024,
             zstd_level: 3,
             status_period_ms: 1000,
+            overwrite: false,
         }
     }
 }
@@ -78,6 +83,25 @@ pub struct RecordSummary {
     pub elapsed: Duration,
 }
 
+/// `path`, or when a file is there already the first free `STEM.N.EXT`.
+pub fn unused_path(path: &Path) -> PathBuf {
+    if !path.exists() {
+        return path.to_path_buf();
+    }
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = path
+        .extension()
+        .map(|e| format!(".{}", e.to_string_lossy()))
+        .unwrap_or_default();
+    (1u64..)
+        .map(|n| path.with_file_name(format!("{stem}.{n}{ext}")))
+        .find(|p| !p.exists())
+        .expect("a free name")
+}
+
 /// Records until `shutdown` resolves, then finishes the file.
 pub async fn record(
     session: &zenoh::Session,
@@ -106,8 +130,20 @@ pub async fn record(
     );
     metadata.insert("started_unix_ns".into(), now_ns().to_string());
     metadata.insert("mast_version".into(), env!("CARGO_PKG_VERSION").into());
+    let out = if cfg.overwrite {
+        cfg.out.clone()
+    } else {
+        unused_path(&cfg.out)
+    };
+    if out != cfg.out {
+        tracing::warn!(
+            "{} exists (an earlier recording; recorder.overwrite = true replaces it): recording into {}",
+            cfg.out.display(),
+            out.display()
+        );
+    }
     let mut sink = McapSink::create(
-        &cfg.out,
+        &out,
         SinkOptions {
             chunk_size: cfg.chunk_kib * 1024,
             flush_every: Duration::from_millis(cfg.flush_ms),
@@ -167,7 +203,7 @@ pub async fn record(
             .map(|p| p.as_str())
             .collect::<Vec<_>>()
             .join(" "),
-        cfg.out.display()
+        out.display()
     );
 
     let started = Instant::now();
@@ -188,7 +224,7 @@ pub async fn record(
                     service: "recorder".into(),
                     run_id: run_id.to_string(),
                     state: "recording".into(),
-                    detail: format!("{n} messages into {}", cfg.out.display()),
+                    detail: format!("{n} messages into {}", out.display()),
                     counters: BTreeMap::from([("received".to_string(), n)]),
                 };
                 mast_bus::publish(session, &status_key, &status).await?;
@@ -204,9 +240,9 @@ pub async fn record(
         .map_err(|_| RecordingError::Invalid("the MCAP writer thread panicked".into()))??;
     let (messages, payload_bytes) = (sink.messages(), sink.payload_bytes());
     sink.finish()?;
-    let file_bytes = std::fs::metadata(&cfg.out).map(|m| m.len()).unwrap_or(0);
+    let file_bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
     Ok(RecordSummary {
-        path: cfg.out.clone(),
+        path: out.clone(),
         messages,
         payload_bytes,
         file_bytes,
@@ -241,6 +277,20 @@ fn now_ns() -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_existing_recording_is_never_overwritten() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = dir.path().join("session.mcap");
+        assert_eq!(unused_path(&first), first);
+        std::fs::write(&first, b"an earlier recording").unwrap();
+        assert_eq!(unused_path(&first), dir.path().join("session.1.mcap"));
+        std::fs::write(dir.path().join("session.1.mcap"), b"another").unwrap();
+        assert_eq!(unused_path(&first), dir.path().join("session.2.mcap"));
+        let bare = dir.path().join("log");
+        std::fs::write(&bare, b"x").unwrap();
+        assert_eq!(unused_path(&bare), dir.path().join("log.1"));
+    }
 
     #[test]
     fn included_patterns_are_dropped() {
