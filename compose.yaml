@@ -69,17 +69,10 @@ x-mast: &mast
     MAST_TELEMETRY__SAVE_DIR: /data/rrd
     # What the recorder records (key expressions; [] = everything).
     MAST_RECORDER__TOPICS: ${MAST_RECORD_TOPICS:-[]}
-  # Healthy = the service's status heartbeat arrives (`mast health NAME`,
-  # which joins the router as a client; see src/health.rs). Each service
-  # names itself below; this default (the oracle's, which publishes no
-  # status) only says the container holds a TCP link to the router's 7447.
-  healthcheck:
-    test: ["CMD-SHELL", "grep -Eq '^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ' /proc/net/tcp /proc/net/tcp6"]
-    interval: 5s
-    timeout: 3s
-    retries: 3
-    start_period: 10s
 
+# Healthy = the service's status heartbeat arrives (`mast health NAME`,
+# which joins the router as a client; see src/health.rs). Each service
+# names itself.
 x-health: &health
   interval: 10s
   timeout: 8s
@@ -150,6 +143,9 @@ services:
   #   docker compose stop policy && docker compose up -d oracle
   oracle:
     <<: *mast
+    healthcheck:
+      <<: *health
+      test: ["CMD", "mast", "health", "oracle", "--timeout-ms", "5000"]
     command: ["mast", "oracle"]
     profiles: ["oracle"]
 

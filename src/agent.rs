@@ -1,17 +1,27 @@
 //! `mast oracle`: the oracle agent as a service on the bus. It takes the
 //! policy's place: subscribes to observations, asks the sim's scene
 //! queryable for each new episode's geodesic field, and publishes one action
-//! per observation.
+//! per observation. Like the other services it publishes a status
+//! heartbeat (`{ns}/oracle/status`, once a second: what `mast health
+//! oracle` waits for) and says when the observations stop and come back.
 
 use crate::oracle::{OracleGuide, OracleParams};
 use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
-use mast_msgs::{decode, encode, ActionMsg, Header, Keys, Observation, SceneInfo};
+use mast_msgs::{
+    decode, encode, ActionMsg, Header, Keys, Observation, SceneInfo, Status, PROTOCOL_VERSION,
+};
 use std::collections::{BTreeMap, HashSet};
 use std::time::Duration;
 
+/// Period of the status heartbeat.
+const STATUS_PERIOD: Duration = Duration::from_secs(1);
+
 /// Runs the oracle until `shutdown` resolves (or `max_episodes` finish).
+/// `run_id` names the run in its status (the sim's run is whatever it
+/// answers: actions carry the observation's run id).
 pub async fn run(
     bus: BusConfig,
+    run_id: &str,
     params: OracleParams,
     max_episodes: Option<u64>,
     shutdown: impl std::future::Future<Output = ()>,
@@ -24,13 +34,36 @@ pub async fn run(
     let mut guides: BTreeMap<u32, OracleGuide> = BTreeMap::new();
     let mut answered: HashSet<(u32, u64, u32)> = HashSet::new();
     let mut finished = 0u64;
+    let mut acted = 0u64;
+    let mut input = mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all()));
+    let mut tick = tokio::time::interval(STATUS_PERIOD);
     tracing::info!("oracle waiting for observations on {}", keys.obs_all());
     tokio::pin!(shutdown);
     loop {
         let sample = tokio::select! {
             _ = &mut shutdown => break,
             s = obs_sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
+            _ = tick.tick() => {
+                let waiting = input.check();
+                let mut counters: BTreeMap<String, u64> = BTreeMap::new();
+                counters.insert("actions".into(), acted);
+                counters.insert("episodes".into(), finished);
+                for (k, v) in rejects.snapshot() {
+                    counters.insert(format!("dropped/{k}"), v);
+                }
+                let status = Status {
+                    version: PROTOCOL_VERSION,
+                    service: "oracle".into(),
+                    run_id: run_id.to_string(),
+                    state: if waiting { "waiting".into() } else { "running".into() },
+                    detail: format!("{acted} actions, {finished} episodes"),
+                    counters,
+                };
+                mast_bus::publish(&session, &keys.status("oracle"), &status).await?;
+                continue;
+            }
         };
+        input.seen();
         let obs: Observation = match decode(&sample.payload().to_bytes()) {
             Ok(o) => o,
             Err(e) => {
@@ -79,6 +112,7 @@ pub async fn run(
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
             .map_err(zerr)?;
+        acted += 1;
         // Forget answered steps of old episodes.
         answered.retain(|&(e, ep, _)| e != h.env_id || ep == h.episode_id);
     }

@@ -77,7 +77,7 @@ enum Command {
     /// Check that a service of a running system is alive (exit 0) or not
     /// (exit 1, with the reason): for container health checks.
     Health {
-        /// `sim`, `mapper`, `policy`, `trainer`, `recorder`, or `router`.
+        /// `sim`, `mapper`, `policy`, `trainer`, `recorder`, `oracle`, or `router`.
         service: String,
         #[command(flatten)]
         common: CommonArgs,
@@ -223,6 +223,7 @@ fn main() -> ExitCode {
                 let cfg: AgentConfig = mast_bus::config::load(&common)?;
                 mast::agent::run(
                     cfg.bus,
+                    &cfg.run_id,
                     cfg.sim.task.params(),
                     episodes,
                     mast_bus::shutdown_signal(),

@@ -64,6 +64,17 @@ async fn health_says_which_services_are_alive() {
         &["sim", "--run-id", "health-2", "--timeout-ms", "2500"],
     );
     assert!(!o.status.success());
+    // The oracle (the `mast oracle` agent) has a heartbeat too, and acts.
+    let mut oracle_args = vec!["oracle".to_string()];
+    oracle_args.extend(args.iter().cloned());
+    let _oracle = Service::spawn("mast", &oracle_args);
+    let o = health(
+        &connect,
+        &["oracle", "--run-id", "health-1", "--timeout-ms", "20000"],
+    );
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.starts_with("oracle: healthy ("), "{stdout}");
     // No policy runs.
     let o = health(&connect, &["policy", "--timeout-ms", "2000"]);
     let stderr = String::from_utf8_lossy(&o.stderr);
