@@ -483,8 +483,8 @@ mod tests {
             let (x, z) = g.centre(src / 8, src % 8);
             let fast = g.geodesic_field(x, z);
             let slow = brute_force(&g, src);
-            for k in 0..64 {
-                let (a, b) = (fast.distances()[k], slow[k]);
+            for (k, &b) in slow.iter().enumerate() {
+                let a = fast.distances()[k];
                 prop_assert!((a.is_infinite() && b.is_infinite()) || (a - b).abs() < 1e-4, "cell {k}: {a} vs {b}");
                 // Finite distance <=> same island.
                 let same = g.island[k] != u32::MAX && g.island[k] == g.island[src];
