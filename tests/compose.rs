@@ -10,6 +10,12 @@
 //!   recorder's file, and tears everything down (`down -v`), on failure too.
 //!   Skipped, with a message, where docker, a compose tool or a base image
 //!   is missing, or with `MAST_SKIP_COMPOSE=1`.
+//! - `compose_kill_and_restart_each_service`: the whole system up (trainer
+//!   and recorder included), then the policy, the mapper, the sim, the
+//!   trainer and the recorder each killed inside their container: the
+//!   restart policies bring them back, the others say they wait, the run
+//!   goes on, the trainer resumes from its last checkpoint and the
+//!   recorder's killed file keeps what it wrote. Skipped like the above.
 //! - `acl_only_the_sim_publishes_observations_and_the_trainer_weights`: a
 //!   router loading docker/zenoh-acl.json5, a sim with the sim's Zenoh id and
 //!   an intruding second sim without it (both the real binary), and sessions
@@ -204,27 +210,32 @@ max_steps = 100
 turn_deg = 30.0
 "#;
 
-#[test]
-fn compose_up_swap_policy_for_oracle() {
-    let tool = match compose_tool() {
-        Ok(t) => t,
-        Err(why) => {
-            // Straight to stderr, past the test harness's capture, so that
-            // `cargo test` shows it.
-            use std::io::Write;
-            let _ = writeln!(
-                std::io::stderr(),
-                "SKIPPED compose_up_swap_policy_for_oracle: {why}"
-            );
-            return;
-        }
-    };
-    let t0 = Instant::now();
+/// The compose tests share images and the engine: one at a time.
+static ENGINE: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-    // The images, from the binaries next to this test (docker/stage copies them).
+/// Skips (with a message straight to stderr, past the harness's capture)
+/// unless docker, a compose tool and a base image are here; else the tool
+/// and the engine's lock.
+fn compose_or_skip(test: &str) -> Option<(Vec<String>, std::sync::MutexGuard<'static, ()>)> {
+    match compose_tool() {
+        Ok(t) => Some((t, ENGINE.lock().unwrap_or_else(|e| e.into_inner()))),
+        Err(why) => {
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "SKIPPED {test}: {why}");
+            None
+        }
+    }
+}
+
+/// Builds the images from the binaries next to this test (docker/stage
+/// copies them); with `trainer` also mast-trainer:local.
+fn build_images(trainer: bool) {
     let bin_dir = binary("mast").parent().unwrap().to_path_buf();
-    let build = Command::new(repo().join("docker/build"))
-        .arg("--no-trainer")
+    let mut cmd = Command::new(repo().join("docker/build"));
+    if !trainer {
+        cmd.arg("--no-trainer");
+    }
+    let build = cmd
         .env("MAST_BIN_DIR", &bin_dir)
         .env(
             "CARGO_TARGET_DIR",
@@ -238,11 +249,65 @@ fn compose_up_swap_policy_for_oracle() {
         String::from_utf8_lossy(&build.stdout),
         String::from_utf8_lossy(&build.stderr)
     );
-    println!(
-        "{} (built in {:.1} s)",
-        String::from_utf8_lossy(&build.stdout).trim(),
-        t0.elapsed().as_secs_f32()
-    );
+    println!("{}", String::from_utf8_lossy(&build.stdout).trim());
+}
+
+/// A compose project name of this test run's own.
+fn project_name() -> String {
+    format!(
+        "mast-test-{}-{}",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_millis()
+            % 1_000_000
+    )
+}
+
+/// The container id of `service`.
+fn container(project: &Project, service: &str) -> String {
+    project.stdout(&["ps", "-a", "-q", service])
+}
+
+/// `docker inspect --format FORMAT id`.
+fn inspect(id: &str, format: &str) -> String {
+    let out = Command::new("docker")
+        .args(["inspect", "--format", format, id])
+        .output()
+        .expect("docker inspect runs");
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
+/// Waits (up to 90 s) until every one of `services` is healthy.
+fn wait_healthy(project: &Project, services: &[&str]) {
+    let deadline = Instant::now() + Duration::from_secs(90);
+    for service in services {
+        let id = container(project, service);
+        loop {
+            let state = inspect(&id, "{{.State.Health.Status}}");
+            if state == "healthy" {
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{service} is {state:?}, not healthy: {}",
+                project.stdout(&["logs", "--tail", "20", service])
+            );
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+}
+
+#[test]
+fn compose_up_swap_policy_for_oracle() {
+    let Some((tool, _engine)) = compose_or_skip("compose_up_swap_policy_for_oracle") else {
+        return;
+    };
+    let t0 = Instant::now();
+
+    build_images(false);
+    println!("images built in {:.1} s", t0.elapsed().as_secs_f32());
 
     // The configuration, mounted read-only as /etc/mast (readable by the
     // containers' non-root user).
@@ -251,15 +316,7 @@ fn compose_up_swap_policy_for_oracle() {
     set_mode(config.path(), 0o755);
     set_mode(&config.path().join("test.toml"), 0o644);
 
-    let name = format!(
-        "mast-test-{}-{}",
-        std::process::id(),
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap()
-            .as_millis()
-            % 1_000_000
-    );
+    let name = project_name();
     let env = [
         ("MAST_CONFIG_DIR", config.path().display().to_string()),
         ("MAST_CONFIG_FILE", "test.toml".to_string()),
@@ -309,26 +366,7 @@ fn compose_up_swap_policy_for_oracle() {
     );
 
     // Their health checks (`mast health NAME` in each container) pass.
-    let deadline = Instant::now() + Duration::from_secs(90);
-    for service in ["sim", "mapper", "policy", "recorder"] {
-        let id = project.stdout(&["ps", "-q", service]);
-        loop {
-            let out = Command::new("docker")
-                .args(["inspect", "--format", "{{.State.Health.Status}}", &id])
-                .output()
-                .expect("docker inspect runs");
-            let state = String::from_utf8_lossy(&out.stdout).trim().to_string();
-            if state == "healthy" {
-                break;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "{service} is {state:?}, not healthy: {}",
-                project.stdout(&["logs", "--tail", "20", service])
-            );
-            std::thread::sleep(Duration::from_millis(500));
-        }
-    }
+    wait_healthy(&project, &["sim", "mapper", "policy", "recorder"]);
     println!("sim, mapper, policy, recorder: healthy");
 
     // The swap. Episodes the policy had started end under the oracle: per
@@ -360,6 +398,8 @@ fn compose_up_swap_policy_for_oracle() {
         "the oracle's mean SPL {spl} > 0.9 over {} episodes",
         after.len()
     );
+    // The oracle's health check (its status heartbeat) passes too.
+    wait_healthy(&project, &["oracle"]);
     rt.block_on(async {
         drop(episodes);
         let _ = session.close().await;
@@ -414,6 +454,284 @@ fn compose_up_swap_policy_for_oracle() {
         t_down.elapsed().as_secs_f32(),
         t0.elapsed().as_secs_f32()
     );
+}
+
+/// Kills the service's process inside its container (SIGKILL to
+/// everything but the container's init: a crash, not `docker stop`), then
+/// waits (up to 60 s) until the restart policy has it running again.
+fn crash_and_wait_for_restart(project: &Project, service: &str) {
+    let id = container(project, service);
+    let restarts = inspect(&id, "{{.RestartCount}}");
+    let status = Command::new("docker")
+        .args(["exec", &id, "bash", "-c", "kill -9 -1"])
+        .status()
+        .expect("docker exec runs");
+    // The exec'd shell may die with the rest (exit 137): either is fine.
+    assert!(status.code().is_some(), "docker exec ran");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let (count, running) = (
+            inspect(&id, "{{.RestartCount}}"),
+            inspect(&id, "{{.State.Running}}"),
+        );
+        if count != restarts && running == "true" {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{service} was not restarted (restart count {count}, running {running})"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// Observation headers seen by a host client, in arrival order.
+type Seen = std::sync::Arc<std::sync::Mutex<Vec<mast_msgs::Header>>>;
+
+/// Waits (up to 120 s) until `n` new steps were taken after the first
+/// `from` observations: distinct observations past an episode's first
+/// step, less the one per env that a waiting sim re-sends.
+fn steps_after(seen: &Seen, from: usize, n: usize, what: &str) {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let got = seen.lock().unwrap()[from..]
+            .iter()
+            .filter(|h| h.step > 0)
+            .collect::<std::collections::HashSet<_>>()
+            .len()
+            .saturating_sub(2);
+        if got >= n {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{what}: the run did not go on ({got} steps)"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// The trainer's status counters, once they pass `ok` (within 180 s).
+fn trainer_counters(
+    rt: &tokio::runtime::Runtime,
+    sub: &common::Sub,
+    what: &str,
+    ok: impl Fn(&std::collections::BTreeMap<String, u64>) -> bool,
+) -> std::collections::BTreeMap<String, u64> {
+    rt.block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(180);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let Ok(Ok(s)) = tokio::time::timeout(left, sub.recv_async()).await else {
+                panic!("{what}: no such trainer status within 180 s");
+            };
+            if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
+                if ok(&st.counters) {
+                    return st.counters;
+                }
+            }
+        }
+    })
+}
+
+/// Kill and restart under compose: the whole system (router, sim, mapper,
+/// MaAST policy, trainer, recorder) runs; the policy, the mapper, the sim,
+/// the trainer and the recorder are each killed inside their container and
+/// brought back by their restart policy. While one is down the others say
+/// they wait; after each restart the run goes on; the trainer resumes from
+/// its last checkpoint (its volume); the recorder starts a new file and the
+/// killed one keeps what it had written.
+#[test]
+fn compose_kill_and_restart_each_service() {
+    let Some((tool, _engine)) = compose_or_skip("compose_kill_and_restart_each_service") else {
+        return;
+    };
+    let t0 = Instant::now();
+    build_images(true);
+    println!("images built in {:.1} s", t0.elapsed().as_secs_f32());
+    let config = tempfile::tempdir().expect("a temporary directory");
+    let toml = format!("{TASK}\n[ppo]\nrollout_length = 16\n");
+    std::fs::write(config.path().join("test.toml"), toml).unwrap();
+    set_mode(config.path(), 0o755);
+    set_mode(&config.path().join("test.toml"), 0o644);
+    let env = [
+        ("MAST_CONFIG_DIR", config.path().display().to_string()),
+        ("MAST_CONFIG_FILE", "test.toml".to_string()),
+        ("MAST_ENVS", "2".into()),
+        ("MAST_STEPS", "1000000".into()),
+        ("MAST_RUN_ID", "compose-faults".into()),
+        ("MAST_ROUTER_PUBLISH", "127.0.0.1:".into()),
+    ];
+    let project = Project {
+        tool,
+        name: project_name(),
+        env: env
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .collect(),
+    };
+    project.run(&["up", "-d"]);
+    let port = project.stdout(&["port", "router", "7447"]);
+    let endpoint = format!(
+        "tcp/127.0.0.1:{}",
+        port.rsplit(':').next().expect("HOST:PORT")
+    );
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let keys = Keys::new("mast").unwrap();
+    let session = rt.block_on(client(&endpoint, None));
+    let trainer_status = rt
+        .block_on(mast_bus::subscribe(&session, &keys.status("trainer"), 1024))
+        .unwrap();
+    let seen: Seen = Default::default();
+    {
+        let obs = rt
+            .block_on(mast_bus::subscribe(&session, &keys.obs_all(), 8192))
+            .unwrap();
+        let seen = seen.clone();
+        rt.spawn(async move {
+            while let Ok(s) = obs.recv_async().await {
+                if let Ok(o) = decode::<Observation>(&s.payload().to_bytes()) {
+                    seen.lock().unwrap().push(o.header);
+                }
+            }
+        });
+    }
+    wait_healthy(
+        &project,
+        &["sim", "mapper", "policy", "trainer", "recorder"],
+    );
+    trainer_counters(&rt, &trainer_status, "two updates", |c| c["updates"] >= 2);
+    println!(
+        "up, healthy, two updates: {:.1} s",
+        t0.elapsed().as_secs_f32()
+    );
+    let logs = |service: &str| project.stdout(&["logs", "--no-color", service]);
+
+    // The policy: the sim re-sends and waits, then goes on.
+    for victim in ["policy", "mapper", "sim"] {
+        let t = Instant::now();
+        let from = seen.lock().unwrap().len();
+        crash_and_wait_for_restart(&project, victim);
+        steps_after(&seen, from, 20, &format!("after the {victim}'s restart"));
+        println!(
+            "{victim}: killed, restarted, 20 steps on in {:.1} s",
+            t.elapsed().as_secs_f32()
+        );
+    }
+    assert!(
+        logs("sim").contains("no action for episode"),
+        "the sim said it waited for the policy"
+    );
+    // A crashed sim is back within a second or two; one that stays away
+    // longer (stopped here for 5 s) is waited for, and said so.
+    project.run(&["stop", "sim"]);
+    std::thread::sleep(Duration::from_secs(5));
+    let from = seen.lock().unwrap().len();
+    project.run(&["start", "sim"]);
+    steps_after(&seen, from, 20, "after the sim was stopped and started");
+    for service in ["mapper", "policy"] {
+        let text = logs(service);
+        let waiting = text.find("; waiting (is it down or restarting?)");
+        assert!(
+            waiting.is_some() && text[waiting.unwrap()..].contains(" again; going on"),
+            "{service} said it waited for the sim, then went on:\n{text}"
+        );
+    }
+
+    // The trainer: back from its last checkpoint, and training on.
+    let t = Instant::now();
+    while trainer_status.try_recv().is_ok() {}
+    let before = trainer_counters(&rt, &trainer_status, "the trainer", |_| true)["updates"];
+    crash_and_wait_for_restart(&project, "trainer");
+    while trainer_status.try_recv().is_ok() {}
+    let resumed = trainer_counters(&rt, &trainer_status, "the restarted trainer", |_| true);
+    // Killed at `before` or just after the next update's checkpoint.
+    assert!(
+        (before..=before + 1).contains(&resumed["updates"]),
+        "the restarted trainer is at update {} (before the kill: {before})",
+        resumed["updates"]
+    );
+    assert!(
+        logs("trainer")
+            .contains("resumed from /data/checkpoints/compose-faults/checkpoints/update-"),
+        "the trainer says it resumed"
+    );
+    let at = resumed["updates"];
+    trainer_counters(&rt, &trainer_status, "an update after the restart", |c| {
+        c["updates"] > at
+    });
+    println!(
+        "trainer: killed at update {before}, resumed at {at}, updating again in {:.1} s",
+        t.elapsed().as_secs_f32()
+    );
+
+    // The recorder: a new file; the killed one keeps what it wrote.
+    crash_and_wait_for_restart(&project, "recorder");
+    let from = seen.lock().unwrap().len();
+    steps_after(&seen, from, 20, "after the recorder's restart");
+    project.run(&["stop", "recorder"]);
+    let out = tempfile::tempdir().unwrap();
+    let copied = Command::new("docker")
+        .args([
+            "cp",
+            &format!("{}:/data/recordings", container(&project, "recorder")),
+            &out.path().display().to_string(),
+        ])
+        .status()
+        .expect("docker cp runs");
+    assert!(copied.success(), "docker cp of the recordings");
+    let files: Vec<PathBuf> = std::fs::read_dir(out.path().join("recordings"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert_eq!(files.len(), 2, "one recording per start: {files:?}");
+    // The killed one ends early (no summary, no footer); the stopped one
+    // is complete.
+    let (mut killed, mut stopped): (Vec<_>, Vec<_>) = files
+        .iter()
+        .map(|f| mast_recording::Recording::open(f).unwrap_or_else(|e| panic!("{e}")))
+        .partition(|r| r.truncated.is_some());
+    assert_eq!(
+        (killed.len(), stopped.len()),
+        (1, 1),
+        "one killed and one finished recording: {files:?}"
+    );
+    let (killed, stopped) = (killed.remove(0), stopped.remove(0));
+    let obs_in = |r: &mast_recording::Recording| {
+        r.messages
+            .iter()
+            .filter(|m| m.topic.ends_with("/obs"))
+            .count()
+    };
+    // The killed recorder's file holds the run up to its last chunk: at
+    // least every restart above.
+    assert!(
+        obs_in(&killed) >= 80,
+        "the killed recorder's file keeps its observations ({})",
+        obs_in(&killed)
+    );
+    assert!(
+        obs_in(&stopped) >= 20,
+        "the new file records ({})",
+        obs_in(&stopped)
+    );
+    println!(
+        "recorder: {} observations in the killed recorder's file ({}), {} in the next; whole test {:.1} s",
+        obs_in(&killed),
+        killed.truncated.as_deref().unwrap_or("complete"),
+        obs_in(&stopped),
+        t0.elapsed().as_secs_f32()
+    );
+    rt.block_on(async {
+        drop(trainer_status);
+        let _ = session.close().await;
+    });
 }
 
 fn set_mode(path: &Path, mode: u32) {

@@ -5,12 +5,18 @@
 //! observations come), the sim advances no env, and once the service is
 //! back the run goes on. Over
 //! the whole run, no observation past an episode's first step appears
-//! without the action for the step before it.
+//! without the action for the step before it, and a recorder that ran
+//! throughout holds every observation and action the test saw.
+//!
+//! `a_killed_trainer_resumes_from_its_last_checkpoint`: the trainer is
+//! SIGKILLed mid-run and started again with the same settings: it goes on
+//! from its newest checkpoint; then the sim is restarted (new episode
+//! numbering) and the trainer still completes rollouts and updates.
 
 mod common;
 
 use common::{binary, free_port, router};
-use mast_msgs::{decode, ActionMsg, Header, Keys, Observation};
+use mast_msgs::{decode, ActionMsg, Header, Keys, Observation, Status};
 use std::collections::HashSet;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -50,6 +56,22 @@ impl Proc {
     fn kill(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
+    }
+
+    /// SIGTERM, and the exit code within 20 s.
+    fn terminate(&mut self) -> Option<i32> {
+        // SAFETY: kill(2) on our own child.
+        unsafe {
+            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
+        }
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(20) {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return status.code();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        None
     }
 }
 
@@ -159,6 +181,20 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
     policy_args.extend(["--set".into(), "policy.init_seed=1".into()]);
     let log = |name: &str| logs.path().join(name);
 
+    // The recorder first; it reports once it is subscribed.
+    let recording = logs.path().join("session.mcap");
+    let recorder_status = mast_bus::subscribe(&session, &keys.status("recorder"), 16)
+        .await
+        .unwrap();
+    let mut record_args = vec!["record".to_string(), "--out".into()];
+    record_args.push(recording.display().to_string());
+    record_args.extend(base.iter().cloned());
+    let mut recorder = Proc::start("mast", &record_args, &log("recorder"));
+    tokio::time::timeout(Duration::from_secs(30), recorder_status.recv_async())
+        .await
+        .expect("the recorder reports within 30 s")
+        .unwrap();
+
     let mut mapper = Proc::start("mast-mapper", &base, &log("mapper-1"));
     let mut policy = Proc::start("mast-policy", &policy_args, &log("policy-1"));
     let mut sim = Proc::start("mast-sim", &sim_args, &log("sim-1"));
@@ -216,24 +252,196 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
         );
     }
 
+    assert!(recorder.running(), "the recorder ran through every restart");
+
     // Never a step without its action, for each sim's run on its own (the
     // restarted sim numbers its episodes from 0 again).
-    let s = seen.lock().unwrap();
-    for (what, obs, actions) in [
-        ("the first sim", &s.obs[..arrived], &s.actions[..acted]),
-        ("the restarted sim", &s.obs[arrived..], &s.actions[acted..]),
-    ] {
-        let answered: HashSet<(u32, u64, u32)> = actions
-            .iter()
-            .map(|h| (h.env_id, h.episode_id, h.step))
-            .collect();
-        let unanswered: Vec<&Header> = obs
-            .iter()
-            .filter(|h| h.step > 0 && !answered.contains(&(h.env_id, h.episode_id, h.step - 1)))
-            .collect();
-        assert!(
-            unanswered.is_empty(),
-            "{what}: observations without the action for the step before: {unanswered:?}"
-        );
+    {
+        let s = seen.lock().unwrap();
+        for (what, obs, actions) in [
+            ("the first sim", &s.obs[..arrived], &s.actions[..acted]),
+            ("the restarted sim", &s.obs[arrived..], &s.actions[acted..]),
+        ] {
+            let answered: HashSet<(u32, u64, u32)> = actions
+                .iter()
+                .map(|h| (h.env_id, h.episode_id, h.step))
+                .collect();
+            let unanswered: Vec<&Header> = obs
+                .iter()
+                .filter(|h| h.step > 0 && !answered.contains(&(h.env_id, h.episode_id, h.step - 1)))
+                .collect();
+            assert!(
+                unanswered.is_empty(),
+                "{what}: observations without the action for the step before: {unanswered:?}"
+            );
+        }
     }
+
+    // The recorder lost nothing it received: stop the services, let the
+    // last messages land, stop it (SIGTERM finishes the file), and find
+    // every observation and action the test saw in it, as often.
+    drop((mapper, policy, _sim));
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let (obs_n, act_n) = {
+        let s = seen.lock().unwrap();
+        (s.obs.len(), s.actions.len())
+    };
+    assert_eq!(recorder.terminate(), Some(0), "the recorder exits cleanly");
+    let rec = mast_recording::Recording::open(&recording).unwrap();
+    assert!(rec.truncated.is_none(), "{:?}", rec.truncated);
+    let mut got_obs: Vec<Header> = Vec::new();
+    let mut got_actions: Vec<Header> = Vec::new();
+    for m in &rec.messages {
+        if m.topic.ends_with("/obs") {
+            got_obs.push(decode::<Observation>(&m.data).unwrap().header);
+        } else if m.topic.ends_with("/action") {
+            got_actions.push(decode::<ActionMsg>(&m.data).unwrap().header);
+        }
+    }
+    let s = seen.lock().unwrap();
+    for (what, mut want, mut got) in [
+        ("observations", s.obs[..obs_n].to_vec(), got_obs),
+        ("actions", s.actions[..act_n].to_vec(), got_actions),
+    ] {
+        let key = |h: &Header| (h.env_id, h.episode_id, h.step);
+        want.sort_by_key(key);
+        got.sort_by_key(key);
+        assert_eq!(
+            got.len(),
+            want.len(),
+            "the recording holds every one of the {what} the test saw"
+        );
+        assert!(got == want, "the recorded {what} are the ones seen");
+    }
+    println!(
+        "recorded {} messages across the restarts ({obs_n} observations, {act_n} actions seen)",
+        rec.messages.len()
+    );
+}
+
+/// The newest checkpoint's update in `out` (0 when none yet).
+fn latest_update(out: &Path) -> u64 {
+    std::fs::read_to_string(out.join("checkpoints/latest"))
+        .ok()
+        .and_then(|n| n.trim().strip_prefix("update-")?.parse().ok())
+        .unwrap_or(0)
+}
+
+/// Waits (up to 120 s) for a trainer status whose counters pass `ok`.
+async fn trainer_status(
+    sub: &common::Sub,
+    what: &str,
+    ok: impl Fn(&std::collections::BTreeMap<String, u64>) -> bool,
+) -> std::collections::BTreeMap<String, u64> {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(s)) = tokio::time::timeout(left, sub.recv_async()).await else {
+            panic!("{what}: no such trainer status within 120 s");
+        };
+        let st: Status = decode(&s.payload().to_bytes()).unwrap();
+        if ok(&st.counters) {
+            return st.counters;
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_trainer_resumes_from_its_last_checkpoint() {
+    const NS: &str = "e2e/faults-trainer";
+    let port = free_port();
+    let session = router(port).await;
+    let keys = Keys::new(NS).unwrap();
+    let status = mast_bus::subscribe(&session, &keys.status("trainer"), 256)
+        .await
+        .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let log = |name: &str| dir.path().join(name);
+    let connect = format!("tcp/127.0.0.1:{port}");
+    // rgbd (no mapper) on the tiny task, 2 envs × 16 steps per update, as
+    // `mast train` would configure the services.
+    let mut args: Vec<String> = ["--connect", &connect, "--namespace", NS, "--config"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    args.push(format!("{}/configs/tiny.toml", env!("CARGO_MANIFEST_DIR")));
+    for s in [
+        "sim.num_envs=2",
+        "sim.camera.width=64",
+        "sim.camera.height=64",
+        "sim.action_timeout_ms=500",
+        "policy.variant=\"rgbd\"",
+        "trainer.variant=\"rgbd\"",
+        "trainer.envs=2",
+        "trainer.total_steps=1000000",
+        "ppo.rollout_length=16",
+    ] {
+        args.extend(["--set".to_string(), s.to_string()]);
+    }
+    args.extend([
+        "--set".to_string(),
+        format!("trainer.out_dir={:?}", out.display().to_string()),
+    ]);
+
+    let _policy = Proc::start("mast-policy", &args, &log("policy"));
+    let mut sim = Proc::start("mast-sim", &args, &log("sim-1"));
+    let mut trainer = Proc::start("mast-trainer", &args, &log("trainer-1"));
+    trainer_status(&status, "two updates", |c| c["updates"] >= 2).await;
+    trainer.kill();
+    while status.try_recv().is_ok() {}
+    let at = latest_update(&out);
+    assert!(at >= 2, "checkpoints up to update {at}");
+
+    // Started again with the same settings: on from update `at`.
+    let mut trainer = Proc::start("mast-trainer", &args, &log("trainer-2"));
+    let first = trainer_status(&status, "the restarted trainer", |_| true).await;
+    assert_eq!(
+        first["updates"], at,
+        "the restarted trainer starts at its last checkpoint's update"
+    );
+    let text = std::fs::read_to_string(log("trainer-2")).unwrap();
+    assert!(
+        text.contains(&format!("update-{at:06}")) && text.contains("resumed from"),
+        "it says where it resumed from: {text}"
+    );
+    let c = trainer_status(&status, "updates after the restart", |c| {
+        c["updates"] >= at + 2
+    })
+    .await;
+    assert_eq!(c["env_steps"], c["updates"] * 32, "{c:?}");
+
+    // A restarted sim numbers its episodes from 0 again; the trainer
+    // notices and goes on collecting.
+    let before = c["updates"];
+    sim.kill();
+    let _sim = Proc::start("mast-sim", &args, &log("sim-2"));
+    let c = trainer_status(&status, "updates after the sim's restart", |c| {
+        c["updates"] >= before + 2
+    })
+    .await;
+    assert!(
+        c.get("skipped/sim-restart").copied().unwrap_or(0) >= 1,
+        "the trainer saw the new sim's episode numbering: {c:?}"
+    );
+    assert!(trainer.running());
+    let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    let updates: Vec<u64> = metrics
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["update"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    // One line per update; after the restart they go on from `at` + 1
+    // (the killed trainer may have logged a line past its checkpoint).
+    assert_eq!(updates[0], 1, "{updates:?}");
+    let from = updates
+        .iter()
+        .rposition(|&u| u == at + 1)
+        .unwrap_or_else(|| panic!("no update {} after the restart: {updates:?}", at + 1));
+    let last = *updates.last().unwrap();
+    assert_eq!(updates[from..], (at + 1..=last).collect::<Vec<_>>()[..]);
+    assert!(last >= before + 2, "{updates:?}");
 }
