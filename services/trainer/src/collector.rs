@@ -58,6 +58,13 @@ const GAP_STEPS: usize = 3;
 /// Messages an env keeps per kind while no transition can start.
 const WAITING_KEEP: usize = 64;
 
+/// Finished sequences an env keeps for the next update. While the learner
+/// is busy the envs go on; a newer sequence replaces the one waiting, so
+/// each update learns from the freshest data (a policy at most an update
+/// or two behind) and memory stays bounded however much faster the sim is
+/// than the learner. What is replaced is counted (`backlog-steps-dropped`).
+const MAX_READY: usize = 1;
+
 struct ObsPart {
     rgbd: Vec<f32>,
     goal: [f32; 3],
@@ -424,6 +431,11 @@ impl Collector {
                     h0: q.h0.take().expect("set at the first step"),
                     bootstrap,
                 });
+                while q.ready.len() > MAX_READY {
+                    let stale = q.ready.pop_front().expect("non-empty");
+                    *self.skipped.entry("backlog-steps-dropped").or_default() +=
+                        stale.steps.len() as u64;
+                }
             }
             // Forget what can no longer be used.
             q.obs.retain(|&k, _| k > key);
@@ -832,5 +844,23 @@ mod tests {
             vec![0.0, 1.0, 1.0, 1.0]
         );
         assert_eq!(Vec::<i64>::try_from(&r.actions).unwrap(), vec![2, 3, 3]);
+    }
+
+    #[test]
+    fn a_busy_learner_gets_the_newest_sequence_and_memory_stays_bounded() {
+        let (mut c, hidden) = collector(Variant::Rgbd, 1);
+        // Three one-step sequences finish before the learner takes one.
+        c.observation(&obs(0, 0, 0, 0.0, false)).unwrap();
+        for step in 0..3u32 {
+            c.action(&act(0, 0, step, 1 + step as u8 % 3, hidden))
+                .unwrap();
+            c.observation(&obs(0, 0, step + 1, 0.0, false)).unwrap();
+        }
+        assert_eq!(c.transitions, 3);
+        assert_eq!(c.skipped["backlog-steps-dropped"], 2);
+        let r = c.take_rollout(Device::Cpu).expect("the newest sequence");
+        // Step 2's action (3), not step 0's.
+        assert_eq!(Vec::<i64>::try_from(&r.actions).unwrap(), vec![3]);
+        assert!(c.take_rollout(Device::Cpu).is_none(), "nothing older kept");
     }
 }
