@@ -168,12 +168,7 @@ async fn every_receiver_rejects_counts_and_survives_bad_messages() {
 
     let dir = tempfile::tempdir().unwrap();
     let connect = format!("tcp/127.0.0.1:{port}");
-    let mut args: Vec<String> = ["--connect", &connect, "--namespace", NS, "--config"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    args.push(format!("{}/configs/tiny.toml", env!("CARGO_MANIFEST_DIR")));
-    for s in [
+    let mut settings: Vec<String> = [
         "sim.num_envs=2",
         "sim.camera.width=64",
         "sim.camera.height=64",
@@ -182,13 +177,14 @@ async fn every_receiver_rejects_counts_and_survives_bad_messages() {
         "trainer.envs=2",
         "trainer.total_steps=1000000",
         "ppo.rollout_length=16",
-    ] {
-        args.extend(["--set".to_string(), s.to_string()]);
-    }
-    args.extend([
-        "--set".to_string(),
-        format!("trainer.out_dir={:?}", dir.path().display().to_string()),
-    ]);
+    ]
+    .map(String::from)
+    .to_vec();
+    settings.push(format!(
+        "trainer.out_dir={:?}",
+        dir.path().display().to_string()
+    ));
+    let args = common::tiny_task_args(&connect, NS, &settings);
     let mut services: Vec<(&str, Service)> =
         ["mast-mapper", "mast-policy", "mast-trainer", "mast-sim"]
             .into_iter()

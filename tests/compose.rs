@@ -309,12 +309,7 @@ fn compose_up_swap_policy_for_oracle() {
     build_images(false);
     println!("images built in {:.1} s", t0.elapsed().as_secs_f32());
 
-    // The configuration, mounted read-only as /etc/mast (readable by the
-    // containers' non-root user).
-    let config = tempfile::tempdir().expect("a temporary directory");
-    std::fs::write(config.path().join("test.toml"), TASK).unwrap();
-    set_mode(config.path(), 0o755);
-    set_mode(&config.path().join("test.toml"), 0o644);
+    let config = mounted_config(TASK);
 
     let name = project_name();
     let env = [
@@ -549,11 +544,7 @@ fn compose_kill_and_restart_each_service() {
     let t0 = Instant::now();
     build_images(true);
     println!("images built in {:.1} s", t0.elapsed().as_secs_f32());
-    let config = tempfile::tempdir().expect("a temporary directory");
-    let toml = format!("{TASK}\n[ppo]\nrollout_length = 16\n");
-    std::fs::write(config.path().join("test.toml"), toml).unwrap();
-    set_mode(config.path(), 0o755);
-    set_mode(&config.path().join("test.toml"), 0o644);
+    let config = mounted_config(&format!("{TASK}\n[ppo]\nrollout_length = 16\n"));
     let env = [
         ("MAST_CONFIG_DIR", config.path().display().to_string()),
         ("MAST_CONFIG_FILE", "test.toml".to_string()),
@@ -732,6 +723,16 @@ fn compose_kill_and_restart_each_service() {
         drop(trainer_status);
         let _ = session.close().await;
     });
+}
+
+/// A directory holding `test.toml` = `toml`, for compose to mount
+/// read-only as /etc/mast (readable by the containers' non-root user).
+fn mounted_config(toml: &str) -> tempfile::TempDir {
+    let config = tempfile::tempdir().expect("a temporary directory");
+    std::fs::write(config.path().join("test.toml"), toml).unwrap();
+    set_mode(config.path(), 0o755);
+    set_mode(&config.path().join("test.toml"), 0o644);
+    config
 }
 
 fn set_mode(path: &Path, mode: u32) {

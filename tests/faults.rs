@@ -361,12 +361,7 @@ async fn a_killed_trainer_resumes_from_its_last_checkpoint() {
     let connect = format!("tcp/127.0.0.1:{port}");
     // rgbd (no mapper) on the tiny task, 2 envs × 16 steps per update, as
     // `mast train` would configure the services.
-    let mut args: Vec<String> = ["--connect", &connect, "--namespace", NS, "--config"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    args.push(format!("{}/configs/tiny.toml", env!("CARGO_MANIFEST_DIR")));
-    for s in [
+    let mut settings: Vec<String> = [
         "sim.num_envs=2",
         "sim.camera.width=64",
         "sim.camera.height=64",
@@ -376,13 +371,11 @@ async fn a_killed_trainer_resumes_from_its_last_checkpoint() {
         "trainer.envs=2",
         "trainer.total_steps=1000000",
         "ppo.rollout_length=16",
-    ] {
-        args.extend(["--set".to_string(), s.to_string()]);
-    }
-    args.extend([
-        "--set".to_string(),
-        format!("trainer.out_dir={:?}", out.display().to_string()),
-    ]);
+    ]
+    .map(String::from)
+    .to_vec();
+    settings.push(format!("trainer.out_dir={:?}", out.display().to_string()));
+    let args = common::tiny_task_args(&connect, NS, &settings);
 
     let _policy = Proc::start("mast-policy", &args, &log("policy"));
     let mut sim = Proc::start("mast-sim", &args, &log("sim-1"));

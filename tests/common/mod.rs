@@ -36,6 +36,24 @@ pub fn python() -> PathBuf {
     p
 }
 
+/// Service flags for a run on the tiny task (configs/tiny.toml) joined to
+/// the router at `connect` under `namespace`, with `--set` for each of
+/// `settings`.
+pub fn tiny_task_args(connect: &str, namespace: &str, settings: &[String]) -> Vec<String> {
+    let mut args: Vec<String> = vec![
+        "--connect".into(),
+        connect.into(),
+        "--namespace".into(),
+        namespace.into(),
+        "--config".into(),
+        format!("{}/configs/tiny.toml", env!("CARGO_MANIFEST_DIR")),
+    ];
+    for s in settings {
+        args.extend(["--set".to_string(), s.clone()]);
+    }
+    args
+}
+
 /// A loopback TCP port that was free a moment ago.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
