@@ -639,20 +639,35 @@ fn compose_kill_and_restart_each_service() {
     while trainer_status.try_recv().is_ok() {}
     let before = trainer_counters(&rt, &trainer_status, "the trainer", |_| true)["updates"];
     crash_and_wait_for_restart(&project, "trainer");
+    // The new process says where it resumed from (it may take a while to
+    // load libtorch on a busy machine); statuses after that are its own.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !logs("trainer")
+        .contains("resumed from /data/checkpoints/compose-faults/checkpoints/update-")
+    {
+        assert!(
+            Instant::now() < deadline,
+            "the restarted trainer says it resumed from its checkpoint:\n{}",
+            logs("trainer")
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    // Killed at `before` or just after the next update's checkpoint.
+    let text = logs("trainer");
+    let at: u64 = text
+        .rsplit("resumed from ")
+        .next()
+        .and_then(|t| t.split("checkpoints/update-").nth(1))
+        .and_then(|t| t.get(..6))
+        .and_then(|n| n.parse().ok())
+        .expect("the update it resumed from");
+    assert!(
+        (before..=before + 1).contains(&at),
+        "the restarted trainer resumed from update {at} (before the kill: {before})"
+    );
     while trainer_status.try_recv().is_ok() {}
     let resumed = trainer_counters(&rt, &trainer_status, "the restarted trainer", |_| true);
-    // Killed at `before` or just after the next update's checkpoint.
-    assert!(
-        (before..=before + 1).contains(&resumed["updates"]),
-        "the restarted trainer is at update {} (before the kill: {before})",
-        resumed["updates"]
-    );
-    assert!(
-        logs("trainer")
-            .contains("resumed from /data/checkpoints/compose-faults/checkpoints/update-"),
-        "the trainer says it resumed"
-    );
-    let at = resumed["updates"];
+    assert!(resumed["updates"] >= at, "{resumed:?}");
     trainer_counters(&rt, &trainer_status, "an update after the restart", |c| {
         c["updates"] > at
     });
