@@ -422,7 +422,7 @@ async fn stream<R: tokio::io::AsyncRead + Unpin>(
     let mut lines = reader.lines();
     while let Ok(Some(line)) = lines.next_line().await {
         if !mute.load(Ordering::Relaxed) {
-            eprintln!("{prefix} {line}");
+            crate::console::line(&format!("{prefix} {line}"));
         }
     }
 }

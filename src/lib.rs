@@ -3,9 +3,11 @@
 //! ([`oracle`], [`agent`]) that can stand in for the policy, and the
 //! evaluation of agents on held-out episodes ([`eval`]), training
 //! ([`train`], the project's main job), and recording the bus to MCAP and
-//! replaying it ([`recorder`]).
+//! replaying it ([`recorder`]). Its terminal output, with `mast train`'s
+//! progress bar, goes through [`console`].
 
 pub mod agent;
+pub mod console;
 pub mod eval;
 pub mod health;
 pub mod launcher;

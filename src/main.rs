@@ -153,7 +153,7 @@ fn main() -> ExitCode {
     if matches!(&cli.command, Command::Eval(a) if !a.verbose) {
         mast::eval::quiet_logs();
     }
-    mast_bus::init_logging();
+    mast_bus::init_logging_to(mast::console::writer);
     let rt = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

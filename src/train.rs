@@ -9,10 +9,12 @@
 //! run cannot start with a policy that serves another network than the one
 //! trained. Everything else comes from `--config` / `--set` as for `mast up`.
 
+use crate::console;
 use crate::launcher::{self, TelemetryTarget, UpOptions};
+use indicatif::{ProgressBar, ProgressStyle};
 use mast_model::{ModelConfig, Preset, Variant};
 use mast_msgs::{decode, Keys, Status};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// `mast train` flags.
@@ -67,6 +69,12 @@ pub struct TrainArgs {
     /// Record the run's bus into this MCAP file.
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Synchronous weights: each model serves exactly one rollout and the
+    /// sim and policy wait during updates, so two runs with the same seeds
+    /// train the same weights bit for bit (slower: nothing overlaps the
+    /// update). Default: asynchronous, like APPO.
+    #[arg(long)]
+    pub sync: bool,
 }
 
 /// The launcher's telemetry target for `--viewer` / `--rrd DIR`.
@@ -108,6 +116,9 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
     }
     if a.preset == Preset::Paper {
         s.extend(["ppo.rollout_length=256", "ppo.learning_rate=0.0001"].map(String::from));
+    }
+    if a.sync {
+        s.extend(["trainer.sync=true", "policy.swap=\"sync\""].map(String::from));
     }
     match &a.resume {
         Some(r) => s.push(format!("trainer.resume=\"{}\"", r.display())),
@@ -194,22 +205,32 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         a.out.display()
     );
     let keys = Keys::new(&a.namespace)?;
-    let mut system = launcher::start(&opts).await?;
+    let bar = progress_bar(a.steps);
+    console::show(&bar);
+    let mut system = match launcher::start(&opts).await {
+        Ok(s) => s,
+        Err(e) => {
+            console::clear();
+            return Err(e);
+        }
+    };
     let status = mast_bus::subscribe(system.router(), &keys.status("trainer"), 64).await?;
     let shutdown = mast_bus::shutdown_signal();
     tokio::pin!(shutdown);
     let mut check = tokio::time::interval(Duration::from_millis(250));
     let mut last: Option<Status> = None;
+    let mut shown_update = None;
     let mut outcome = Ok(());
     loop {
         tokio::select! {
             _ = &mut shutdown => {
-                eprintln!("mast train: interrupted; the last checkpoint is in {}", a.out.join("checkpoints").display());
+                console::line(&format!("mast train: interrupted; the last checkpoint is in {}", a.out.join("checkpoints").display()));
                 break;
             }
             s = status.recv_async() => {
                 if let Ok(s) = s {
                     if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
+                        show_progress(&bar, &st, &a.out, &mut shown_update);
                         last = Some(st);
                     }
                 }
@@ -230,6 +251,7 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         }
     }
     system.stop_quietly().await;
+    console::clear();
     outcome?;
     let model = final_model(&a.out);
     let metrics = std::fs::read_to_string(a.out.join("metrics.jsonl")).unwrap_or_default();
@@ -257,6 +279,72 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         None => println!("no checkpoint was written (the budget ended before the first update)"),
     }
     Ok(())
+}
+
+/// The bar `mast train` shows at the bottom of a terminal (hidden when
+/// stderr is not one): env steps collected out of the budget, and the last
+/// update's figures (see [`progress_message`]).
+fn progress_bar(steps: u64) -> ProgressBar {
+    let bar = ProgressBar::new(steps);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:24.cyan/blue}] {human_pos}/{human_len} steps, eta {eta} | {msg}",
+        )
+        .expect("the template is valid")
+        .progress_chars("=> "),
+    );
+    bar.set_message("starting the services");
+    bar.enable_steady_tick(Duration::from_millis(500));
+    bar
+}
+
+/// Moves the bar to the trainer's status; when an update has finished
+/// since the last call, its message becomes that update's line of
+/// `metrics.jsonl`.
+fn show_progress(bar: &ProgressBar, st: &Status, out: &Path, shown_update: &mut Option<u64>) {
+    let count = |k: &str| st.counters.get(k).copied().unwrap_or(0);
+    if count("total_steps") > 0 {
+        bar.set_length(count("total_steps"));
+    }
+    bar.set_position(
+        (count("env_steps") + count("rollout_steps")).min(bar.length().unwrap_or(u64::MAX)),
+    );
+    let update = count("updates");
+    if *shown_update == Some(update) {
+        return;
+    }
+    if update == 0 {
+        bar.set_message(format!("{}: {}", st.state, st.detail));
+        return;
+    }
+    let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap_or_default();
+    let last = metrics
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok());
+    if let Some(m) = last.filter(|m| m["update"].as_u64() == Some(update)) {
+        bar.set_message(progress_message(&m, count("total_updates")));
+        *shown_update = Some(update);
+    }
+}
+
+/// The bar's message for one line of `metrics.jsonl`: update, throughput,
+/// episodes, the last 100 training episodes' success, SPL and reward, and
+/// the losses.
+pub fn progress_message(m: &serde_json::Value, total_updates: u64) -> String {
+    let f = |k: &str| m[k].as_f64().unwrap_or(f64::NAN);
+    format!(
+        "update {}/{total_updates} | {:.0} steps/s | episodes {} | success {:.2} SPL {:.2} reward {:.2} | loss π {:.3} v {:.3} H {:.3}",
+        m["update"].as_u64().unwrap_or(0),
+        f("steps_per_second"),
+        m["episodes"].as_u64().unwrap_or(0),
+        f("success"),
+        f("spl"),
+        f("episode_reward"),
+        f("policy_loss"),
+        f("value_loss"),
+        f("entropy"),
+    )
 }
 
 /// The newest checkpoint's ONNX model under a run directory.
@@ -334,5 +422,76 @@ mod tests {
         // Without --resume a run starts over, whatever --out holds.
         let s = agreed_settings(&args(&[]));
         assert!(has(&s, "trainer.auto_resume=false"), "{s:?}");
+        assert!(
+            !s.iter().any(|x| x.contains("sync")),
+            "asynchronous by default"
+        );
+        // --sync switches both ends of the weights topic.
+        let s = agreed_settings(&args(&["--sync"]));
+        assert!(
+            has(&s, "trainer.sync=true") && has(&s, "policy.swap=\"sync\""),
+            "{s:?}"
+        );
+    }
+
+    fn status(counters: &[(&str, u64)]) -> Status {
+        Status {
+            version: mast_msgs::PROTOCOL_VERSION,
+            service: "trainer".into(),
+            run_id: "r".into(),
+            state: "collecting".into(),
+            detail: "update 0/4, rollout 10/256 steps".into(),
+            counters: counters.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        }
+    }
+
+    #[test]
+    fn the_bar_follows_the_trainer_and_shows_the_last_update() {
+        let dir = tempfile::tempdir().unwrap();
+        let bar = ProgressBar::hidden();
+        let mut shown = None;
+        // Before the first update: the collected steps and the trainer's state.
+        let st = status(&[
+            ("total_steps", 1024),
+            ("env_steps", 0),
+            ("rollout_steps", 10),
+            ("updates", 0),
+        ]);
+        show_progress(&bar, &st, dir.path(), &mut shown);
+        assert_eq!((bar.position(), bar.length()), (10, Some(1024)));
+        assert_eq!(
+            bar.message(),
+            "collecting: update 0/4, rollout 10/256 steps"
+        );
+        // Update 1 is in the status before its metrics line is written: the
+        // message waits for the line of that update.
+        let st = status(&[
+            ("total_steps", 1024),
+            ("env_steps", 256),
+            ("rollout_steps", 30),
+            ("updates", 1),
+            ("total_updates", 4),
+        ]);
+        std::fs::write(dir.path().join("metrics.jsonl"), "{\"update\": 0}\n").unwrap();
+        show_progress(&bar, &st, dir.path(), &mut shown);
+        assert_eq!(bar.position(), 286);
+        assert_eq!(shown, None);
+        let line = r#"{"update":1,"env_steps":256,"steps_per_second":301.4,"episodes":17,"success":0.5,"spl":0.375,"episode_reward":1.875,"policy_loss":0.0321,"value_loss":0.292,"entropy":0.7771}"#;
+        std::fs::write(dir.path().join("metrics.jsonl"), format!("{line}\n")).unwrap();
+        show_progress(&bar, &st, dir.path(), &mut shown);
+        assert_eq!(shown, Some(1));
+        assert_eq!(
+            bar.message(),
+            "update 1/4 | 301 steps/s | episodes 17 | success 0.50 SPL 0.38 reward 1.88 | loss π 0.032 v 0.292 H 0.777"
+        );
+        // Never past the budget.
+        let st = status(&[
+            ("total_steps", 1024),
+            ("env_steps", 1024),
+            ("rollout_steps", 256),
+            ("updates", 1),
+        ]);
+        show_progress(&bar, &st, dir.path(), &mut shown);
+        assert_eq!(bar.position(), 1024);
     }
 }

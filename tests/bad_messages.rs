@@ -83,6 +83,7 @@ fn bad_messages(keys: &Keys, obs: &Observation, map: &MapMsg) -> Vec<(String, Ve
             variant: "mast".into(),
             sha256: mast_msgs::sha256_hex(&model),
             model,
+            sync: None,
         }),
     ));
     out

@@ -26,6 +26,7 @@ fn weights(version: u64, model: Vec<u8>, sha256: String) -> WeightsMsg {
         variant: "mast".into(),
         model,
         sha256,
+        sync: None,
     }
 }
 

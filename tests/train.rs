@@ -116,6 +116,79 @@ fn train_updates_publishes_checkpoints_and_resumes() {
     );
 }
 
+/// `mast train --sync`: every model serves exactly one rollout, so a run
+/// does not depend on timing. Two MaAST runs with the same seeds (sim,
+/// mapper, policy, trainer as separate processes each time) must train the
+/// same weights, bit for bit, and have the same losses at every update.
+#[test]
+fn synchronous_training_runs_reproduce_bit_for_bit() {
+    let out = tempfile::tempdir().unwrap();
+    let run = |name: &str| {
+        let dir = out.path().join(name);
+        let o = mast(&[
+            "train",
+            "--sync",
+            "--variant",
+            "mast",
+            "--envs",
+            "2",
+            "--steps",
+            "96",
+            "--config",
+            "configs/tiny.toml",
+            "--set",
+            "ppo.rollout_length=16",
+            "--set",
+            "trainer.keep_models_every=1",
+            "--namespace",
+            &format!("e2e/sync-{name}"),
+            "--out",
+            dir.to_str().unwrap(),
+            "--router",
+            &router(),
+        ]);
+        let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(o.status.success(), "mast train --sync failed: {stderr}");
+        assert!(stderr.contains("synchronous weights"), "{stderr}");
+        let models: Vec<Vec<u8>> = (1..=3)
+            .map(|u| {
+                std::fs::read(dir.join(format!("models/update-{u:06}.onnx")))
+                    .expect("a model per update")
+            })
+            .collect();
+        (metrics(&dir), models)
+    };
+    let (m1, models1) = run("a");
+    let (m2, models2) = run("b");
+    assert_eq!(m1.len(), 3);
+    assert_eq!(m2.len(), 3);
+    for (a, b) in m1.iter().zip(&m2) {
+        for k in [
+            "policy_loss",
+            "value_loss",
+            "entropy",
+            "approx_kl",
+            "clip_fraction",
+            "grad_norm",
+            "explained_variance",
+        ] {
+            assert_eq!(
+                a[k], b[k],
+                "update {}: {k} differs between the runs",
+                a["update"]
+            );
+        }
+    }
+    for (u, (a, b)) in models1.iter().zip(&models2).enumerate() {
+        assert!(
+            a == b,
+            "the models of update {} differ between the runs",
+            u + 1
+        );
+    }
+    assert_ne!(models1[0], models1[2], "the weights did change");
+}
+
 #[test]
 fn bad_train_arguments_stop_before_anything_starts() {
     let o = mast(&["train", "--variant", "maast"]);

@@ -59,6 +59,16 @@ where
 /// Sets up `tracing` output for a service: `RUST_LOG` (default `info`, with
 /// Zenoh's own chatter at `warn`) to stderr.
 pub fn init_logging() {
+    init_logging_to(std::io::stderr);
+}
+
+/// [`init_logging`] with another writer for the formatted lines (the
+/// launcher's, which keeps its progress bar drawn under them). Colours
+/// follow whether stderr is a terminal.
+pub fn init_logging_to<W>(writer: W)
+where
+    W: for<'w> tracing_subscriber::fmt::MakeWriter<'w> + Send + Sync + 'static,
+{
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
@@ -66,6 +76,6 @@ pub fn init_logging() {
         .with_env_filter(filter)
         .with_target(false)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_writer(std::io::stderr)
+        .with_writer(writer)
         .try_init();
 }

@@ -411,6 +411,26 @@ pub struct WeightsMsg {
     pub model: Vec<u8>,
     /// SHA-256 of `model`, lower-case hex.
     pub sha256: String,
+    /// Set by a trainer in synchronous mode (`trainer.sync`): how long this
+    /// model serves. Absent: applied on arrival, for as long as it is the
+    /// newest (asynchronous mode).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sync: Option<SyncSchedule>,
+}
+
+/// When a model of the synchronous mode serves: for `steps` actions of
+/// every env (the trainer's rollout length), after which a policy in sync
+/// mode holds that env until the next version arrives. Every action of a
+/// rollout then comes from one model, and a run does not depend on timing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct SyncSchedule {
+    /// Actions per env with this model.
+    pub steps: u32,
+    /// Which trainer start published it. A republished model keeps it (the
+    /// policy does not serve it again); a restarted trainer takes another,
+    /// so the policy serves its model a fresh `steps` per env and the
+    /// restarted trainer gets a whole rollout.
+    pub publication: u64,
 }
 
 impl Message for WeightsMsg {
@@ -424,6 +444,9 @@ impl Message for WeightsMsg {
         }
         if self.sha256.len() != 64 || !self.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
             return Err(InvalidMessage::new("sha256", "expected 64 hex digits"));
+        }
+        if self.sync.is_some_and(|s| s.steps == 0) {
+            return Err(InvalidMessage::new("sync.steps", "must be positive"));
         }
         Ok(())
     }

@@ -7,13 +7,20 @@
 //! that fails any check is rejected with its reason and the old one keeps
 //! serving. Observations already answered (the sim re-sends while it waits)
 //! are not answered again.
+//!
+//! In the synchronous mode (`policy.swap = "sync"`, with `trainer.sync`)
+//! a model serves the number of actions per env its weights message names
+//! (one rollout; [`SyncGate`]), each env in a batch of its own, and an env
+//! that has had them waits for the next version: training then does not
+//! depend on timing.
 
 use crate::agent::{AgentKind, Loaded, Policy};
 use crate::runtime::PolicySession;
 use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
 use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
 use mast_msgs::{
-    decode, encode, ActionMsg, Keys, MapMsg, Observation, Status, WeightsMsg, PROTOCOL_VERSION,
+    decode, encode, ActionMsg, Keys, MapMsg, Observation, Status, SyncSchedule, WeightsMsg,
+    PROTOCOL_VERSION,
 };
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
@@ -42,6 +49,22 @@ pub struct PolicyConfig {
     pub deterministic: bool,
     /// ONNX Runtime threads. Default 1.
     pub threads: usize,
+    /// How new weights apply: `async` (on arrival, like APPO; default) or
+    /// `sync` (each model for the actions per env its message names, then
+    /// wait for the next; needs `trainer.sync`; docs/policy.md).
+    pub swap: SwapMode,
+}
+
+/// `policy.swap`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SwapMode {
+    /// A new model applies when it is loaded.
+    #[default]
+    Async,
+    /// A model serves its schedule's actions per env; then the env waits
+    /// for the next version.
+    Sync,
 }
 
 impl Default for PolicyConfig {
@@ -55,6 +78,7 @@ impl Default for PolicyConfig {
             seed: 0,
             deterministic: false,
             threads: 1,
+            swap: SwapMode::Async,
         }
     }
 }
@@ -120,6 +144,73 @@ fn load_weights(msg: &WeightsMsg, threads: usize) -> Result<Loaded, String> {
 
 type Key = (u32, u64, u32);
 
+/// The synchronous mode's bookkeeping: which model serves, under which
+/// schedule, and how many actions each env has had from it.
+#[derive(Debug, Default)]
+pub struct SyncGate {
+    /// The schedule and version serving; `None` before the first model
+    /// with a schedule (the policy waits for the trainer's first model).
+    serving: Option<(SyncSchedule, u64)>,
+    /// A model without a schedule (from an asynchronous trainer) serves
+    /// without limit.
+    unlimited: bool,
+    /// Actions each env ever served has had from the serving model.
+    served: BTreeMap<u32, u32>,
+    /// Models with a schedule accepted so far.
+    pub accepted: u64,
+}
+
+impl SyncGate {
+    /// Whether a loaded model with this version and schedule should be
+    /// swapped in. A new schedule starts every env's count again; the same
+    /// model published again (same version and publication id) does not,
+    /// and an older version of the same publication is stale.
+    pub fn offer(&mut self, version: u64, schedule: Option<SyncSchedule>) -> bool {
+        let Some(new) = schedule else {
+            self.unlimited = true;
+            self.serving = None;
+            return true;
+        };
+        if let Some((s, v)) = self.serving {
+            if s.publication == new.publication && version <= v {
+                return false;
+            }
+        }
+        self.serving = Some((new, version));
+        self.unlimited = false;
+        // Every env known so far starts again (kept, so that `awaiting`
+        // still sees the envs the new model has not served yet).
+        self.served.values_mut().for_each(|n| *n = 0);
+        self.accepted += 1;
+        true
+    }
+
+    /// Whether `env` may have an action now.
+    pub fn may_serve(&self, env: u32) -> bool {
+        self.unlimited
+            || self
+                .serving
+                .is_some_and(|(s, _)| self.served.get(&env).copied().unwrap_or(0) < s.steps)
+    }
+
+    /// Counts an action of `env`.
+    pub fn served(&mut self, env: u32) {
+        *self.served.entry(env).or_default() += 1;
+    }
+
+    /// Whether the policy waits for a model: none yet, or every env it has
+    /// ever served has had this model's schedule of actions.
+    pub fn awaiting(&self) -> bool {
+        if self.unlimited {
+            return false;
+        }
+        match self.serving {
+            None => true,
+            Some((s, _)) => !self.served.is_empty() && self.served.values().all(|&n| n >= s.steps),
+        }
+    }
+}
+
 /// Runs the policy until `shutdown` resolves.
 pub async fn run(
     cfg: PolicyServiceConfig,
@@ -157,7 +248,15 @@ pub async fn run(
     let mut answered: BTreeMap<u32, (u64, u32)> = BTreeMap::new();
     let mut input = mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all()));
     let mut counters: BTreeMap<String, u64> = BTreeMap::new();
-    let (loaded_tx, loaded_rx) = flume::bounded::<Result<Loaded, String>>(4);
+    let (loaded_tx, loaded_rx) =
+        flume::bounded::<(Result<Loaded, String>, Option<SyncSchedule>)>(4);
+    let sync = p.swap == SwapMode::Sync && p.agent == AgentKind::Learned;
+    let mut gate = SyncGate::default();
+    if sync {
+        tracing::info!(
+            "synchronous weights (policy.swap = sync): waiting for the trainer's first model"
+        );
+    }
     let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
     tracing::info!(
         "policy ({:?}, weights version {}) on {}",
@@ -201,20 +300,29 @@ pub async fn run(
                         tracing::info!("weights version {} arrived ({} bytes); loading off the hot path", w.weights_version, w.model.len());
                         let tx = loaded_tx.clone();
                         let threads = p.threads;
-                        tokio::task::spawn_blocking(move || { let _ = tx.send(load_weights(&w, threads)); });
+                        tokio::task::spawn_blocking(move || { let _ = tx.send((load_weights(&w, threads), w.sync)); });
                     }
                     Err(e) => { rejects.reject(&format!("weights/{}", e.kind()), &e); }
                 }
             }
             l = loaded_rx.recv_async() => {
                 match l {
-                    Ok(Ok(model)) => {
+                    Ok((Ok(model), schedule)) => {
                         let new = model.version;
+                        if sync {
+                            if schedule.is_none() && !gate.unlimited {
+                                tracing::warn!("weights version {new} has no sync schedule (is trainer.sync off?): serving it without limit");
+                            }
+                            if !gate.offer(new, schedule) {
+                                tracing::info!("weights version {new} again: already served under this schedule");
+                                continue;
+                            }
+                        }
                         let old = policy.swap(model);
                         *counters.entry("swaps".into()).or_default() += 1;
                         tracing::info!("now serving weights version {new} (was {old})");
                     }
-                    Ok(Err(reason)) => {
+                    Ok((Err(reason), _)) => {
                         rejects.reject("weights/rejected", &format!("new model rejected, version {} keeps serving: {reason}", policy.version()));
                     }
                     Err(_) => {}
@@ -228,6 +336,10 @@ pub async fn run(
                     all.insert("telemetry/dropped".into(), telemetry.dropped());
                 }
                 all.insert("weights_version".into(), policy.version());
+                if sync {
+                    all.insert("awaiting_weights".into(), gate.awaiting() as u64);
+                    all.insert("sync_schedules".into(), gate.accepted);
+                }
                 let status = Status {
                     version: PROTOCOL_VERSION,
                     service: "policy".into(),
@@ -246,6 +358,7 @@ pub async fn run(
             .keys()
             .copied()
             .filter(|k| !needs_map || maps.contains_key(k))
+            .filter(|k| !sync || gate.may_serve(k.0))
             .collect();
         if ready.is_empty() {
             continue;
@@ -254,7 +367,23 @@ pub async fn run(
             .iter()
             .map(|k| (&observations[k], maps.get(k)))
             .collect();
-        let results = tokio::task::block_in_place(|| policy.act(&samples));
+        let results = tokio::task::block_in_place(|| {
+            if sync {
+                // One env per run: floating-point results then never depend
+                // on which envs happened to share a batch.
+                samples
+                    .iter()
+                    .flat_map(|s| policy.act(std::slice::from_ref(s)))
+                    .collect()
+            } else {
+                policy.act(&samples)
+            }
+        });
+        if sync {
+            for k in &ready {
+                gate.served(k.0);
+            }
+        }
         let mut out: Vec<ActionMsg> = Vec::new();
         for (k, r) in ready.iter().zip(results) {
             match r {
@@ -330,7 +459,55 @@ fn log_decision(
 
 #[cfg(test)]
 mod tests {
-    use super::unanswered;
+    use super::{unanswered, SyncGate};
+    use mast_msgs::SyncSchedule;
+
+    #[test]
+    fn in_sync_mode_each_model_serves_its_schedule_once() {
+        let schedule = |publication| {
+            Some(SyncSchedule {
+                steps: 2,
+                publication,
+            })
+        };
+        let mut g = SyncGate::default();
+        assert!(
+            g.awaiting() && !g.may_serve(0),
+            "nothing before the first model"
+        );
+        assert!(g.offer(0, schedule(7)));
+        for _ in 0..2 {
+            assert!(g.may_serve(0) && g.may_serve(1));
+            g.served(0);
+            g.served(1);
+        }
+        assert!(!g.may_serve(0) && !g.may_serve(1) && g.awaiting());
+        // The same model published again is not served again; nor is an
+        // older version of that publication.
+        assert!(!g.offer(0, schedule(7)));
+        assert!(!g.may_serve(0));
+        // The next version: two more actions each.
+        assert!(g.offer(1, schedule(7)));
+        assert!(g.may_serve(0) && !g.awaiting());
+        assert!(!g.offer(0, schedule(7)), "a late, older version is stale");
+        g.served(0);
+        g.served(0);
+        assert!(
+            !g.may_serve(0) && g.may_serve(1) && !g.awaiting(),
+            "env 1 has one to go"
+        );
+        // A restarted trainer (another publication id) may send the same
+        // version: it serves a fresh schedule.
+        assert!(g.offer(1, schedule(8)));
+        assert!(g.may_serve(0));
+        assert_eq!(g.accepted, 3);
+        // A model without a schedule (an asynchronous trainer) has no limit.
+        assert!(g.offer(2, None));
+        for _ in 0..5 {
+            g.served(0);
+        }
+        assert!(g.may_serve(0) && !g.awaiting());
+    }
 
     #[test]
     fn answered_observations_are_not_answered_again_but_a_restarted_sim_is() {

@@ -81,6 +81,7 @@ struct ActPart {
     action: i64,
     log_prob: f32,
     h0: Vec<f32>,
+    weights_version: u64,
 }
 
 /// One transition, encoded.
@@ -94,6 +95,7 @@ struct Step {
     log_prob: f32,
     reward: f32,
     done: bool,
+    weights_version: u64,
 }
 
 /// A row with no action: the observation after a sequence's last step.
@@ -161,6 +163,8 @@ pub struct Collector {
     pub skipped: BTreeMap<&'static str, u64>,
     /// Transitions taken so far.
     pub transitions: u64,
+    /// Sync mode: a sequence holds one model's actions only.
+    one_model: bool,
 }
 
 /// A message the collector cannot use.
@@ -179,7 +183,19 @@ impl Collector {
             returns: BTreeMap::new(),
             skipped: BTreeMap::new(),
             transitions: 0,
+            one_model: false,
         }
+    }
+
+    /// For the synchronous mode (`trainer.sync`): a sequence holds the
+    /// actions of one weights version. A transition of another version than
+    /// its sequence's first drops the unfinished sequence (counted as
+    /// `version-boundary-steps-dropped`) and starts a new one. With nothing
+    /// lost this never happens: the policy serves each model for exactly
+    /// one rollout.
+    pub fn one_model_per_sequence(mut self) -> Collector {
+        self.one_model = true;
+        self
     }
 
     /// Whether maps are needed at all.
@@ -312,6 +328,7 @@ impl Collector {
                 action: a.action as i64,
                 log_prob: b.log_prob,
                 h0,
+                weights_version: b.weights_version,
             },
         );
         self.advance(h.env_id);
@@ -322,7 +339,7 @@ impl Collector {
     fn advance(&mut self, env: u32) {
         let needs_map_input = self.iface.map.is_some();
         let needs_next_map = self.needs_maps();
-        let (steps_per_seq, reward) = (self.steps, self.reward);
+        let (steps_per_seq, reward, one_model) = (self.steps, self.reward, self.one_model);
         let q = self.queues.get_mut(&env).expect("env queue");
         loop {
             // Where does the next transition start?
@@ -398,6 +415,17 @@ impl Collector {
             let next_map = q.maps.get(&next);
             let r = reward.reward(&next_obs.reward, next_map.map_or(0.0, |m| m.newly_share));
             *self.returns.entry(env).or_default() += r;
+            if one_model
+                && q.steps
+                    .first()
+                    .is_some_and(|s| s.weights_version != a.weights_version)
+            {
+                *self
+                    .skipped
+                    .entry("version-boundary-steps-dropped")
+                    .or_default() += q.steps.len() as u64;
+                q.steps.clear();
+            }
             if q.steps.is_empty() {
                 q.h0 = Some(a.h0.clone());
             }
@@ -411,6 +439,7 @@ impl Collector {
                 log_prob: a.log_prob,
                 reward: r,
                 done: next_obs.done,
+                weights_version: a.weights_version,
             });
             self.transitions += 1;
             q.cursor = Some(if next_obs.done {
@@ -443,6 +472,19 @@ impl Collector {
             q.acts.retain(|&k, _| k > key);
             q.last_actions.retain(|&k, _| k >= key);
         }
+    }
+
+    /// Whether every env has an episode's first observation here (or is
+    /// collecting already): a policy that acts from now on has every
+    /// transition taken from its first action. Sync mode publishes the
+    /// first model only then.
+    pub fn every_env_at_a_start(&self) -> bool {
+        (0..self.envs as u32).all(|e| {
+            self.queues.get(&e).is_some_and(|q| {
+                matches!(q.cursor, Some(Cursor::At(..)))
+                    || q.obs.iter().any(|(&(_, st), o)| st == 0 && !o.done)
+            })
+        })
     }
 
     /// Whether every env has a sequence ready.
@@ -862,5 +904,42 @@ mod tests {
         // Step 2's action (3), not step 0's.
         assert_eq!(Vec::<i64>::try_from(&r.actions).unwrap(), vec![3]);
         assert!(c.take_rollout(Device::Cpu).is_none(), "nothing older kept");
+    }
+
+    #[test]
+    fn in_sync_mode_a_sequence_holds_one_models_actions() {
+        let (c, hidden) = collector(Variant::Rgbd, 3);
+        let mut c = c.one_model_per_sequence();
+        let versioned = |step: u32, version: u64| {
+            let mut a = act(0, 0, step, 1, hidden);
+            a.behaviour.as_mut().unwrap().weights_version = version;
+            a
+        };
+        // Two actions of version 0 (a rollout cut short: a lost message),
+        // then version 1's: the unfinished version-0 sequence goes.
+        c.observation(&obs(0, 0, 0, 0.0, false)).unwrap();
+        for (step, version) in [(0, 0), (1, 0), (2, 1), (3, 1)] {
+            c.action(&versioned(step, version)).unwrap();
+            c.observation(&obs(0, 0, step + 1, 0.0, false)).unwrap();
+        }
+        assert_eq!(c.skipped["version-boundary-steps-dropped"], 2);
+        assert!(!c.rollout_ready(), "version 1 has 2 of 3 steps");
+        c.action(&versioned(4, 1)).unwrap();
+        c.observation(&obs(0, 0, 5, 0.0, false)).unwrap();
+        let r = c
+            .take_rollout(Device::Cpu)
+            .expect("version 1's three steps");
+        assert_eq!(
+            Vec::<f32>::try_from(&r.behaviour_log_prob.reshape([-1])).unwrap(),
+            vec![-3.0, -4.0, -5.0]
+        );
+        // Without the mode the same messages make one mixed sequence.
+        let (mut mixed, _) = collector(Variant::Rgbd, 3);
+        mixed.observation(&obs(0, 0, 0, 0.0, false)).unwrap();
+        for (step, version) in [(0, 0), (1, 0), (2, 1)] {
+            mixed.action(&versioned(step, version)).unwrap();
+            mixed.observation(&obs(0, 0, step + 1, 0.0, false)).unwrap();
+        }
+        assert!(mixed.rollout_ready());
     }
 }

@@ -17,7 +17,8 @@ use mast_bus::{BusConfig, BusError, Rejects};
 use mast_model::features::Interface;
 use mast_model::{ModelConfig, Preset, SeededInit, Variant};
 use mast_msgs::{
-    decode, ActionMsg, Keys, MapMsg, Observation, Status, WeightsMsg, PROTOCOL_VERSION,
+    decode, ActionMsg, Keys, MapMsg, Observation, Status, SyncSchedule, WeightsMsg,
+    PROTOCOL_VERSION,
 };
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
@@ -26,6 +27,10 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use tch::Device;
+
+/// Sync mode: how long a policy may hold every env while no rollout is
+/// complete before the trainer sends its model out for one more rollout.
+const SYNC_STARVED: Duration = Duration::from_secs(5);
 
 /// The `[trainer]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -55,6 +60,12 @@ pub struct TrainerConfig {
     pub checkpoint_every: u64,
     /// Checkpoints kept. Default 3.
     pub keep_checkpoints: usize,
+    /// Also keep the exported model of every this many updates as
+    /// `models/update-NNNNNN.onnx` in `out_dir`, never pruned: what a
+    /// learning curve scores (`scripts/ablation` does). A model is about
+    /// 1.5 MB at the cpu preset; a checkpoint, with Adam's moments, about
+    /// 4 times that. Default 0: none.
+    pub keep_models_every: u64,
     /// Continue from this checkpoint (or run directory). Default none.
     pub resume: Option<PathBuf>,
     /// Without `resume`: continue from the newest checkpoint in `out_dir`
@@ -66,6 +77,14 @@ pub struct TrainerConfig {
     /// Exit when the budget is spent (otherwise keep serving the last
     /// model). Default true.
     pub exit_when_done: bool,
+    /// Synchronous weights (docs/trainer.md, "Synchronous mode"): each
+    /// published model serves exactly one rollout, `ppo.rollout_length`
+    /// actions per env, and a policy with `policy.swap = "sync"` waits for
+    /// the next one there. Rollouts then hold one model's actions each, and
+    /// two runs with the same seeds train the same weights, bit for bit.
+    /// The sim and the policy wait during every update. Default false
+    /// (asynchronous: models apply on arrival, like APPO).
+    pub sync: bool,
 }
 
 impl Default for TrainerConfig {
@@ -82,9 +101,11 @@ impl Default for TrainerConfig {
             out_dir: PathBuf::from("runs/train"),
             checkpoint_every: 1,
             keep_checkpoints: 3,
+            keep_models_every: 0,
             resume: None,
             auto_resume: true,
             exit_when_done: true,
+            sync: false,
         }
     }
 }
@@ -207,9 +228,9 @@ pub fn build_learner(
     Ok((learner, Some(state)))
 }
 
-/// Before a fresh start in `out_dir`: removes an earlier run's checkpoints
-/// and metrics (so that `latest` and pruning only ever see this run's);
-/// returns how many checkpoints went.
+/// Before a fresh start in `out_dir`: removes an earlier run's checkpoints,
+/// model snapshots and metrics (so that `latest`, pruning and a learning
+/// curve only ever see this run's); returns how many checkpoints went.
 pub fn clear_earlier_run(out_dir: &std::path::Path) -> std::io::Result<usize> {
     let root = out_dir.join("checkpoints");
     let mut removed = 0;
@@ -224,11 +245,36 @@ pub fn clear_earlier_run(out_dir: &std::path::Path) -> std::io::Result<usize> {
             }
         }
     }
+    let models = out_dir.join("models");
+    if let Ok(entries) = std::fs::read_dir(&models) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with("update-") && name.ends_with(".onnx") {
+                std::fs::remove_file(e.path())?;
+            }
+        }
+    }
     let metrics = out_dir.join("metrics.jsonl");
     if metrics.exists() {
         std::fs::remove_file(metrics)?;
     }
     Ok(removed)
+}
+
+/// Writes `dir/update-NNNNNN.onnx` (via a temporary file and a rename, so
+/// a crash never leaves half a model under the final name).
+pub fn save_model_snapshot(
+    dir: &std::path::Path,
+    update: u64,
+    onnx: &[u8],
+) -> Result<PathBuf, String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let path = dir.join(format!("update-{update:06}.onnx"));
+    let tmp = dir.join(format!(".update-{update:06}.onnx.tmp"));
+    std::fs::write(&tmp, onnx)
+        .and_then(|()| std::fs::rename(&tmp, &path))
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(path)
 }
 
 /// What the learner thread sends back after an update.
@@ -293,6 +339,9 @@ pub async fn run(
         t.envs as usize,
         steps,
     );
+    if t.sync {
+        collector = collector.one_model_per_sequence();
+    }
     std::fs::create_dir_all(&t.out_dir)
         .map_err(|e| BusError::Config(format!("trainer.out_dir {}: {e}", t.out_dir.display())))?;
     if resumed.is_none() {
@@ -334,6 +383,7 @@ pub async fn run(
     let ckpt_root = t.out_dir.join("checkpoints");
     let service_cfg = serde_json::to_value(&cfg).expect("config serialises");
     let (every, keep) = (t.checkpoint_every.max(1), t.keep_checkpoints);
+    let (models_every, models_dir) = (t.keep_models_every, t.out_dir.join("models"));
     let resumed_steps = env_steps;
     let learner_thread = std::thread::Builder::new()
         .name("learner".into())
@@ -349,6 +399,9 @@ pub async fn run(
                     .export_onnx()
                     .map_err(|e| e.to_string())
                     .and_then(|m| {
+                        if models_every > 0 && learner.updates % models_every == 0 {
+                            save_model_snapshot(&models_dir, learner.updates, &m.bytes)?;
+                        }
                         let checkpoint = if learner.updates % every == 0
                             || learner.updates >= learner.total_updates
                         {
@@ -393,15 +446,41 @@ pub async fn run(
     let status_sub = mast_bus::subscribe(&session, &keys.status("policy"), 64).await?;
     let rejects = Rejects::new();
     let mut current = (updates, first_model);
-    let publish = |version: u64, model: &[u8]| WeightsMsg {
+    // Tells this trainer start's models from a restarted one's (sync mode):
+    // any value that differs between starts will do; results never read it.
+    let mut publication = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+        ^ ((std::process::id() as u64) << 32);
+    let schedule = |publication: u64| {
+        t.sync.then_some(SyncSchedule {
+            steps: steps as u32,
+            publication,
+        })
+    };
+    let publish = |version: u64, model: &[u8], sync: Option<SyncSchedule>| WeightsMsg {
         version: PROTOCOL_VERSION,
         run_id: cfg.run_id.clone(),
         weights_version: version,
         variant: t.variant.name().to_string(),
         model: model.to_vec(),
         sha256: sha256_hex(model),
+        sync,
     };
-    mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1)).await?;
+    // Sync mode, a fresh run: the first model goes out once every env's
+    // first observation is here (the sim re-sends it while it waits), so
+    // the first rollout starts at every env's first step whenever this
+    // trainer came up. A resumed run cannot wait for that (the sim is mid
+    // episode) and publishes at once.
+    let mut first_published = !(t.sync && resumed.is_none());
+    if first_published {
+        mast_bus::publish(
+            &session,
+            &keys.weights(),
+            &publish(current.0, &current.1, schedule(publication)),
+        )
+        .await?;
+    }
     tracing::info!(
         "training {} ({} parameters) on {} envs × {steps} steps per update, {} updates for {} env steps; run directory {}",
         t.variant,
@@ -417,6 +496,7 @@ pub async fn run(
     let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
     let mut last_wait_note = Instant::now();
     let mut last_republish = Instant::now() - Duration::from_secs(60);
+    let mut starved_since: Option<Instant> = None;
     let mut result = Ok(());
     tokio::pin!(shutdown);
     loop {
@@ -441,6 +521,11 @@ pub async fn run(
                     },
                     Err(e) => { rejects.reject(&format!("obs/{}", e.kind()), &e); }
                 }
+                if !first_published && collector.every_env_at_a_start() {
+                    tracing::info!("synchronous weights (trainer.sync): every env is at an episode start; publishing the first model");
+                    mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, schedule(publication))).await?;
+                    first_published = true;
+                }
             }
             s = map_sub.recv_async() => {
                 let Ok(s) = s else { break };
@@ -460,9 +545,35 @@ pub async fn run(
                 let Ok(s) = s else { break };
                 if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
                     let serving = st.counters.get("weights_version").copied().unwrap_or(0);
-                    if serving < current.0 && last_republish.elapsed() > Duration::from_secs(2) {
+                    let count = |k: &str| st.counters.get(k).copied().unwrap_or(0);
+                    // Sync mode: a policy that holds every env while this
+                    // trainer has no rollout to learn from is starved. If
+                    // it never got a model of this start (it came up after
+                    // the first publication), the same one again will do
+                    // (a republication is never served twice). If it has
+                    // served its rollout and the trainer still lacks steps
+                    // (a lost message, or this is a restarted trainer) for
+                    // 5 s, the model goes out again under a new publication
+                    // id, to serve one more rollout. (Between a policy's
+                    // last action of a rollout and the update the trainer
+                    // starts, it is starved for milliseconds only.)
+                    let starved = t.sync && first_published && !busy && count("awaiting_weights") > 0 && !collector.rollout_ready();
+                    if !starved {
+                        starved_since = None;
+                    } else if count("sync_schedules") > 0 {
+                        let since = *starved_since.get_or_insert_with(Instant::now);
+                        if since.elapsed() > SYNC_STARVED {
+                            publication = publication.wrapping_add(1);
+                            tracing::warn!("the policy holds every env and no rollout is complete for {SYNC_STARVED:?} (a lost message, or a restarted trainer): publishing version {} for one more rollout", current.0);
+                            mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, schedule(publication))).await?;
+                            starved_since = None;
+                            last_republish = Instant::now();
+                        }
+                    }
+                    let never_got = starved && count("sync_schedules") == 0;
+                    if first_published && (serving < current.0 || never_got) && last_republish.elapsed() > Duration::from_secs(2) {
                         tracing::info!("the policy serves version {serving}; publishing version {} again", current.0);
-                        mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1)).await?;
+                        mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, schedule(publication))).await?;
                         last_republish = Instant::now();
                     }
                 }
@@ -477,7 +588,7 @@ pub async fn run(
                 updates = u.stats.update;
                 env_steps += steps as u64 * t.envs as u64;
                 current = (updates, u.model);
-                mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1)).await?;
+                mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, schedule(publication))).await?;
                 let (success, spl, reward) = episodes.means();
                 let rate = (env_steps - steps_at_last.0) as f64 / steps_at_last.1.elapsed().as_secs_f64().max(1e-9);
                 steps_at_last = (env_steps, Instant::now());
@@ -540,6 +651,8 @@ pub async fn run(
                 counters.insert("episodes".into(), episodes.total);
                 counters.insert("weights_version".into(), current.0);
                 counters.insert("transitions".into(), collector.transitions);
+                // Steps of the rollout being collected (all envs), not yet learned from.
+                counters.insert("rollout_steps".into(), have as u64);
                 for (k, v) in rejects.snapshot() { counters.insert(format!("dropped/{k}"), v); }
                 // Why messages or steps went unused (gaps, restarted sims).
                 for (k, v) in &collector.skipped { counters.insert(format!("skipped/{k}"), *v); }
@@ -625,9 +738,16 @@ mod tests {
         assert!(state.is_none());
         assert_eq!(fresh.updates, 0);
         std::fs::write(dir.path().join("metrics.jsonl"), "{}\n").unwrap();
+        let snapshot = save_model_snapshot(&dir.path().join("models"), 2, b"onnx").unwrap();
+        assert_eq!(snapshot, dir.path().join("models/update-000002.onnx"));
+        assert_eq!(std::fs::read(&snapshot).unwrap(), b"onnx");
         assert_eq!(clear_earlier_run(dir.path()).unwrap(), 2);
         assert!(!dir.path().join("checkpoints/latest").exists());
         assert!(!dir.path().join("metrics.jsonl").exists());
+        assert!(
+            !snapshot.exists(),
+            "an earlier run's model snapshots go too"
+        );
         assert_eq!(clear_earlier_run(dir.path()).unwrap(), 0);
     }
 
