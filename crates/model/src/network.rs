@@ -547,6 +547,44 @@ mod tests {
     }
 
     #[test]
+    fn every_scalar_attribute_is_written_zeros_included() {
+        use prost::Message;
+        let cfg = ModelConfig::preset(Variant::Mast, Preset::Cpu);
+        let model = export(&cfg, &mut SeededInit::new(0)).unwrap();
+        let proto = crate::onnx::ModelProto::decode(model.bytes.as_slice()).unwrap();
+        let attrs: Vec<_> = proto
+            .graph
+            .unwrap()
+            .node
+            .into_iter()
+            .flat_map(|n| n.attribute)
+            .collect();
+        let (mut ints, mut zeros) = (0, 0);
+        for a in &attrs {
+            match a.r#type {
+                t if t == crate::onnx::attr_type::INT => {
+                    let i =
+                        a.i.unwrap_or_else(|| panic!("INT attribute `{}` without a value", a.name));
+                    ints += 1;
+                    zeros += (i == 0) as usize;
+                }
+                t if t == crate::onnx::attr_type::FLOAT => {
+                    assert!(
+                        a.f.is_some(),
+                        "FLOAT attribute `{}` without a value",
+                        a.name
+                    );
+                }
+                _ => {}
+            }
+        }
+        assert!(
+            ints > 0 && zeros > 0,
+            "{ints} INT attributes, {zeros} of them 0"
+        );
+    }
+
+    #[test]
     fn named_weights_are_checked_by_name_and_shape() {
         let cfg = ModelConfig::preset(Variant::RgbdOcc, Preset::Cpu);
         let specs = param_specs(&cfg).unwrap();

@@ -89,10 +89,13 @@ pub mod attr_type {
 pub struct AttributeProto {
     #[prost(string, tag = "1")]
     pub name: String,
-    #[prost(float, tag = "2")]
-    pub f: f32,
-    #[prost(int64, tag = "3")]
-    pub i: i64,
+    // `optional` (onnx.proto is proto2): the value is written even when it
+    // is 0, as readers that ask whether the field is present (onnx2torch,
+    // `HasField`) need; ONNX Runtime reads a missing one as 0 either way.
+    #[prost(float, optional, tag = "2")]
+    pub f: Option<f32>,
+    #[prost(int64, optional, tag = "3")]
+    pub i: Option<i64>,
     #[prost(int64, repeated, tag = "8")]
     pub ints: Vec<i64>,
     #[prost(int32, tag = "20")]
@@ -278,13 +281,13 @@ impl GraphBuilder {
                 .map(|(n, a)| match a {
                     Attr::Int(i) => AttributeProto {
                         name: n.to_string(),
-                        i: *i,
+                        i: Some(*i),
                         r#type: attr_type::INT,
                         ..Default::default()
                     },
                     Attr::Float(f) => AttributeProto {
                         name: n.to_string(),
-                        f: *f,
+                        f: Some(*f),
                         r#type: attr_type::FLOAT,
                         ..Default::default()
                     },

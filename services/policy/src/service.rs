@@ -219,8 +219,10 @@ pub async fn run(
     let keys = Keys::new(&cfg.bus.namespace)
         .map_err(|e| BusError::Config(format!("bus.namespace: {e}")))?;
     let p = cfg.policy.clone();
+    let mut start = None;
     let model = if p.agent == AgentKind::Learned {
         let bytes = start_model(&p).map_err(BusError::Config)?;
+        start = Some((0, sha256_hex(&bytes)));
         let threads = p.threads;
         let session = tokio::task::spawn_blocking(move || PolicySession::new(&bytes, threads))
             .await
@@ -252,6 +254,9 @@ pub async fn run(
         flume::bounded::<(Result<Loaded, String>, Option<SyncSchedule>)>(4);
     let sync = p.swap == SwapMode::Sync && p.agent == AgentKind::Learned;
     let mut gate = SyncGate::default();
+    // (version, checksum) of the model serving and of the one loading.
+    let mut serving: Option<(u64, String)> = start;
+    let mut loading: Option<(u64, String)> = None;
     if sync {
         tracing::info!(
             "synchronous weights (policy.swap = sync): waiting for the trainer's first model"
@@ -296,7 +301,15 @@ pub async fn run(
             s = weights_sub.recv_async() => {
                 let Ok(s) = s else { break };
                 match decode::<WeightsMsg>(&s.payload().to_bytes()) {
+                    // The model serving, or being loaded, published again
+                    // (the trainer republishes while a policy's status still
+                    // shows the older version): nothing to do. In sync mode
+                    // the gate decides (a new schedule serves it again).
+                    Ok(w) if !sync && [&serving, &loading].into_iter().flatten().any(|m| *m == (w.weights_version, w.sha256.to_ascii_lowercase())) => {
+                        tracing::debug!("weights version {} again: already serving or loading it", w.weights_version);
+                    }
                     Ok(w) => {
+                        loading = Some((w.weights_version, w.sha256.to_ascii_lowercase()));
                         tracing::info!("weights version {} arrived ({} bytes); loading off the hot path", w.weights_version, w.model.len());
                         let tx = loaded_tx.clone();
                         let threads = p.threads;
@@ -309,6 +322,9 @@ pub async fn run(
                 match l {
                     Ok((Ok(model), schedule)) => {
                         let new = model.version;
+                        if loading.as_ref().is_some_and(|l| l.0 == new) {
+                            serving = loading.take();
+                        }
                         if sync {
                             if schedule.is_none() && !gate.unlimited {
                                 tracing::warn!("weights version {new} has no sync schedule (is trainer.sync off?): serving it without limit");
@@ -323,6 +339,7 @@ pub async fn run(
                         tracing::info!("now serving weights version {new} (was {old})");
                     }
                     Ok((Err(reason), _)) => {
+                        loading = None;
                         rejects.reject("weights/rejected", &format!("new model rejected, version {} keeps serving: {reason}", policy.version()));
                     }
                     Err(_) => {}
