@@ -348,10 +348,23 @@ async fn trainer_status(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_trainer_resumes_from_its_last_checkpoint() {
-    const NS: &str = "e2e/faults-trainer";
+    killed_trainer_resumes("e2e/faults-trainer", false).await;
+}
+
+/// The same in the synchronous mode, where the policy holds every env once
+/// it has served a model's rollout: the restarted trainer (its collector
+/// starts mid-episode) and the trainer after the sim's restart lack steps,
+/// and the run must go on through the trainer's republication under a new
+/// publication id rather than stall.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_trainer_resumes_in_sync_mode_too() {
+    killed_trainer_resumes("e2e/faults-trainer-sync", true).await;
+}
+
+async fn killed_trainer_resumes(ns: &str, sync: bool) {
     let port = free_port();
     let session = router(port).await;
-    let keys = Keys::new(NS).unwrap();
+    let keys = Keys::new(ns).unwrap();
     let status = mast_bus::subscribe(&session, &keys.status("trainer"), 256)
         .await
         .unwrap();
@@ -375,7 +388,10 @@ async fn a_killed_trainer_resumes_from_its_last_checkpoint() {
     .map(String::from)
     .to_vec();
     settings.push(format!("trainer.out_dir={:?}", out.display().to_string()));
-    let args = common::tiny_task_args(&connect, NS, &settings);
+    if sync {
+        settings.extend(["trainer.sync=true", "policy.swap=\"sync\""].map(String::from));
+    }
+    let args = common::tiny_task_args(&connect, ns, &settings);
 
     let _policy = Proc::start("mast-policy", &args, &log("policy"));
     let mut sim = Proc::start("mast-sim", &args, &log("sim-1"));
