@@ -661,9 +661,21 @@ fn compose_kill_and_restart_each_service() {
         .and_then(|t| t.get(..6))
         .and_then(|n| n.parse().ok())
         .expect("the update it resumed from");
+    // Updates take well under a second here, so the killed trainer may have
+    // made more since the status read before the kill; what must hold is
+    // that the new one resumed from the killed one's newest checkpoint: the
+    // last one it logged, or the next (written, then killed before its log
+    // line).
+    let killed_run = text.rsplit_once("resumed from ").map_or("", |(old, _)| old);
+    let last_logged = killed_run
+        .match_indices("/checkpoints/update-")
+        .filter_map(|(i, m)| killed_run.get(i + m.len()..i + m.len() + 6))
+        .filter_map(|n| n.parse::<u64>().ok())
+        .max()
+        .unwrap_or(0);
     assert!(
-        (before..=before + 1).contains(&at),
-        "the restarted trainer resumed from update {at} (before the kill: {before})"
+        at >= before && (last_logged..=last_logged + 1).contains(&at),
+        "the restarted trainer resumed from update {at} (status before the kill: {before}, last checkpoint logged: {last_logged})"
     );
     while trainer_status.try_recv().is_ok() {}
     let resumed = trainer_counters(&rt, &trainer_status, "the restarted trainer", |_| true);
