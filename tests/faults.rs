@@ -189,6 +189,12 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
     let mut record_args = vec!["record".to_string(), "--out".into()];
     record_args.push(recording.display().to_string());
     record_args.extend(base.iter().cloned());
+    // A client of the router, like the test's own subscriber, so that both
+    // receive exactly what the router routes. As a peer it would also take
+    // direct links from the services, and the last batch a service sends
+    // before it is SIGKILLed can reach one link and not the other (seen
+    // under load: 2 of 142 observations).
+    record_args.extend(["--mode".to_string(), "client".to_string()]);
     let mut recorder = Proc::start("mast", &record_args, &log("recorder"));
     tokio::time::timeout(Duration::from_secs(30), recorder_status.recv_async())
         .await

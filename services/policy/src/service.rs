@@ -282,6 +282,16 @@ pub async fn run(
                         let h = &o.header;
                         let key = (h.env_id, h.episode_id, h.step);
                         if unanswered(answered.get(&h.env_id), h.episode_id, h.step) {
+                            if h.step == 0 {
+                                // A sim only moves forward, so a waiting
+                                // observation of a later episode than this
+                                // first step is a restarted sim's
+                                // predecessor's: answering it would make the
+                                // new sim's next step look answered.
+                                let (env, episode) = (h.env_id, h.episode_id);
+                                observations.retain(|k, _| k.0 != env || k.1 <= episode);
+                                maps.retain(|k, _| k.0 != env || k.1 <= episode);
+                            }
                             observations.insert(key, o);
                         }
                     }
