@@ -452,20 +452,18 @@ pub async fn run(
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
         ^ ((std::process::id() as u64) << 32);
-    let schedule = |publication: u64| {
-        t.sync.then_some(SyncSchedule {
-            steps: steps as u32,
-            publication,
-        })
-    };
-    let publish = |version: u64, model: &[u8], sync: Option<SyncSchedule>| WeightsMsg {
+    // The weights message of a model; in sync mode with its schedule.
+    let publish = |version: u64, model: &[u8], publication: u64| WeightsMsg {
         version: PROTOCOL_VERSION,
         run_id: cfg.run_id.clone(),
         weights_version: version,
         variant: t.variant.name().to_string(),
         model: model.to_vec(),
         sha256: sha256_hex(model),
-        sync,
+        sync: t.sync.then_some(SyncSchedule {
+            steps: steps as u32,
+            publication,
+        }),
     };
     // Sync mode, a fresh run: the first model goes out once every env's
     // first observation is here (the sim re-sends it while it waits), so
@@ -477,7 +475,7 @@ pub async fn run(
         mast_bus::publish(
             &session,
             &keys.weights(),
-            &publish(current.0, &current.1, schedule(publication)),
+            &publish(current.0, &current.1, publication),
         )
         .await?;
     }
@@ -523,7 +521,7 @@ pub async fn run(
                 }
                 if !first_published && collector.every_env_at_a_start() {
                     tracing::info!("synchronous weights (trainer.sync): every env is at an episode start; publishing the first model");
-                    mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, schedule(publication))).await?;
+                    mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, publication)).await?;
                     first_published = true;
                 }
             }
@@ -565,7 +563,7 @@ pub async fn run(
                         if since.elapsed() > SYNC_STARVED {
                             publication = publication.wrapping_add(1);
                             tracing::warn!("the policy holds every env and no rollout is complete for {SYNC_STARVED:?} (a lost message, or a restarted trainer): publishing version {} for one more rollout", current.0);
-                            mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, schedule(publication))).await?;
+                            mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, publication)).await?;
                             starved_since = None;
                             last_republish = Instant::now();
                         }
@@ -573,7 +571,7 @@ pub async fn run(
                     let never_got = starved && count("sync_schedules") == 0;
                     if first_published && (serving < current.0 || never_got) && last_republish.elapsed() > Duration::from_secs(2) {
                         tracing::info!("the policy serves version {serving}; publishing version {} again", current.0);
-                        mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, schedule(publication))).await?;
+                        mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, publication)).await?;
                         last_republish = Instant::now();
                     }
                 }
@@ -588,7 +586,7 @@ pub async fn run(
                 updates = u.stats.update;
                 env_steps += steps as u64 * t.envs as u64;
                 current = (updates, u.model);
-                mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, schedule(publication))).await?;
+                mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, publication)).await?;
                 let (success, spl, reward) = episodes.means();
                 let rate = (env_steps - steps_at_last.0) as f64 / steps_at_last.1.elapsed().as_secs_f64().max(1e-9);
                 steps_at_last = (env_steps, Instant::now());
