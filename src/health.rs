@@ -41,6 +41,9 @@ pub async fn check(
     let bus = BusConfig {
         mode: Mode::Client,
         listen: Vec::new(),
+        // Zenoh's connect retries block the opening task: bound them in
+        // Zenoh itself, not only by the timeout around it.
+        connect_timeout_ms: timeout.as_millis().max(1) as i64,
         ..bus.clone()
     };
     let bus = &bus;

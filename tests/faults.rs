@@ -3,10 +3,19 @@
 //! keep running and say they wait (the sim that it has no action and
 //! publishes the observation again, the mapper and the policy that no
 //! observations come), the sim advances no env, and once the service is
-//! back the run goes on. Over
-//! the whole run, no observation past an episode's first step appears
-//! without the action for the step before it, and a recorder that ran
-//! throughout holds every observation and action the test saw.
+//! back the run goes on. Over the whole run, no observation past an
+//! episode's first step appears without the action for the step before it,
+//! and a recorder that ran throughout holds every observation and action
+//! the test saw.
+//!
+//! The test observes the bus from the router's own session, and every
+//! service is a client of that router (the default topology,
+//! docs/configuration.md): what the sim receives has passed through the
+//! router, so the test sees it too, even the last action of a policy killed
+//! mid-send. (With the services in a peer mesh the policy's last action
+//! could reach the sim over their direct link and never the router: the
+//! sim stepped on an action the test never saw, and this test failed about
+//! one run in three under load.)
 //!
 //! `a_killed_trainer_resumes_from_its_last_checkpoint`: the trainer is
 //! SIGKILLed mid-run and started again with the same settings: it goes on
@@ -189,12 +198,6 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
     let mut record_args = vec!["record".to_string(), "--out".into()];
     record_args.push(recording.display().to_string());
     record_args.extend(base.iter().cloned());
-    // A client of the router, like the test's own subscriber, so that both
-    // receive exactly what the router routes. As a peer it would also take
-    // direct links from the services, and the last batch a service sends
-    // before it is SIGKILLed can reach one link and not the other (seen
-    // under load: 2 of 142 observations).
-    record_args.extend(["--mode".to_string(), "client".to_string()]);
     let mut recorder = Proc::start("mast", &record_args, &log("recorder"));
     tokio::time::timeout(Duration::from_secs(30), recorder_status.recv_async())
         .await

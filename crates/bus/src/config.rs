@@ -22,9 +22,9 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
-    /// Talks to other peers directly and through routers (the default).
+    /// Talks to other peers directly and through routers.
     Peer,
-    /// Talks only through one router.
+    /// Talks only through one router (the default).
     Client,
     /// Routes for others (the launcher and compose run one).
     Router,
@@ -43,19 +43,22 @@ impl Mode {
 /// Default rendezvous endpoint: the router that `mast up` (or `mast router`) runs.
 pub const DEFAULT_ROUTER_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
-/// Default listen endpoint of a peer: any free loopback port.
+/// Listen endpoint of a peer whose `listen` is empty: any free loopback
+/// port, so that peers introduced by a router's gossip can link to each
+/// other.
 pub const DEFAULT_PEER_LISTEN: &str = "tcp/127.0.0.1:0";
 
 /// The `[bus]` section: how a service joins Zenoh.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BusConfig {
-    /// Zenoh mode. Default `peer`.
+    /// Zenoh mode. Default `client`: every message goes through the
+    /// router, so what one subscriber receives every other one receives
+    /// too, even from a publisher killed mid-send, and the router's access
+    /// control sees all traffic (see docs/configuration.md, "Topology").
     pub mode: Mode,
-    /// Endpoints to listen on. Default `["tcp/127.0.0.1:0"]`: an ephemeral
-    /// loopback port, so that peers introduced by the router's gossip open
-    /// direct links to each other (Zenoh peers exchange data over their own
-    /// links; a peer that listens nowhere is reachable by no other peer).
+    /// Endpoints to listen on. Default `[]` (a client listens nowhere); a
+    /// peer with none listens on [`DEFAULT_PEER_LISTEN`].
     pub listen: Vec<String>,
     /// Endpoints to connect to. Default `["tcp/127.0.0.1:7447"]`, the
     /// launcher's router on loopback.
@@ -69,17 +72,23 @@ pub struct BusConfig {
     /// A Zenoh JSON5 config file to start from (access control, TLS, …);
     /// the keys above are applied on top. Default none.
     pub zenoh_config: Option<PathBuf>,
+    /// How long a client waits at start for one of its `connect` endpoints,
+    /// in ms, retrying with back-off; -1 waits for ever (the default, so
+    /// services may start before their router). Zenoh's
+    /// `connect/timeout_ms` in `zenoh_config` wins over it.
+    pub connect_timeout_ms: i64,
 }
 
 impl Default for BusConfig {
     fn default() -> Self {
         BusConfig {
-            mode: Mode::Peer,
-            listen: vec![DEFAULT_PEER_LISTEN.to_string()],
+            mode: Mode::Client,
+            listen: Vec::new(),
             connect: vec![DEFAULT_ROUTER_ENDPOINT.to_string()],
             namespace: mast_msgs::keys::DEFAULT_NAMESPACE.to_string(),
             multicast_scouting: false,
             zenoh_config: None,
+            connect_timeout_ms: -1,
         }
     }
 }
@@ -245,7 +254,7 @@ mod tests {
         let file = dir.path().join("m.toml");
         std::fs::write(
             &file,
-            "run_id = \"file\"\n[bus]\nmode = \"client\"\n[demo]\nnum_envs = 2\nname = \"file\"\n[other]\nx = 1\n",
+            "run_id = \"file\"\n[bus]\nmode = \"peer\"\n[demo]\nnum_envs = 2\nname = \"file\"\n[other]\nx = 1\n",
         )
         .unwrap();
         let mut args = CommonArgs {
@@ -255,7 +264,7 @@ mod tests {
         let c: TestConfig = load(&args).unwrap();
         assert_eq!(
             (c.run_id.as_str(), c.bus.mode, c.demo.num_envs),
-            ("file", Mode::Client, 2)
+            ("file", Mode::Peer, 2)
         );
         assert_eq!(c.bus.connect, vec![DEFAULT_ROUTER_ENDPOINT.to_string()]);
 
