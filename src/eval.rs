@@ -107,6 +107,11 @@ const MANAGED: [(&str, &str); 8] = [
     ("policy.deterministic", "use --deterministic"),
 ];
 
+/// Whether `mast eval` sets `key` itself: then what to use instead.
+pub fn managed_key(key: &str) -> Option<&'static str> {
+    MANAGED.iter().find(|(k, _)| *k == key).map(|(_, i)| *i)
+}
+
 /// The arguments of `mast eval`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
@@ -275,7 +280,7 @@ pub fn plan(args: &EvalArgs) -> anyhow::Result<Plan> {
                     "--set {kv:?}: expected KEY=VALUE, e.g. --set sim.task.max_steps=200"
                 )
             })?;
-        if let Some((_, instead)) = MANAGED.iter().find(|(k, _)| *k == key) {
+        if let Some(instead) = managed_key(key) {
             anyhow::bail!("--set {key}: mast eval sets it itself ({instead})");
         }
     }

@@ -325,6 +325,21 @@ impl System {
         gone
     }
 
+    /// CPU time (user + system) each running child has used so far, by
+    /// name, and the launcher's own (the router runs in it) as
+    /// `"launcher"`. Read from /proc; empty where there is none.
+    pub fn cpu_times(&self) -> Vec<(String, Duration)> {
+        let mut out: Vec<(String, Duration)> = self
+            .running
+            .iter()
+            .filter_map(|r| Some((r.name.clone(), process_cpu(r.child.id()?)?)))
+            .collect();
+        if let Some(t) = process_cpu(std::process::id()) {
+            out.push(("launcher".into(), t));
+        }
+        out
+    }
+
     /// Stops every child (SIGTERM, then a kill after a grace period) and
     /// closes the router.
     pub async fn stop(mut self) {
@@ -454,4 +469,52 @@ pub async fn router_only(listen: &str, zenoh_config: Option<PathBuf>) -> anyhow:
     mast_bus::shutdown_signal().await;
     let _ = session.close().await;
     Ok(())
+}
+
+/// User + system CPU time of process `pid`, from `/proc/PID/stat` (fields
+/// 14 and 15, in clock ticks); `None` where /proc does not have it.
+pub fn process_cpu(pid: u32) -> Option<Duration> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    parse_proc_stat_cpu(&stat, clock_ticks_per_second())
+}
+
+fn clock_ticks_per_second() -> u64 {
+    // SAFETY: sysconf has no preconditions.
+    let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if t > 0 {
+        t as u64
+    } else {
+        100
+    }
+}
+
+/// utime + stime of one `/proc/PID/stat` line. The command name (field 2)
+/// is in parentheses and may hold spaces, so fields count from the last `)`.
+fn parse_proc_stat_cpu(stat: &str, ticks_per_second: u64) -> Option<Duration> {
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let mut fields = rest.split_whitespace();
+    // After ")": field 3 (state) is the first; utime is field 14.
+    let utime: u64 = fields.nth(11)?.parse().ok()?;
+    let stime: u64 = fields.next()?.parse().ok()?;
+    Some(Duration::from_secs_f64(
+        (utime + stime) as f64 / ticks_per_second as f64,
+    ))
+}
+
+#[cfg(test)]
+mod cpu_tests {
+    use super::*;
+
+    #[test]
+    fn proc_stat_cpu_counts_user_and_system_ticks() {
+        let line = "4242 (mast sim) S 1 4242 4242 0 -1 4194304 900 0 0 0 250 50 0 0 20 0 9 0 1234 0 0";
+        assert_eq!(
+            parse_proc_stat_cpu(line, 100),
+            Some(Duration::from_secs(3))
+        );
+        assert_eq!(parse_proc_stat_cpu("4242 (x) S 1", 100), None);
+        assert_eq!(parse_proc_stat_cpu("garbage", 100), None);
+        // This process has used some CPU by now.
+        assert!(process_cpu(std::process::id()).is_some());
+    }
 }

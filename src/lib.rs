@@ -3,7 +3,7 @@
 //! ([`oracle`], [`agent`]) that can stand in for the policy, and the
 //! evaluation of agents on held-out episodes ([`eval`]), training
 //! ([`train`], the project's main job), and recording the bus to MCAP and
-//! replaying it ([`recorder`]). Its terminal output, with `mast train`'s
+//! replaying it ([`recorder`]), and learning curves as PNG ([`plot`]). Its terminal output, with `mast train`'s
 //! progress bar, goes through [`console`].
 
 pub mod agent;
@@ -12,5 +12,6 @@ pub mod eval;
 pub mod health;
 pub mod launcher;
 pub mod oracle;
+pub mod plot;
 pub mod recorder;
 pub mod train;

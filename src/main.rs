@@ -1,5 +1,5 @@
 //! `mast`: train a variant, bring the system up, run a router, run the
-//! oracle agent, or evaluate agents on held-out episodes.
+//! oracle agent, evaluate agents on held-out episodes, or plot a run.
 
 use clap::{Parser, Subcommand};
 use mast::launcher::{self, UpOptions};
@@ -97,6 +97,15 @@ enum Command {
     Eval(mast::eval::EvalArgs),
     /// Train a variant: sim, mapper, policy and trainer as local processes (the main job).
     Train(mast::train::TrainArgs),
+    /// Draw a run's learning curves (success, SPL, reward, losses against
+    /// env steps, from RUN_DIR/metrics.jsonl) into a PNG.
+    Plot {
+        /// A run directory of `mast train` (its --out).
+        run_dir: std::path::PathBuf,
+        /// The PNG to write [default: RUN_DIR/curves.png].
+        #[arg(long, value_name = "FILE.png")]
+        out: Option<std::path::PathBuf>,
+    },
 }
 
 #[derive(Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -248,6 +257,11 @@ fn main() -> ExitCode {
             }
             Command::Eval(args) => mast::eval::main(&args).await,
             Command::Train(args) => mast::train::main(&args).await,
+            Command::Plot { run_dir, out } => {
+                let png = mast::plot::plot_run(&run_dir, out.as_deref())?;
+                println!("{}", png.display());
+                Ok(())
+            }
         }
     });
     match result {

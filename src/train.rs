@@ -215,18 +215,23 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         }
     };
     let status = mast_bus::subscribe(system.router(), &keys.status("trainer"), 64).await?;
+    // The launcher's queue of finished episodes (what `mast up` counts) is
+    // not needed here: drained, so it never fills.
+    let episodes: flume::Receiver<zenoh::sample::Sample> = (*system.episodes()).clone();
     let shutdown = mast_bus::shutdown_signal();
     tokio::pin!(shutdown);
     let mut check = tokio::time::interval(Duration::from_millis(250));
     let mut last: Option<Status> = None;
     let mut shown_update = None;
     let mut outcome = Ok(());
+    let mut cpu: std::collections::BTreeMap<String, Duration> = Default::default();
     loop {
         tokio::select! {
             _ = &mut shutdown => {
                 console::line(&format!("mast train: interrupted; the last checkpoint is in {}", a.out.join("checkpoints").display()));
                 break;
             }
+            _ = episodes.recv_async() => {}
             s = status.recv_async() => {
                 if let Ok(s) = s {
                     if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
@@ -236,6 +241,11 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
                 }
             }
             _ = check.tick() => {
+                // Sampled while they run: a child that has exited is gone
+                // from /proc, so its last sample (≤ 250 ms old) stands.
+                for (name, t) in system.cpu_times() {
+                    cpu.insert(name, t);
+                }
                 let gone = system.reap();
                 if let Some((_, st)) = gone.iter().find(|(n, _)| n == "trainer") {
                     if !st.success() {
@@ -256,11 +266,16 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     let model = final_model(&a.out);
     let metrics = std::fs::read_to_string(a.out.join("metrics.jsonl")).unwrap_or_default();
     match metrics.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()) {
-        Some(m) => eprintln!(
-            "mast train: update {} | {} env steps | {} episodes | success {:.2} SPL {:.2} (last 100 training episodes)",
-            m["update"], m["env_steps"], m["episodes"],
-            m["success"].as_f64().unwrap_or(0.0), m["spl"].as_f64().unwrap_or(0.0)
-        ),
+        Some(m) => {
+            eprintln!(
+                "mast train: update {} | {} env steps | {} episodes | success {:.2} SPL {:.2} (last 100 training episodes)",
+                m["update"], m["env_steps"], m["episodes"],
+                m["success"].as_f64().unwrap_or(0.0), m["spl"].as_f64().unwrap_or(0.0)
+            );
+            if let Some(line) = cpu_per_step_line(&cpu, m["env_steps"].as_u64().unwrap_or(0)) {
+                eprintln!("{line}");
+            }
+        }
         None => {
             if let Some(st) = last {
                 eprintln!("mast train: {}", st.detail);
@@ -269,16 +284,103 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     }
     match model {
         Some(m) => {
-            let side = ModelConfig::preset(a.variant, a.preset).image_size;
+            let mast = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("mast"));
+            let curves = match crate::plot::plot_run(&a.out, None) {
+                Ok(png) => png.display().to_string(),
+                Err(e) => format!("none ({e})"),
+            };
             println!(
-                "model: {m}\nmetrics: {metrics}\nevaluate: mast eval --model {m} --set sim.camera.width={side} --set sim.camera.height={side}",
+                "model: {m}\nmetrics: {metrics}\ncurves: {curves}\nevaluate: {eval}",
                 m = m.display(),
                 metrics = a.out.join("metrics.jsonl").display(),
+                eval = evaluate_command(a, &runnable_path(&mast), &m),
             )
         }
         None => println!("no checkpoint was written (the budget ended before the first update)"),
     }
     Ok(())
+}
+
+/// The closing line on CPU cost: each service's CPU time (user + system,
+/// start-up included) divided by the env steps learned from, in ms, in
+/// the launcher's order of services; `None` without steps or samples.
+pub fn cpu_per_step_line(
+    cpu: &std::collections::BTreeMap<String, Duration>,
+    env_steps: u64,
+) -> Option<String> {
+    if env_steps == 0 || cpu.is_empty() {
+        return None;
+    }
+    let order = ["sim", "mapper", "policy", "trainer", "recorder", "launcher"];
+    let mut names: Vec<&String> = cpu.keys().collect();
+    names.sort_by_key(|n| order.iter().position(|o| o == n).unwrap_or(order.len()));
+    let per_step = |t: &Duration| t.as_secs_f64() * 1e3 / env_steps as f64;
+    let parts: Vec<String> = names
+        .iter()
+        .map(|n| format!("{n} {:.2}", per_step(&cpu[*n])))
+        .collect();
+    let total: f64 = cpu.values().map(per_step).sum();
+    Some(format!(
+        "mast train: CPU-ms per env step: {} | total {total:.2} (launcher = the router and this console; /proc, over {env_steps} env steps)",
+        parts.join(", ")
+    ))
+}
+
+/// The `mast eval` command line that scores `model` on the task it was
+/// trained on, ready to paste into a shell: the training's config file
+/// and `--set`s (but those `mast eval` manages itself, see
+/// [`crate::eval::managed_key`]), then what the preset fixes for the
+/// services that score it (camera size, map crop and cell size).
+pub fn evaluate_command(a: &TrainArgs, mast: &Path, model: &Path) -> String {
+    let mut words = vec![
+        mast.display().to_string(),
+        "eval".into(),
+        "--model".into(),
+        model.display().to_string(),
+    ];
+    if let Some(c) = &a.config {
+        words.extend(["--config".into(), c.display().to_string()]);
+    }
+    let task = agreed_settings(a)
+        .into_iter()
+        .filter(|s| s.starts_with("sim.camera.") || s.starts_with("mapper."));
+    for s in a.set.iter().cloned().chain(task) {
+        let key = s.split_once('=').map_or(s.as_str(), |(k, _)| k.trim());
+        if crate::eval::managed_key(key).is_none() {
+            words.extend(["--set".into(), s]);
+        }
+    }
+    if a.namespace != "mast" {
+        words.extend(["--namespace".into(), a.namespace.clone()]);
+    }
+    words
+        .iter()
+        .map(|w| shell_quote(w))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// `path` as a user at this working directory types it: relative and
+/// starting with `./` when it lies below the working directory, else as
+/// it is.
+pub fn runnable_path(path: &Path) -> PathBuf {
+    match std::env::current_dir().ok().and_then(|cwd| path.strip_prefix(cwd).ok().map(Path::to_path_buf)) {
+        Some(rel) if !rel.as_os_str().is_empty() => Path::new(".").join(rel),
+        _ => path.to_path_buf(),
+    }
+}
+
+/// One shell word for `s`: as it is when it holds nothing a POSIX shell
+/// treats specially, else in single quotes.
+pub fn shell_quote(s: &str) -> String {
+    let plain = !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-./=:,+@%^".contains(c));
+    if plain {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
 }
 
 /// The bar `mast train` shows at the bottom of a terminal (hidden when
@@ -432,6 +534,66 @@ mod tests {
             has(&s, "trainer.sync=true") && has(&s, "policy.swap=\"sync\""),
             "{s:?}"
         );
+    }
+
+    #[test]
+    fn the_evaluate_line_scores_the_model_on_the_task_it_learned() {
+        let a = args(&[
+            "--variant",
+            "mast",
+            "--config",
+            "configs/tiny.toml",
+            "--set",
+            "sim.task.max_steps=80",
+            "--set",
+            "sim.num_envs=9",
+            "--set",
+            "sim.scene_file=\"it's.glb\"",
+        ]);
+        let line = evaluate_command(&a, Path::new("./target/release/mast"), Path::new("runs/m.onnx"));
+        assert_eq!(
+            line,
+            "./target/release/mast eval --model runs/m.onnx --config configs/tiny.toml \
+             --set sim.task.max_steps=80 --set 'sim.scene_file=\"it'\\''s.glb\"' \
+             --set sim.camera.width=64 --set sim.camera.height=64 --set mapper.radius=4",
+            "the config, the user's settings but those eval manages (sim.num_envs), \
+             the preset's sizes, quoted for a shell"
+        );
+        let a = args(&["--variant", "rgbd", "--preset", "paper", "--namespace", "lab"]);
+        let line = evaluate_command(&a, Path::new("/opt/mast"), Path::new("m.onnx"));
+        assert_eq!(
+            line,
+            "/opt/mast eval --model m.onnx --set sim.camera.width=128 --set sim.camera.height=128 \
+             --namespace lab"
+        );
+        let a = args(&["--variant", "mast", "--preset", "paper"]);
+        let line = evaluate_command(&a, Path::new("mast"), Path::new("m.onnx"));
+        assert!(
+            line.ends_with("--set mapper.radius=16 --set mapper.cell_size=0.25"),
+            "{line}"
+        );
+        assert_eq!(shell_quote("a b"), "'a b'");
+        assert_eq!(shell_quote(""), "''");
+    }
+
+    #[test]
+    fn cpu_per_step_is_each_service_in_loop_order() {
+        let cpu: std::collections::BTreeMap<String, Duration> = [
+            ("trainer", 8.0),
+            ("launcher", 0.5),
+            ("sim", 4.0),
+            ("policy", 3.5),
+        ]
+        .into_iter()
+        .map(|(n, s)| (n.to_string(), Duration::from_secs_f64(s)))
+        .collect();
+        assert_eq!(
+            cpu_per_step_line(&cpu, 1000).unwrap(),
+            "mast train: CPU-ms per env step: sim 4.00, policy 3.50, trainer 8.00, launcher 0.50 \
+             | total 16.00 (launcher = the router and this console; /proc, over 1000 env steps)"
+        );
+        assert_eq!(cpu_per_step_line(&cpu, 0), None);
+        assert_eq!(cpu_per_step_line(&Default::default(), 5), None);
     }
 
     fn status(counters: &[(&str, u64)]) -> Status {

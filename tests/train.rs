@@ -80,6 +80,12 @@ fn train_updates_publishes_checkpoints_and_resumes() {
     assert_eq!(latest.trim(), "update-000003");
     let model = ckpts.join("update-000003/model.onnx");
     assert!(stdout.contains(&model.display().to_string()), "{stdout}");
+    // The learning curves, drawn at the end (where a font is installed).
+    let curves = dir.join("curves.png");
+    assert!(
+        stdout.contains(&format!("curves: {}", curves.display())) || stdout.contains("curves: none (no TrueType font"),
+        "{stdout}"
+    );
     let state: serde_json::Value =
         serde_json::from_slice(&std::fs::read(ckpts.join("update-000003/state.json")).unwrap())
             .unwrap();
@@ -207,10 +213,10 @@ fn bad_train_arguments_stop_before_anything_starts() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--steps must be positive"));
 }
 
-/// The learning check the issue asks for, in CI: rgbd on the tiny task for
-/// 24 000 env steps (about two minutes on 2 cores), then `mast
-/// eval` of the final model against the random agent on the same held-out
-/// episodes. Asserts on success, never on time.
+/// The learning check, in CI: rgbd on the tiny task for 24 000 env steps
+/// (about two minutes on 2 cores), then the `mast eval` line that `mast
+/// train` printed, scoring the final model against the random agent on the
+/// same held-out episodes. Asserts on success, never on time.
 #[test]
 fn the_trained_agent_beats_the_random_baseline_on_the_tiny_task() {
     let out = tempfile::tempdir().unwrap();
@@ -243,31 +249,25 @@ fn the_trained_agent_beats_the_random_baseline_on_the_tiny_task() {
         model.is_file(),
         "24000 / 256 → 94 updates (the last one rounds up)"
     );
+    // Scored by the command `mast train` printed, run as printed (plus the
+    // rows, episodes and output file of this check) in a shell.
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let line = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("evaluate: "))
+        .unwrap_or_else(|| panic!("an evaluate: line in {stdout}"));
     let json = out.path().join("eval.json");
-    let o = mast(&[
-        "eval",
-        "--model",
-        model.to_str().unwrap(),
-        "--agents",
-        "model,random",
-        "--episodes",
-        "40",
-        "--seeds",
-        "1",
-        "--envs",
-        "4",
-        "--config",
-        "configs/tiny.toml",
-        "--set",
-        "sim.camera.width=64",
-        "--set",
-        "sim.camera.height=64",
-        "--json",
-        json.to_str().unwrap(),
-    ]);
+    let o = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "{line} --agents model,random --episodes 40 --seeds 1 --envs 4 --json '{}'",
+            json.display()
+        ))
+        .output()
+        .expect("sh runs");
     assert!(
         o.status.success(),
-        "eval failed: {}",
+        "the printed evaluate line failed: {line}\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
@@ -278,6 +278,13 @@ fn the_trained_agent_beats_the_random_baseline_on_the_tiny_task() {
             .and_then(|r| r["success"]["mean"].as_f64())
             .unwrap_or_else(|| panic!("no {agent} row in {v}"))
     };
+    // The tiny task's episodes, not the full task's: goals 0.5–1.5 m away.
+    for run in v["rows"][0]["runs"].as_array().unwrap() {
+        for e in run["episodes"].as_array().unwrap() {
+            let g = e["geodesic_distance"].as_f64().unwrap();
+            assert!((0.5..=1.5 + 1e-3).contains(&g), "a tiny-task episode: {e}");
+        }
+    }
     let (trained, random) = (success("model"), success("random"));
     eprintln!("tiny task, 40 val episodes: trained success {trained:.2}, random {random:.2}");
     assert!(
