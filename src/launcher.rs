@@ -507,11 +507,9 @@ mod cpu_tests {
 
     #[test]
     fn proc_stat_cpu_counts_user_and_system_ticks() {
-        let line = "4242 (mast sim) S 1 4242 4242 0 -1 4194304 900 0 0 0 250 50 0 0 20 0 9 0 1234 0 0";
-        assert_eq!(
-            parse_proc_stat_cpu(line, 100),
-            Some(Duration::from_secs(3))
-        );
+        let line =
+            "4242 (mast sim) S 1 4242 4242 0 -1 4194304 900 0 0 0 250 50 0 0 20 0 9 0 1234 0 0";
+        assert_eq!(parse_proc_stat_cpu(line, 100), Some(Duration::from_secs(3)));
         assert_eq!(parse_proc_stat_cpu("4242 (x) S 1", 100), None);
         assert_eq!(parse_proc_stat_cpu("garbage", 100), None);
         // This process has used some CPU by now.

@@ -123,10 +123,7 @@ pub fn draw(rows: &[UpdateRow], title: &str) -> Result<Vec<u8>, PlotError> {
         let root = root
             .titled(title, ("sans-serif", 22))
             .map_err(|e| err(&e))?;
-        let x_max = rows
-            .iter()
-            .map(|r| r.env_steps)
-            .fold(1.0f64, f64::max);
+        let x_max = rows.iter().map(|r| r.env_steps).fold(1.0f64, f64::max);
         for (i, (area, (_, caption))) in root
             .split_evenly((2, 3))
             .iter()
@@ -283,27 +280,37 @@ mod tests {
 
         let err = read_metrics(&dir.path().join("absent.jsonl")).unwrap_err();
         assert!(matches!(err, PlotError::Missing(_)), "{err}");
-        assert!(err.to_string().contains("absent.jsonl: no such file"), "{err}");
+        assert!(
+            err.to_string().contains("absent.jsonl: no such file"),
+            "{err}"
+        );
 
         let p = write(dir.path(), "");
         let err = read_metrics(&p).unwrap_err().to_string();
-        assert!(err.ends_with("metrics.jsonl: empty: no update has finished yet"), "{err}");
+        assert!(
+            err.ends_with("metrics.jsonl: empty: no update has finished yet"),
+            "{err}"
+        );
 
-        let p = write(dir.path(), "{\"env_steps\":256}\n{\"env_steps\":51");
-        let err = read_metrics(&p).unwrap_err().to_string();
-        assert!(err.contains("metrics.jsonl:2: truncated"), "{err}");
-
-        let p = write(dir.path(), "{\"env_steps\":256}\n[1, 2]\n{\"env_steps\":3}\n");
-        let err = read_metrics(&p).unwrap_err().to_string();
-        assert!(err.contains("metrics.jsonl:2: not a JSON object"), "{err}");
-
-        let p = write(dir.path(), "{\"update\":1}\n");
-        let err = read_metrics(&p).unwrap_err().to_string();
-        assert!(err.contains("metrics.jsonl:1: no numeric \"env_steps\""), "{err}");
-
-        let p = write(dir.path(), "{\"env_steps\":1}\nnot json\n");
-        let err = read_metrics(&p).unwrap_err().to_string();
-        assert!(err.contains("metrics.jsonl:2: not JSON"), "{err}");
+        for (text, want) in [
+            (
+                "{\"env_steps\":256}\n{\"env_steps\":51",
+                "metrics.jsonl:2: truncated",
+            ),
+            (
+                "{\"env_steps\":256}\n[1, 2]\n{\"env_steps\":3}\n",
+                "metrics.jsonl:2: not a JSON object",
+            ),
+            (
+                "{\"update\":1}\n",
+                "metrics.jsonl:1: no numeric \"env_steps\"",
+            ),
+            ("{\"env_steps\":1}\nnot json\n", "metrics.jsonl:2: not JSON"),
+        ] {
+            let p = write(dir.path(), text);
+            let err = read_metrics(&p).unwrap_err().to_string();
+            assert!(err.contains(want), "{text:?}: {err}");
+        }
     }
 
     #[test]
@@ -329,7 +336,8 @@ mod tests {
         write(dir.path(), &text);
         let out = plot_run(dir.path(), None).unwrap();
         assert_eq!(out, dir.path().join("curves.png"));
-        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&out).unwrap()));
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&out).unwrap()));
         let mut reader = decoder.read_info().unwrap();
         let mut img = vec![0; reader.output_buffer_size().unwrap()];
         let info = reader.next_frame(&mut img).unwrap();

@@ -265,7 +265,11 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     outcome?;
     let model = final_model(&a.out);
     let metrics = std::fs::read_to_string(a.out.join("metrics.jsonl")).unwrap_or_default();
-    match metrics.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()) {
+    match metrics
+        .lines()
+        .last()
+        .and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+    {
         Some(m) => {
             eprintln!(
                 "mast train: update {} | {} env steps | {} episodes | success {:.2} SPL {:.2} (last 100 training episodes)",
@@ -350,7 +354,7 @@ pub fn evaluate_command(a: &TrainArgs, mast: &Path, model: &Path) -> String {
             words.extend(["--set".into(), s]);
         }
     }
-    if a.namespace != "mast" {
+    if a.namespace != mast_msgs::keys::DEFAULT_NAMESPACE {
         words.extend(["--namespace".into(), a.namespace.clone()]);
     }
     words
@@ -364,7 +368,10 @@ pub fn evaluate_command(a: &TrainArgs, mast: &Path, model: &Path) -> String {
 /// starting with `./` when it lies below the working directory, else as
 /// it is.
 pub fn runnable_path(path: &Path) -> PathBuf {
-    match std::env::current_dir().ok().and_then(|cwd| path.strip_prefix(cwd).ok().map(Path::to_path_buf)) {
+    match std::env::current_dir()
+        .ok()
+        .and_then(|cwd| path.strip_prefix(cwd).ok().map(Path::to_path_buf))
+    {
         Some(rel) if !rel.as_os_str().is_empty() => Path::new(".").join(rel),
         _ => path.to_path_buf(),
     }
@@ -550,7 +557,11 @@ mod tests {
             "--set",
             "sim.scene_file=\"it's.glb\"",
         ]);
-        let line = evaluate_command(&a, Path::new("./target/release/mast"), Path::new("runs/m.onnx"));
+        let line = evaluate_command(
+            &a,
+            Path::new("./target/release/mast"),
+            Path::new("runs/m.onnx"),
+        );
         assert_eq!(
             line,
             "./target/release/mast eval --model runs/m.onnx --config configs/tiny.toml \
@@ -559,7 +570,14 @@ mod tests {
             "the config, the user's settings but those eval manages (sim.num_envs), \
              the preset's sizes, quoted for a shell"
         );
-        let a = args(&["--variant", "rgbd", "--preset", "paper", "--namespace", "lab"]);
+        let a = args(&[
+            "--variant",
+            "rgbd",
+            "--preset",
+            "paper",
+            "--namespace",
+            "lab",
+        ]);
         let line = evaluate_command(&a, Path::new("/opt/mast"), Path::new("m.onnx"));
         assert_eq!(
             line,

@@ -83,7 +83,8 @@ fn train_updates_publishes_checkpoints_and_resumes() {
     // The learning curves, drawn at the end (where a font is installed).
     let curves = dir.join("curves.png");
     assert!(
-        stdout.contains(&format!("curves: {}", curves.display())) || stdout.contains("curves: none (no TrueType font"),
+        stdout.contains(&format!("curves: {}", curves.display()))
+            || stdout.contains("curves: none (no TrueType font"),
         "{stdout}"
     );
     let state: serde_json::Value =
