@@ -741,6 +741,7 @@ async fn run_job(plan: &Plan, job: &Job) -> anyhow::Result<SeedRun> {
         record: None,
         record_topics: Vec::new(),
         telemetry: None,
+        certs: None,
     };
     eprintln!(
         "eval: {} {} seed {}: starting (episodes {}..{} of {}, run {})",

@@ -4,7 +4,8 @@
 //! [`start`] brings such a system up for callers that drive it themselves
 //! (`mast eval` brings one up per agent and seed).
 
-use mast_bus::{BusConfig, BusError, Mode, QueuedSubscriber};
+use mast_bus::config::DEFAULT_ROUTER_ENDPOINT;
+use mast_bus::{BusConfig, BusError, Mode, QueuedSubscriber, TlsConfig};
 use mast_msgs::{decode, EpisodeEnd, Keys};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -44,6 +45,21 @@ pub struct UpOptions {
     pub record_topics: Vec<String>,
     /// Where the services' Rerun telemetry goes (default: their config).
     pub telemetry: Option<TelemetryTarget>,
+    /// A secured bus: the `mast certs` directory. The router runs in secure
+    /// mode (`router` must then be a `quic/` endpoint) and each child gets
+    /// its own identity's certificate: the oracle the policy's, the
+    /// recorder its own.
+    pub certs: Option<PathBuf>,
+}
+
+impl UpOptions {
+    /// `--set bus.tls.*` flags for a child holding `identity`, if the bus is secured.
+    fn tls_args(&self, identity: &str) -> Vec<String> {
+        self.certs
+            .as_ref()
+            .map(|dir| TlsConfig::from_dir(dir, identity).as_set_flags())
+            .unwrap_or_default()
+    }
 }
 
 /// Telemetry for every service of a system, set by the launcher.
@@ -177,8 +193,27 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
         );
     }
     let keys = Keys::new(&opts.namespace)?;
-    let router = open_router(&opts.router).await?;
-    tracing::info!("router listening on {}", opts.router);
+    let router = match &opts.certs {
+        Some(dir) => {
+            anyhow::ensure!(
+                opts.router.starts_with("quic/"),
+                "--certs: the router endpoint {} must be quic/ (e.g. {DEFAULT_SECURE_ROUTER_ENDPOINT})",
+                opts.router
+            );
+            let r = open_secure_router(&opts.router, dir, &keys).await?;
+            tracing::info!(
+                "router listening on {}: mutual TLS (QUIC) with {}",
+                opts.router,
+                dir.display()
+            );
+            r
+        }
+        None => {
+            let r = open_router(&opts.router).await?;
+            tracing::info!("router listening on {}", opts.router);
+            r
+        }
+    };
     let episodes = mast_bus::subscribe(&router, &keys.episode_end_all(), 1024).await?;
 
     let mute = Arc::new(AtomicBool::new(false));
@@ -235,6 +270,7 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
             .arg("--out")
             .arg(out)
             .args(&opts.child_args)
+            .args(opts.tls_args("recorder"))
             // --record names this run's file: replace an older one there
             // (a recorder started on its own picks a free name instead).
             .args(["--set", "recorder.overwrite=true"]);
@@ -275,7 +311,8 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
         cmd.env(mast_telemetry::RECORDING_ID_ENV, &recording_id);
         cmd.arg("--connect")
             .arg(&opts.router)
-            .args(&opts.child_args);
+            .args(&opts.child_args)
+            .args(opts.tls_args(name));
         running.push(spawn(name, cmd, &mute)?);
     }
     if opts.agent.is_some() {
@@ -284,7 +321,8 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
         cmd.arg("oracle")
             .arg("--connect")
             .arg(&opts.router)
-            .args(&opts.child_args);
+            .args(&opts.child_args)
+            .args(opts.tls_args("policy"));
         running.push(spawn("oracle", cmd, &mute)?);
     }
     anyhow::ensure!(
@@ -463,12 +501,63 @@ async fn stop_all(running: &mut [Running]) {
 }
 
 /// `mast router`: only the router, for running single services by hand.
-pub async fn router_only(listen: &str, zenoh_config: Option<PathBuf>) -> anyhow::Result<()> {
-    let session = open_router_with(listen, zenoh_config).await?;
-    tracing::info!("router listening on {listen}; Ctrl-C to stop");
+pub async fn router_only(
+    listen: Option<String>,
+    zenoh_config: Option<PathBuf>,
+    certs: Option<PathBuf>,
+    namespace: &str,
+) -> anyhow::Result<()> {
+    let listen = router_endpoint(listen.as_deref(), certs.is_some());
+    let session = match &certs {
+        Some(dir) => {
+            let s = open_secure_router(&listen, dir, &Keys::new(namespace)?).await?;
+            tracing::info!(
+                "router listening on {listen}: mutual TLS (QUIC) with {}, access control by certificate \
+                 for namespace {namespace}; Ctrl-C to stop",
+                dir.display()
+            );
+            s
+        }
+        None => {
+            let s = open_router_with(&listen, zenoh_config).await?;
+            tracing::info!("router listening on {listen}; Ctrl-C to stop");
+            s
+        }
+    };
     mast_bus::shutdown_signal().await;
     let _ = session.close().await;
     Ok(())
+}
+
+/// The router endpoint: `given`, else loopback port 7447, `tls/` on a
+/// secured bus (QUIC: `quic/`) and `tcp/` otherwise.
+pub fn router_endpoint(given: Option<&str>, secure: bool) -> String {
+    match (given, secure) {
+        (Some(e), _) => e.to_string(),
+        (None, true) => DEFAULT_SECURE_ROUTER_ENDPOINT.to_string(),
+        (None, false) => DEFAULT_ROUTER_ENDPOINT.to_string(),
+    }
+}
+
+/// Where a secure router listens by default.
+pub const DEFAULT_SECURE_ROUTER_ENDPOINT: &str = "quic/127.0.0.1:7447";
+
+/// A secure router's session: mutual TLS over QUIC on `listen` with the `router`
+/// identity of the `mast certs` directory `certs`, and access control by
+/// certificate common name for the namespace of `keys`
+/// ([`mast_bus::acl`]).
+pub async fn open_secure_router(
+    listen: &str,
+    certs: &Path,
+    keys: &Keys,
+) -> Result<zenoh::Session, BusError> {
+    let cfg = mast_bus::acl::secure_router_config(&[listen.to_string()], certs, keys)?;
+    zenoh::open(cfg).await.map_err(|e| BusError::Open {
+        mode: "router",
+        connect: vec![],
+        listen: vec![listen.to_string()],
+        reason: e.to_string(),
+    })
 }
 
 /// User + system CPU time of process `pid`, from `/proc/PID/stat` (fields

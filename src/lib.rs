@@ -3,10 +3,13 @@
 //! ([`oracle`], [`agent`]) that can stand in for the policy, and the
 //! evaluation of agents on held-out episodes ([`eval`]), training
 //! ([`train`], the project's main job), and recording the bus to MCAP and
-//! replaying it ([`recorder`]), and learning curves as PNG ([`plot`]). Its terminal output, with `mast train`'s
-//! progress bar, goes through [`console`].
+//! replaying it ([`recorder`]), learning curves as PNG ([`plot`]), and the
+//! secured bus's certificates ([`certs`]) and what it costs ([`bench_bus`]). Its terminal output, with `mast
+//! train`'s progress bar, goes through [`console`].
 
 pub mod agent;
+pub mod bench_bus;
+pub mod certs;
 pub mod console;
 pub mod eval;
 pub mod health;

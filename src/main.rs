@@ -4,7 +4,6 @@
 use clap::{Parser, Subcommand};
 use mast::launcher::{self, UpOptions};
 use mast::oracle::OracleParams;
-use mast_bus::config::DEFAULT_ROUTER_ENDPOINT;
 use mast_bus::CommonArgs;
 use std::process::ExitCode;
 
@@ -32,9 +31,14 @@ enum Command {
         /// Stop after this many finished episodes and print Success/SPL.
         #[arg(long)]
         episodes: Option<u64>,
-        /// Endpoint the router listens on.
-        #[arg(long, default_value = DEFAULT_ROUTER_ENDPOINT)]
-        router: String,
+        /// Endpoint the router listens on [default: tcp/127.0.0.1:7447, or
+        /// quic/127.0.0.1:7447 with --certs].
+        #[arg(long)]
+        router: Option<String>,
+        /// A secured bus: mutual TLS and access control by certificate, with
+        /// the identities of this `mast certs` directory (docs/security.md).
+        #[arg(long, value_name = "DIR")]
+        certs: Option<std::path::PathBuf>,
         /// Configuration file passed to every service.
         #[arg(long)]
         config: Option<std::path::PathBuf>,
@@ -67,13 +71,29 @@ enum Command {
     Replay(mast::recorder::ReplayArgs),
     /// Run only the Zenoh router (to start services one by one).
     Router {
-        #[arg(long, default_value = DEFAULT_ROUTER_ENDPOINT)]
-        listen: String,
+        /// Endpoint to listen on [default: tcp/127.0.0.1:7447, or
+        /// quic/127.0.0.1:7447 with --certs].
+        #[arg(long)]
+        listen: Option<String>,
         /// A Zenoh JSON5 file to start from (access control, …); `--listen`
         /// and router mode are applied on top (see docker/zenoh-acl.json5).
-        #[arg(long, value_name = "FILE.json5")]
+        #[arg(long, value_name = "FILE.json5", conflicts_with = "certs")]
         zenoh_config: Option<std::path::PathBuf>,
+        /// Secure mode: mutual TLS over QUIC with the `router` identity of this `mast
+        /// certs` directory, and access control by certificate (who may
+        /// publish what: docs/security.md).
+        #[arg(long, value_name = "DIR")]
+        certs: Option<std::path::PathBuf>,
+        /// Namespace the secure router's access control covers.
+        #[arg(long, default_value = mast_msgs::keys::DEFAULT_NAMESPACE, requires = "certs")]
+        namespace: String,
     },
+    /// Make the secured bus's CA and a key and certificate per service
+    /// identity (router, sim, mapper, policy, trainer, recorder, observer).
+    Certs(mast::certs::CertsArgs),
+    /// Measure what the secured bus costs: observation-action round trips
+    /// through a loopback router, plain TCP against mutual TLS over QUIC, p50/p99.
+    BenchBus(mast::bench_bus::BenchBusArgs),
     /// Check that a service of a running system is alive (exit 0) or not
     /// (exit 1, with the reason): for container health checks.
     Health {
@@ -188,6 +208,7 @@ fn main() -> ExitCode {
                 record_topics,
                 viewer,
                 rrd,
+                certs,
             } => {
                 let mut child_args = vec![
                     "--run-id".to_string(),
@@ -210,7 +231,8 @@ fn main() -> ExitCode {
                     without.push("trainer".into());
                 }
                 launcher::up(UpOptions {
-                    router,
+                    router: launcher::router_endpoint(router.as_deref(), certs.is_some()),
+                    certs,
                     without,
                     agent,
                     episodes,
@@ -227,7 +249,11 @@ fn main() -> ExitCode {
             Command::Router {
                 listen,
                 zenoh_config,
-            } => launcher::router_only(&listen, zenoh_config).await,
+                certs,
+                namespace,
+            } => launcher::router_only(listen, zenoh_config, certs, &namespace).await,
+            Command::Certs(args) => mast::certs::main(&args),
+            Command::BenchBus(args) => mast::bench_bus::main(&args).await,
             Command::Oracle { common, episodes } => {
                 let cfg: AgentConfig = mast_bus::config::load(&common)?;
                 mast::agent::run(

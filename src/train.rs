@@ -42,9 +42,15 @@ pub struct TrainArgs {
     /// Seed of the initial weights, of action sampling and of minibatches.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Endpoint the router listens on.
-    #[arg(long, default_value = mast_bus::config::DEFAULT_ROUTER_ENDPOINT)]
-    pub router: String,
+    /// Endpoint the router listens on [default: tcp/127.0.0.1:7447, or
+    /// quic/127.0.0.1:7447 with --certs].
+    #[arg(long)]
+    pub router: Option<String>,
+    /// Train on a secured bus: mutual TLS over QUIC and access control by
+    /// certificate, with the identities of this `mast certs` directory
+    /// (docs/security.md).
+    #[arg(long, value_name = "DIR")]
+    pub certs: Option<PathBuf>,
     /// Configuration file passed to every service (e.g. configs/tiny.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -186,7 +192,7 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         without.push("mapper".to_string());
     }
     let opts = UpOptions {
-        router: a.router.clone(),
+        router: crate::launcher::router_endpoint(a.router.as_deref(), a.certs.is_some()),
         without,
         agent: None,
         episodes: None,
@@ -195,6 +201,7 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         record: a.record.clone(),
         record_topics: Vec::new(),
         telemetry: telemetry_target(a.viewer, a.rrd.as_ref()),
+        certs: a.certs.clone(),
     };
     eprintln!(
         "mast train: {} ({:?} preset), {} env steps on {} envs; run directory {}",

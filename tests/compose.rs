@@ -16,6 +16,10 @@
 //!   restart policies bring them back, the others say they wait, the run
 //!   goes on, the trainer resumes from its last checkpoint and the
 //!   recorder's killed file keeps what it wrote. Skipped like the above.
+//! - `compose_secured_bus_trains_and_refuses_intruders`: the system under
+//!   docker/compose.tls.yaml (mutual TLS, access control by certificate,
+//!   docs/security.md) trains, and intruders from the host are refused.
+//!   Skipped like the above.
 //! - `acl_only_the_sim_publishes_observations_and_the_trainer_weights`: a
 //!   router loading docker/zenoh-acl.json5, a sim with the sim's Zenoh id and
 //!   an intruding second sim without it (both the real binary), and sessions
@@ -26,7 +30,7 @@ mod common;
 
 use common::{binary, free_port, Service};
 use mast_bus::config::Mode;
-use mast_bus::BusConfig;
+use mast_bus::{BusConfig, TlsConfig};
 use mast_msgs::{decode, EpisodeEnd, Keys, Observation, Status};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -86,6 +90,8 @@ struct Project {
     tool: Vec<String>,
     name: String,
     env: Vec<(String, String)>,
+    /// Compose files applied over compose.yaml (`-f`), in order.
+    overlays: Vec<PathBuf>,
 }
 
 impl Project {
@@ -93,8 +99,11 @@ impl Project {
         let mut c = Command::new(&self.tool[0]);
         c.args(&self.tool[1..])
             .arg("-f")
-            .arg(repo().join("compose.yaml"))
-            .args(["-p", &self.name])
+            .arg(repo().join("compose.yaml"));
+        for o in &self.overlays {
+            c.arg("-f").arg(o);
+        }
+        c.args(["-p", &self.name])
             .args(args)
             .envs(self.env.iter().map(|(k, v)| (k, v)))
             .stdin(Stdio::null());
@@ -146,11 +155,21 @@ impl Drop for Project {
 
 /// A Zenoh client of the router at `endpoint`, as the services join it.
 async fn client(endpoint: &str, zenoh_config: Option<PathBuf>) -> zenoh::Session {
+    client_with(endpoint, zenoh_config, TlsConfig::default()).await
+}
+
+/// [`client`] with `[bus.tls]` settings.
+async fn client_with(
+    endpoint: &str,
+    zenoh_config: Option<PathBuf>,
+    tls: TlsConfig,
+) -> zenoh::Session {
     let bus = BusConfig {
         mode: Mode::Client,
         connect: vec![endpoint.to_string()],
         listen: vec![],
         zenoh_config,
+        tls,
         ..BusConfig::default()
     };
     mast_bus::open_session(&bus)
@@ -329,6 +348,7 @@ fn compose_up_swap_policy_for_oracle() {
             .iter()
             .map(|(k, v)| (k.to_string(), v.clone()))
             .collect(),
+        overlays: vec![],
     };
 
     let t_up = Instant::now();
@@ -560,6 +580,7 @@ fn compose_kill_and_restart_each_service() {
             .iter()
             .map(|(k, v)| (k.to_string(), v.clone()))
             .collect(),
+        overlays: vec![],
     };
     project.run(&["up", "-d"]);
     let port = project.stdout(&["port", "router", "7447"]);
@@ -750,6 +771,170 @@ fn compose_kill_and_restart_each_service() {
         drop(trainer_status);
         let _ = session.close().await;
     });
+}
+
+/// The whole system secured (docker/compose.tls.yaml over compose.yaml):
+/// every service joins the QUIC-only router (mutual TLS) with its own identity, the
+/// health checks pass, the trainer's weights reach the policy and updates
+/// go on; from the host, a client without a certificate cannot connect and
+/// one with the policy's certificate cannot put weights.
+#[test]
+fn compose_secured_bus_trains_and_refuses_intruders() {
+    let Some((tool, _engine)) = compose_or_skip("compose_secured_bus_trains_and_refuses_intruders")
+    else {
+        return;
+    };
+    let t0 = Instant::now();
+    build_images(true);
+    let config = mounted_config(&format!("{TASK}\n[ppo]\nrollout_length = 16\n"));
+    let certs = tempfile::tempdir().unwrap();
+    mast::certs::make(&mast::certs::CertsArgs {
+        out: certs.path().to_path_buf(),
+        hosts: vec![],
+        days: 1,
+        identities: vec![],
+    })
+    .expect("mast certs");
+    // The containers run as uid 10001: give them the (throw-away) files.
+    set_mode(certs.path(), 0o755);
+    for f in std::fs::read_dir(certs.path()).unwrap().flatten() {
+        set_mode(&f.path(), 0o644);
+    }
+    let env = [
+        ("MAST_CONFIG_DIR", config.path().display().to_string()),
+        ("MAST_CONFIG_FILE", "test.toml".to_string()),
+        ("MAST_CERTS_DIR", certs.path().display().to_string()),
+        ("MAST_ENVS", "2".into()),
+        ("MAST_STEPS", "1000000".into()),
+        ("MAST_RUN_ID", "compose-tls".into()),
+        ("MAST_ROUTER_PUBLISH", "127.0.0.1:".into()),
+    ];
+    let project = Project {
+        tool,
+        name: project_name(),
+        env: env
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .collect(),
+        overlays: vec![repo().join("docker/compose.tls.yaml")],
+    };
+    project.run(&["up", "-d"]);
+    // The secured router takes QUIC (UDP); compose.yaml's TCP port stays
+    // published but nothing inside answers on it.
+    let udp = project.stdout(&["port", "--protocol", "udp", "router", "7447"]);
+    let endpoint = format!(
+        "quic/127.0.0.1:{}",
+        udp.rsplit(':').next().expect("HOST:PORT")
+    );
+    let port = project.stdout(&["port", "router", "7447"]);
+    let port = port.rsplit(':').next().expect("HOST:PORT").to_string();
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let keys = Keys::new("mast").unwrap();
+    let observer = rt.block_on(client_with(
+        &endpoint,
+        None,
+        TlsConfig::from_dir(certs.path(), "observer"),
+    ));
+    let trainer_status = rt
+        .block_on(mast_bus::subscribe(
+            &observer,
+            &keys.status("trainer"),
+            1024,
+        ))
+        .unwrap();
+    let policy_status = rt
+        .block_on(mast_bus::subscribe(&observer, &keys.status("policy"), 1024))
+        .unwrap();
+    let weights = rt
+        .block_on(mast_bus::subscribe(&observer, &keys.weights(), 64))
+        .unwrap();
+    let actions = rt
+        .block_on(mast_bus::subscribe(&observer, &keys.action_all(), 8192))
+        .unwrap();
+    wait_healthy(
+        &project,
+        &["sim", "mapper", "policy", "trainer", "recorder"],
+    );
+    let c = trainer_counters(&rt, &trainer_status, "two updates", |c| c["updates"] >= 2);
+    println!(
+        "secured: up, healthy, {} updates in {:.1} s",
+        c["updates"],
+        t0.elapsed().as_secs_f32()
+    );
+    let served = rt.block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(120);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let Ok(Ok(s)) = tokio::time::timeout(left, policy_status.recv_async()).await else {
+                panic!("the policy reports no weights from the trainer within 120 s");
+            };
+            if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
+                let v = st.counters.get("weights_version").copied().unwrap_or(0);
+                if v >= 1 {
+                    return v;
+                }
+            }
+        }
+    });
+    println!("secured: the policy serves the trainer's weights version {served}");
+
+    // From the host: no certificate, no link.
+    let no_cert = rt.block_on(mast_bus::open_session(&BusConfig {
+        mode: Mode::Client,
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        listen: vec![],
+        connect_timeout_ms: 3000,
+        ..BusConfig::default()
+    }));
+    assert!(no_cert.is_err(), "a plain client is refused");
+    // The policy's certificate puts forged weights, then an action of its
+    // own: the action arrives, the weights do not.
+    let intruder = rt.block_on(client_with(
+        &endpoint,
+        None,
+        TlsConfig::from_dir(certs.path(), "policy"),
+    ));
+    rt.block_on(async {
+        while weights.try_recv().is_ok() {}
+        intruder
+            .put(keys.weights(), b"forged".to_vec())
+            .await
+            .unwrap();
+        intruder
+            .put(keys.action(99), b"intruder".to_vec())
+            .await
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let s = tokio::time::timeout(left, actions.recv_async())
+                .await
+                .expect("the intruder's own action arrives")
+                .unwrap();
+            if s.key_expr().as_str() == keys.action(99) {
+                break;
+            }
+        }
+        while let Ok(w) = weights.try_recv() {
+            assert_ne!(
+                w.payload().to_bytes().as_ref(),
+                b"forged",
+                "forged weights passed the router"
+            );
+        }
+        let _ = intruder.close().await;
+        drop((trainer_status, policy_status, weights, actions));
+        let _ = observer.close().await;
+    });
+    println!(
+        "secured: plain client refused, forged weights stopped; whole test {:.1} s",
+        t0.elapsed().as_secs_f32()
+    );
 }
 
 /// A directory holding `test.toml` = `toml`, for compose to mount

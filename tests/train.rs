@@ -127,35 +127,66 @@ fn train_updates_publishes_checkpoints_and_resumes() {
 /// does not depend on timing. Two MaAST runs with the same seeds (sim,
 /// mapper, policy, trainer as separate processes each time) must train the
 /// same weights, bit for bit, and have the same losses at every update.
+/// The second runs on a secured bus (`--certs`: mutual TLS over QUIC, access control
+/// by certificate), so this also shows that securing the bus changes
+/// nothing the learner sees.
 #[test]
-fn synchronous_training_runs_reproduce_bit_for_bit() {
+fn synchronous_training_runs_reproduce_bit_for_bit_on_a_plain_and_a_secured_bus() {
     let out = tempfile::tempdir().unwrap();
-    let run = |name: &str| {
+    let certs = out.path().join("certs");
+    let made = mast(&["certs", "--out", certs.to_str().unwrap()]);
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let run = |name: &str, certs: Option<&Path>| {
         let dir = out.path().join(name);
-        let o = mast(&[
-            "train",
-            "--sync",
-            "--variant",
-            "mast",
-            "--envs",
-            "2",
-            "--steps",
-            "96",
-            "--config",
-            "configs/tiny.toml",
-            "--set",
-            "ppo.rollout_length=16",
-            "--set",
-            "trainer.keep_models_every=1",
-            "--namespace",
-            &format!("e2e/sync-{name}"),
-            "--out",
-            dir.to_str().unwrap(),
-            "--router",
-            &router(),
-        ]);
+        let router = match certs {
+            Some(_) => format!("quic/127.0.0.1:{}", common::free_port()),
+            None => router(),
+        };
+        let mut secured = Vec::new();
+        if let Some(c) = certs {
+            secured = vec!["--certs".to_string(), c.display().to_string()];
+        }
+        let secured: Vec<&str> = secured.iter().map(String::as_str).collect();
+        let o = mast(
+            &[
+                &[
+                    "train",
+                    "--sync",
+                    "--variant",
+                    "mast",
+                    "--envs",
+                    "2",
+                    "--steps",
+                    "96",
+                    "--config",
+                    "configs/tiny.toml",
+                    "--set",
+                    "ppo.rollout_length=16",
+                    "--set",
+                    "trainer.keep_models_every=1",
+                    "--namespace",
+                    &format!("e2e/sync-{name}"),
+                    "--out",
+                    dir.to_str().unwrap(),
+                    "--router",
+                    &router,
+                ][..],
+                &secured,
+            ]
+            .concat(),
+        );
         let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
         assert!(o.status.success(), "mast train --sync failed: {stderr}");
+        if certs.is_some() {
+            assert!(
+                stderr.contains("mutual TLS"),
+                "the router is secured: {stderr}"
+            );
+        }
         assert!(stderr.contains("synchronous weights"), "{stderr}");
         let models: Vec<Vec<u8>> = (1..=3)
             .map(|u| {
@@ -165,8 +196,8 @@ fn synchronous_training_runs_reproduce_bit_for_bit() {
             .collect();
         (metrics(&dir), models)
     };
-    let (m1, models1) = run("a");
-    let (m2, models2) = run("b");
+    let (m1, models1) = run("a", None);
+    let (m2, models2) = run("b", Some(&certs));
     assert_eq!(m1.len(), 3);
     assert_eq!(m2.len(), 3);
     for (a, b) in m1.iter().zip(&m2) {

@@ -77,6 +77,97 @@ pub struct BusConfig {
     /// services may start before their router). Zenoh's
     /// `connect/timeout_ms` in `zenoh_config` wins over it.
     pub connect_timeout_ms: i64,
+    /// Mutual TLS (`[bus.tls]`): this service's certificate and key and the
+    /// CA that signs every identity on the bus. Default off (plain TCP).
+    /// See docs/security.md.
+    pub tls: TlsConfig,
+}
+
+/// The `[bus.tls]` table: files made by `mast certs`, all three or none.
+///
+/// With them the session speaks mutual TLS over Zenoh's QUIC transport
+/// only (`quic/` endpoints), shows its certificate to the router and accepts only a
+/// router whose certificate the CA signed for the endpoint's host name. The
+/// router tells services apart by the certificate's common name, which is
+/// the service identity (`sim`, `trainer`, …) its access control grants
+/// rights to.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TlsConfig {
+    /// The bus CA's certificate, PEM (`ca.pem` of `mast certs`).
+    pub ca: Option<PathBuf>,
+    /// This service's certificate, PEM (`<identity>.pem`).
+    pub certificate: Option<PathBuf>,
+    /// This service's private key, PEM (`<identity>-key.pem`); keep it
+    /// readable by the service alone.
+    pub private_key: Option<PathBuf>,
+}
+
+impl TlsConfig {
+    /// The three files, when TLS is on; `Ok(None)` when it is off; an error
+    /// naming what is missing when only some are set.
+    pub fn files(&self) -> Result<Option<TlsFiles<'_>>, String> {
+        match (&self.ca, &self.certificate, &self.private_key) {
+            (None, None, None) => Ok(None),
+            (Some(ca), Some(certificate), Some(private_key)) => Ok(Some(TlsFiles {
+                ca,
+                certificate,
+                private_key,
+            })),
+            _ => {
+                let missing: Vec<&str> = [
+                    ("bus.tls.ca", self.ca.is_none()),
+                    ("bus.tls.certificate", self.certificate.is_none()),
+                    ("bus.tls.private_key", self.private_key.is_none()),
+                ]
+                .into_iter()
+                .filter_map(|(k, m)| m.then_some(k))
+                .collect();
+                Err(format!(
+                    "TLS needs bus.tls.ca, bus.tls.certificate and bus.tls.private_key \
+                     together; {} not set",
+                    missing.join(" and ")
+                ))
+            }
+        }
+    }
+
+    /// The files `mast certs --out DIR` made for `identity`.
+    pub fn from_dir(dir: &std::path::Path, identity: &str) -> Self {
+        TlsConfig {
+            ca: Some(dir.join("ca.pem")),
+            certificate: Some(dir.join(format!("{identity}.pem"))),
+            private_key: Some(dir.join(format!("{identity}-key.pem"))),
+        }
+    }
+
+    /// `--set` flags that give a child process these settings.
+    pub fn as_set_flags(&self) -> Vec<String> {
+        let mut flags = Vec::new();
+        for (key, path) in [
+            ("ca", &self.ca),
+            ("certificate", &self.certificate),
+            ("private_key", &self.private_key),
+        ] {
+            if let Some(p) = path {
+                flags.push("--set".to_string());
+                // A TOML string: quoted and escaped.
+                flags.push(format!(
+                    "bus.tls.{key}={}",
+                    toml::Value::String(p.display().to_string())
+                ));
+            }
+        }
+        flags
+    }
+}
+
+/// The files of an enabled [`TlsConfig`].
+#[derive(Debug, Clone, Copy)]
+pub struct TlsFiles<'a> {
+    pub ca: &'a std::path::Path,
+    pub certificate: &'a std::path::Path,
+    pub private_key: &'a std::path::Path,
 }
 
 impl Default for BusConfig {
@@ -89,6 +180,7 @@ impl Default for BusConfig {
             multicast_scouting: false,
             zenoh_config: None,
             connect_timeout_ms: -1,
+            tls: TlsConfig::default(),
         }
     }
 }

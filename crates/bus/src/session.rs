@@ -1,7 +1,7 @@
 //! Opening a Zenoh session from a [`BusConfig`], and publishing protocol
 //! messages with their encoding (`application/cbor;<schema id>`).
 
-use crate::config::{BusConfig, Mode, DEFAULT_PEER_LISTEN};
+use crate::config::{BusConfig, Mode, TlsFiles, DEFAULT_PEER_LISTEN};
 use mast_msgs::{encode, Message};
 use zenoh::bytes::Encoding;
 
@@ -29,7 +29,11 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, BusError> {
         None => zenoh::Config::default(),
     };
     set(&mut cfg, "mode", &bus.mode.as_str())?;
+    let tls = bus.tls.files().map_err(BusError::Config)?;
     let listen = match (bus.mode, bus.listen.is_empty()) {
+        (Mode::Peer, true) if tls.is_some() => {
+            vec![DEFAULT_PEER_LISTEN.replacen("tcp/", "quic/", 1)]
+        }
         (Mode::Peer, true) => vec![DEFAULT_PEER_LISTEN.to_string()],
         _ => bus.listen.clone(),
     };
@@ -49,7 +53,60 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, BusError> {
         "scouting/multicast/enabled",
         &bus.multicast_scouting,
     )?;
+    if let Some(tls) = tls {
+        apply_tls(&mut cfg, tls, bus.connect.iter().chain(&listen))?;
+    }
     Ok(cfg)
+}
+
+/// Mutual TLS on every link, over QUIC: only `quic/` endpoints, this service's
+/// certificate shown on connect and on listen, peers' certificates checked
+/// against the CA (a listener refuses a client without one), and links
+/// closed when a certificate expires.
+fn apply_tls<'a>(
+    cfg: &mut zenoh::Config,
+    tls: TlsFiles<'_>,
+    endpoints: impl Iterator<Item = &'a String>,
+) -> Result<(), BusError> {
+    for (key, path) in [
+        ("bus.tls.ca", tls.ca),
+        ("bus.tls.certificate", tls.certificate),
+        ("bus.tls.private_key", tls.private_key),
+    ] {
+        if !path.is_file() {
+            return Err(BusError::Config(format!(
+                "{key} = {}: no such file (make the bus's certificates with `mast certs --out DIR`)",
+                path.display()
+            )));
+        }
+    }
+    for e in endpoints {
+        if !e.starts_with("quic/") {
+            return Err(BusError::Config(format!(
+                "endpoint {e:?}: with [bus.tls] set, the bus speaks mutual TLS over QUIC only; \
+                 use quic/HOST:PORT (e.g. quic/127.0.0.1:7447)"
+            )));
+        }
+    }
+    let path = |p: &std::path::Path| p.display().to_string();
+    set(cfg, "transport/link/protocols", &["quic"])?;
+    set(cfg, "transport/link/tls/root_ca_certificate", &path(tls.ca))?;
+    for side in ["connect", "listen"] {
+        set(
+            cfg,
+            &format!("transport/link/tls/{side}_certificate"),
+            &path(tls.certificate),
+        )?;
+        set(
+            cfg,
+            &format!("transport/link/tls/{side}_private_key"),
+            &path(tls.private_key),
+        )?;
+    }
+    set(cfg, "transport/link/tls/enable_mtls", &true)?;
+    set(cfg, "transport/link/tls/verify_name_on_connect", &true)?;
+    set(cfg, "transport/link/tls/close_link_on_expiration", &true)?;
+    Ok(())
 }
 
 /// Sets one Zenoh config key to `value` (written as JSON).
@@ -188,5 +245,58 @@ mod tests {
         };
         let cfg = zenoh_config(&bus).unwrap();
         assert_eq!(get(&cfg, "connect/timeout_ms"), serde_json::json!(2500));
+    }
+
+    #[test]
+    fn tls_settings_become_mutual_tls_on_tls_endpoints_only() {
+        let dir = tempfile::tempdir().unwrap();
+        for f in ["ca.pem", "sim.pem", "sim-key.pem"] {
+            std::fs::write(dir.path().join(f), "-").unwrap();
+        }
+        let mut bus = BusConfig {
+            connect: vec!["quic/router:7447".into()],
+            tls: crate::TlsConfig::from_dir(dir.path(), "sim"),
+            ..BusConfig::default()
+        };
+        let cfg = zenoh_config(&bus).unwrap();
+        let tls = get(&cfg, "transport/link/tls");
+        let path = |f: &str| serde_json::json!(dir.path().join(f).display().to_string());
+        assert_eq!(tls["root_ca_certificate"], path("ca.pem"));
+        assert_eq!(tls["connect_certificate"], path("sim.pem"));
+        assert_eq!(tls["connect_private_key"], path("sim-key.pem"));
+        assert_eq!(tls["enable_mtls"], serde_json::json!(true));
+        assert_eq!(
+            get(&cfg, "transport/link/protocols"),
+            serde_json::json!(["quic"])
+        );
+
+        // A peer's default listen endpoint is TLS too.
+        bus.mode = Mode::Peer;
+        let cfg = zenoh_config(&bus).unwrap();
+        assert_eq!(
+            get(&cfg, "listen/endpoints"),
+            serde_json::json!(["quic/127.0.0.1:0"])
+        );
+
+        // Plain endpoints, missing files and half the settings are refused.
+        bus.connect = vec!["tcp/router:7447".into()];
+        let err = zenoh_config(&bus).unwrap_err().to_string();
+        assert!(
+            err.contains("tcp/router:7447") && err.contains("quic/"),
+            "{err}"
+        );
+        bus.connect = vec!["quic/router:7447".into()];
+        std::fs::remove_file(dir.path().join("sim-key.pem")).unwrap();
+        let err = zenoh_config(&bus).unwrap_err().to_string();
+        assert!(
+            err.contains("bus.tls.private_key") && err.contains("sim-key.pem"),
+            "{err}"
+        );
+        bus.tls.ca = None;
+        let err = zenoh_config(&bus).unwrap_err().to_string();
+        assert!(
+            err.contains("bus.tls.ca") && err.contains("not set"),
+            "{err}"
+        );
     }
 }

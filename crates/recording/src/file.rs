@@ -261,9 +261,15 @@ impl Recording {
                 path: path.display().to_string(),
             });
         }
-        let stream = mcap::MessageStream::new(&bytes).map_err(|e| mcap_err(path, e))?;
+        // A chunk that claims an impossible uncompressed size would make the
+        // mcap reader reserve that much memory and abort the process: read
+        // only up to it, and say why the rest was left.
+        let (readable, mut truncated) = match implausible_chunk(&bytes) {
+            Some((at, why)) => (&bytes[..at], Some(why)),
+            None => (&bytes[..], None),
+        };
+        let stream = mcap::MessageStream::new(readable).map_err(|e| mcap_err(path, e))?;
         let mut messages = Vec::new();
-        let mut truncated = None;
         for m in stream {
             match m {
                 Ok(m) => {
@@ -291,7 +297,9 @@ impl Recording {
                     });
                 }
                 Err(e) => {
-                    truncated = Some(e.to_string());
+                    // Cut at a bad chunk, the reader's error about the cut
+                    // end says less than why it was cut.
+                    truncated.get_or_insert_with(|| e.to_string());
                     break;
                 }
             }
@@ -311,6 +319,55 @@ impl Recording {
         }
         out
     }
+}
+
+/// The largest uncompressed chunk [`Recording::open`] accepts: 1 GiB (the
+/// recorder writes chunks of 1 MiB, `SinkOptions::chunk_size`).
+pub const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+/// The byte offset of the first top-level MCAP record that is a Chunk
+/// claiming more than [`MAX_CHUNK_BYTES`] uncompressed, or more than 255
+/// times its compressed size plus 1 MiB (beyond what zstd or lz4 reach on
+/// real data), and why; `None` when every chunk is plausible. Records are
+/// walked by their length prefixes (opcode u8, length u64 LE); a length
+/// past the end of the file ends the walk (the reader reports the cut).
+fn implausible_chunk(bytes: &[u8]) -> Option<(usize, String)> {
+    const CHUNK: u8 = 0x06;
+    let u64_at = |i: usize| -> Option<u64> {
+        Some(u64::from_le_bytes(bytes.get(i..i + 8)?.try_into().ok()?))
+    };
+    let mut at = mcap::MAGIC.len();
+    while at + 9 <= bytes.len() {
+        let opcode = bytes[at];
+        let len = u64_at(at + 1)?;
+        let content = at + 9;
+        if opcode == CHUNK {
+            // message_start_time u64, message_end_time u64,
+            // uncompressed_size u64, uncompressed_crc u32, compression
+            // (u32 length + bytes), records (u64 length + bytes).
+            let uncompressed = u64_at(content + 16)?;
+            let compression_len =
+                u32::from_le_bytes(bytes.get(content + 28..content + 32)?.try_into().ok()?)
+                    as usize;
+            let compressed = u64_at(content + 32 + compression_len).unwrap_or(len);
+            let limit = MAX_CHUNK_BYTES.min(compressed.saturating_mul(255).saturating_add(1 << 20));
+            if uncompressed > limit {
+                return Some((
+                    at,
+                    format!(
+                        "the chunk at byte {at} claims {uncompressed} bytes uncompressed from \
+                         {compressed} compressed (at most {limit} accepted); the rest is not read"
+                    ),
+                ));
+            }
+        }
+        let next = (content as u64).checked_add(len)?;
+        if next > bytes.len() as u64 {
+            return None;
+        }
+        at = next as usize;
+    }
+    None
 }
 
 #[cfg(test)]
@@ -389,6 +446,49 @@ mod tests {
             (None, "text/plain")
         );
         assert_eq!((f.publish_time, f.data.as_slice()), (7, &b"hello"[..]));
+    }
+
+    /// Found by `mast-fuzz` (target `mcap`): a chunk header claiming an
+    /// impossible uncompressed size made the mcap reader reserve it and
+    /// abort the process. Now the messages before it are read and the
+    /// recording says where and why it stopped.
+    #[test]
+    fn a_chunk_claiming_an_impossible_size_ends_the_recording_instead_of_the_process() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.mcap");
+        let opts = SinkOptions {
+            flush_every: Duration::ZERO,
+            ..SinkOptions::default()
+        };
+        let mut sink = McapSink::create(&path, opts).unwrap();
+        for step in 0..6 {
+            sink.write(&action(0, step)).unwrap();
+        }
+        sink.finish().unwrap();
+        let mut bytes = std::fs::read(&path).unwrap();
+        // The chunks, by walking the records: opcode 0x06.
+        let mut chunks = Vec::new();
+        let mut at = mcap::MAGIC.len();
+        while at + 9 <= bytes.len() {
+            let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+            if bytes[at] == 0x06 {
+                chunks.push(at);
+            }
+            at += 9 + len;
+        }
+        assert!(chunks.len() >= 4, "one chunk per message: {chunks:?}");
+        let third = chunks[2];
+        // uncompressed_size: 16 bytes into the chunk's content.
+        let field = third + 9 + 16;
+        bytes[field..field + 8].copy_from_slice(&0x1414_1414_1414_1414u64.to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let rec = Recording::open(&path).unwrap();
+        assert_eq!(rec.messages.len(), 2, "the two chunks before it");
+        let why = rec.truncated.expect("the cut is reported");
+        assert!(
+            why.contains(&format!("byte {third}")) && why.contains("uncompressed"),
+            "{why}"
+        );
     }
 
     #[test]
