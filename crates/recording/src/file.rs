@@ -268,41 +268,11 @@ impl Recording {
             Some((at, why)) => (&bytes[..at], Some(why)),
             None => (&bytes[..], None),
         };
-        let stream = mcap::MessageStream::new(readable).map_err(|e| mcap_err(path, e))?;
         let mut messages = Vec::new();
-        for m in stream {
-            match m {
-                Ok(m) => {
-                    let ch = &m.channel;
-                    let schema = ch.schema.as_ref().map(|s| s.name.clone());
-                    let encoding = ch.metadata.get(ENCODING_KEY).cloned().unwrap_or_else(|| {
-                        let mime = if ch.message_encoding == MESSAGE_ENCODING {
-                            "application/cbor"
-                        } else {
-                            ch.message_encoding.as_str()
-                        };
-                        match &schema {
-                            Some(s) => format!("{mime};{s}"),
-                            None => mime.to_string(),
-                        }
-                    });
-                    messages.push(RecordedMessage {
-                        topic: ch.topic.clone(),
-                        encoding,
-                        schema,
-                        log_time: m.log_time,
-                        publish_time: m.publish_time,
-                        sequence: m.sequence,
-                        data: m.data.into_owned(),
-                    });
-                }
-                Err(e) => {
-                    // Cut at a bad chunk, the reader's error about the cut
-                    // end says less than why it was cut.
-                    truncated.get_or_insert_with(|| e.to_string());
-                    break;
-                }
-            }
+        if let Err(e) = read_messages(readable, &mut messages) {
+            // Cut at a bad chunk, the reader's error about the cut end says
+            // less than why it was cut.
+            truncated.get_or_insert(e);
         }
         Ok(Recording {
             path: path.to_path_buf(),
@@ -319,6 +289,93 @@ impl Recording {
         }
         out
     }
+}
+
+/// Every message of an MCAP file, in file order, into `out`; on an error
+/// the messages before it are kept and the error is returned.
+///
+/// mcap's own `MessageStream` does not bound the length of a record inside
+/// a chunk, so a corrupt length (found by fuzzing) made it reserve, say,
+/// 10^17 bytes and abort the process. This reads with its sans-io reader
+/// and a record length limit of the file's size times 256 (no record of a
+/// chunk compresses better than that), capped at [`MAX_CHUNK_BYTES`].
+fn read_messages(bytes: &[u8], out: &mut Vec<RecordedMessage>) -> Result<(), String> {
+    use mcap::records::Record;
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let limit = (bytes.len() as u64)
+        .saturating_mul(256)
+        .min(MAX_CHUNK_BYTES) as usize;
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_record_length_limit(limit),
+    );
+    let mut rest = bytes;
+    let mut schemas: HashMap<u16, String> = HashMap::new();
+    let mut channels: HashMap<u16, (String, String, Option<String>, Option<String>)> =
+        HashMap::new();
+    let mut past_data_end = false;
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|e| e.to_string())? {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            LinearReadEvent::Record { data, opcode } => {
+                if past_data_end {
+                    // The summary repeats schemas and channels.
+                    continue;
+                }
+                match mcap::parse_record(opcode, data).map_err(|e| e.to_string())? {
+                    Record::Schema { header, .. } => {
+                        schemas.insert(header.id, header.name);
+                    }
+                    Record::Channel(ch) => {
+                        let schema =
+                            match ch.schema_id {
+                                0 => None,
+                                id => Some(schemas.get(&id).cloned().ok_or(format!(
+                                    "channel {} names unknown schema {id}",
+                                    ch.id
+                                ))?),
+                            };
+                        let encoding = ch.metadata.get(ENCODING_KEY).cloned();
+                        channels.insert(ch.id, (ch.topic, ch.message_encoding, schema, encoding));
+                    }
+                    Record::Message { header, data } => {
+                        let (topic, message_encoding, schema, encoding) =
+                            channels.get(&header.channel_id).ok_or(format!(
+                                "a message on unknown channel {}",
+                                header.channel_id
+                            ))?;
+                        let encoding = encoding.clone().unwrap_or_else(|| {
+                            let mime = if message_encoding == MESSAGE_ENCODING {
+                                "application/cbor"
+                            } else {
+                                message_encoding.as_str()
+                            };
+                            match schema {
+                                Some(s) => format!("{mime};{s}"),
+                                None => mime.to_string(),
+                            }
+                        });
+                        out.push(RecordedMessage {
+                            topic: topic.clone(),
+                            encoding,
+                            schema: schema.clone(),
+                            log_time: header.log_time,
+                            publish_time: header.publish_time,
+                            sequence: header.sequence,
+                            data: data.into_owned(),
+                        });
+                    }
+                    Record::DataEnd(_) => past_data_end = true,
+                    _ => {}
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The largest uncompressed chunk [`Recording::open`] accepts: 1 GiB (the
@@ -489,6 +546,18 @@ mod tests {
             why.contains(&format!("byte {third}")) && why.contains("uncompressed"),
             "{why}"
         );
+    }
+
+    /// Found by `mast-fuzz` (target `mcap`, seed 7, input 57): inside a
+    /// valid chunk, a record whose length field says about 1.4 × 10^17
+    /// bytes; mcap's `MessageStream` reserved that and aborted the process.
+    #[test]
+    fn a_record_claiming_an_impossible_length_ends_the_recording_instead_of_the_process() {
+        let file =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/fuzz-record-length.mcap");
+        let rec = Recording::open(&file).unwrap();
+        let why = rec.truncated.expect("the bad record is reported");
+        assert!(why.to_lowercase().contains("record"), "{why}");
     }
 
     #[test]
