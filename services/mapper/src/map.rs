@@ -560,10 +560,12 @@ impl EnvMapper {
     /// `Ok(None)` when the observation is stale: a step > 0 of an older
     /// `episode_id` than the current one, or a step ≤ the last applied step
     /// of the current episode (a repeat); it is ignored, never applied
-    /// twice. A newer `episode_id`, step 0 of an older one (a restarted sim
-    /// numbers its episodes from 0 again), or another `run_id`/`env_id`
-    /// than the current episode's, starts a new episode: the maps are
-    /// cleared and coverage starts again. Errors leave the state untouched.
+    /// twice. A newer `episode_id`, a step 0 after any later step (a
+    /// restarted sim numbers its episodes from 0 again, so its step 0 may
+    /// even carry the episode id the dead sim was in), or another
+    /// `run_id`/`env_id` than the current episode's, starts a new episode:
+    /// the maps are cleared and coverage starts again. Errors leave the
+    /// state untouched.
     pub fn update(&mut self, obs: &Observation) -> Result<Option<MapMsg>, MapError> {
         let h = &obs.header;
         let new_episode = match &self.episode {
@@ -572,6 +574,7 @@ impl EnvMapper {
             // Step 0 of an older episode: a restarted sim numbering its
             // episodes from 0 again; it starts a new episode below.
             Some(e) if h.episode_id < e.episode_id && h.step > 0 => return Ok(None),
+            Some(e) if h.step == 0 && e.last_step > 0 => true,
             Some(e) if h.episode_id == e.episode_id && h.step <= e.last_step => return Ok(None),
             Some(e) => h.episode_id != e.episode_id,
         };
@@ -1474,6 +1477,25 @@ mod tests {
         let alone = EnvMapper::new(fine()).update(&restarted).unwrap().unwrap();
         assert_eq!(msg, alone, "a restart resets the map");
         assert_eq!(m.current(), Some((0, 0)));
+        // Restarted again while still in its first episode: the new sim's
+        // step 0 carries the episode id the mapper is in, after later steps.
+        for step in seq.iter().skip(1).take(3) {
+            let mut later = step.clone();
+            later.header.episode_id = 0;
+            m.update(&later).unwrap().unwrap();
+        }
+        assert_eq!(m.current(), Some((0, 3)));
+        let msg = m.update(&restarted).unwrap().unwrap();
+        assert_eq!(
+            msg, alone,
+            "a step 0 after step 3 of the same episode resets"
+        );
+        assert_eq!(m.current(), Some((0, 0)));
+        assert_eq!(
+            m.update(&restarted).unwrap(),
+            None,
+            "and a re-sent step 0 is a repeat"
+        );
     }
 
     #[test]

@@ -452,10 +452,14 @@ pub async fn run(
 
 /// Whether an env's observation at `(episode, step)` still needs an answer,
 /// given the last one answered: it comes later in the episode order, or it
-/// starts another episode than the last answered one. The second case is a
-/// restarted sim, which numbers its episodes from 0 again (docs/protocol.md).
+/// is a step 0 after any other answered step. The second case is a
+/// restarted sim, which numbers its episodes from 0 again
+/// (docs/protocol.md), so its first step 0 may even carry the episode id
+/// the dead sim was in the middle of.
 fn unanswered(last: Option<&(u64, u32)>, episode: u64, step: u32) -> bool {
-    last.is_none_or(|&(ep, st)| (episode, step) > (ep, st) || (step == 0 && episode != ep))
+    last.is_none_or(|&(ep, st)| {
+        (episode, step) > (ep, st) || (step == 0 && (episode != ep || st > 0))
+    })
 }
 
 /// Logs an answer with what the model computed for it (probabilities,
@@ -548,5 +552,12 @@ mod tests {
             unanswered(Some(&(3, 7)), 0, 0),
             "a restarted sim's first episode"
         );
+        // Killed and restarted within its first episode, then stopped and
+        // started again in it: the new sim starts episode 0 again.
+        assert!(
+            unanswered(Some(&(0, 78)), 0, 0),
+            "a restarted sim's step 0 of the episode id the dead one was in"
+        );
+        assert!(!unanswered(Some(&(0, 0)), 0, 0), "a re-sent step 0");
     }
 }
