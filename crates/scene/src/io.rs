@@ -607,7 +607,24 @@ pub fn load_scene_with_report(path: &Path) -> Result<(Scene, LoadReport), SceneF
     })?;
     let mut report = LoadReport::new();
     let objects = match kind {
-        FileKind::Gltf => load_gltf(path, &bytes, &mut report)?,
+        // The gltf crate (1.4.1) panics on some documents it should refuse,
+        // e.g. a primitive attribute naming an accessor that does not exist
+        // (gltf-json's mesh validation indexes without a check): found by
+        // mutation fuzzing. A bad file must be an error, not a crash.
+        FileKind::Gltf => std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            load_gltf(path, &bytes, &mut report)
+        }))
+        .unwrap_or_else(|panic| {
+            let why = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown".into());
+            Err(SceneFileError::Gltf {
+                path: path.to_owned(),
+                msg: format!("the glTF reader failed on this file ({why})"),
+            })
+        })?,
         FileKind::Obj => load_obj(path, &bytes, &mut report)?,
     };
     if objects.is_empty() {
@@ -1152,6 +1169,26 @@ fn load_obj(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Files on which the gltf crate panicked (found by mutation fuzzing,
+    /// seed 7): each is now a [`SceneFileError::Gltf`], not a crash.
+    #[test]
+    fn files_the_gltf_reader_panicked_on_are_errors() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/fuzz-scenes");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let result = load_scene(&path);
+            assert!(
+                matches!(result, Err(SceneFileError::Gltf { .. })),
+                "{}: {:?}",
+                path.display(),
+                result.map(|s| s.objects.len())
+            );
+            n += 1;
+        }
+        assert_eq!(n, 24, "the whole corpus in {}", dir.display());
+    }
     use mast_msgs::mpcat40::{CHAIR, CHEST_OF_DRAWERS, SOFA, TABLE, TV_MONITOR, WALL};
 
     fn sample_scene() -> Scene {
