@@ -116,7 +116,8 @@ pub async fn run(
         // Forget answered steps of old episodes.
         answered.retain(|&(e, ep, _)| e != h.env_id || ep == h.episode_id);
     }
-    let _ = session.close().await;
+    drop(obs_sub);
+    mast_bus::close(session).await;
     Ok(())
 }
 

@@ -72,7 +72,8 @@ pub async fn record(args: &RecordArgs) -> anyhow::Result<()> {
         mast_bus::shutdown_signal(),
     )
     .await?;
-    let _ = session.close().await;
+    // record() has undeclared its subscribers.
+    mast_bus::close(session).await;
     let secs = summary.elapsed.as_secs_f64().max(1e-9);
     eprintln!(
         "recorded {} messages in {:.1} s into {}: {:.2} MB ({:.2} MB of payload, {:.1}× compression)",
@@ -112,7 +113,7 @@ pub async fn replay(args: &ReplayArgs) -> anyhow::Result<()> {
     let session = mast_bus::open_session(&cfg.bus).await?;
     let summary =
         mast_recording::replay(&session, &rec, &opts, mast_bus::shutdown_signal()).await?;
-    let _ = session.close().await;
+    mast_bus::close(session).await;
     if args.lockstep {
         eprintln!(
             "replayed {} messages: {} observations answered ({} as recorded, {} otherwise), {} re-sent{}",

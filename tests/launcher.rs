@@ -54,6 +54,8 @@ fn mast_up_runs_sim_and_oracle_to_the_episode_budget() {
     let spl: f64 = fields[5].parse().unwrap();
     assert_eq!(success, 1.0, "{summary}");
     assert!(spl > 0.9, "{summary}");
+    // A clean shutdown: no service (nor Zenoh in it) logs an error.
+    assert_eq!(common::error_lines(&stderr), Vec::<&str>::new(), "{stderr}");
 }
 
 #[test]
@@ -80,6 +82,7 @@ fn mast_up_runs_the_learned_policy_when_no_agent_is_named() {
     assert!(out.status.success(), "{stderr}");
     assert!(stderr.contains("[policy] "), "{stderr}");
     assert!(stdout.contains("episodes: 3"), "{stdout}");
+    assert_eq!(common::error_lines(&stderr), Vec::<&str>::new(), "{stderr}");
 }
 
 #[test]

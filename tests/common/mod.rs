@@ -54,6 +54,13 @@ pub fn tiny_task_args(connect: &str, namespace: &str, settings: &[String]) -> Ve
     args
 }
 
+/// The ERROR lines of a run's output (a service's log line, or Zenoh's):
+/// a normal run and its shutdown must print none.
+#[allow(dead_code)]
+pub fn error_lines(output: &str) -> Vec<&str> {
+    output.lines().filter(|l| l.contains(" ERROR ")).collect()
+}
+
 /// A loopback TCP port that was free a moment ago.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

@@ -14,7 +14,9 @@ pub mod session;
 pub use config::{BusConfig, CommonArgs, ConfigError, Mode, TlsConfig};
 pub use idle::IdleWatch;
 pub use rejects::Rejects;
-pub use session::{encoding_of, open_session, publish, subscribe, BusError, QueuedSubscriber};
+pub use session::{
+    close, encoding_of, open_session, publish, subscribe, BusError, QueuedSubscriber, CLOSE_GRACE,
+};
 
 /// Resolves on Ctrl-C (SIGINT) or SIGTERM (what `docker stop` and `mast up`
 /// send), whichever comes first.

@@ -193,6 +193,26 @@ pub async fn publish<M: Message>(
         .map_err(|e| BusError::Zenoh(e.to_string()))
 }
 
+/// How long [`close`] waits between a service's last undeclaration and
+/// closing its session: time for the router to act on the undeclarations
+/// and for samples already on the link to arrive (loopback or LAN: well
+/// under a millisecond; this leaves room for a loaded machine).
+pub const CLOSE_GRACE: std::time::Duration = std::time::Duration::from_millis(150);
+
+/// Closes a service's session cleanly. Call it after dropping (so
+/// undeclaring) the service's subscribers and queryables.
+///
+/// Zenoh's `Session::close` forgets the key expressions the router mapped
+/// for this session before it closes the link, so a sample that arrives in
+/// between is logged as `ERROR Received Data for unknown key_expr`: at every
+/// shutdown, with peers still publishing, users saw that line. With no
+/// subscription left, the router stops routing to this session; after
+/// [`CLOSE_GRACE`] nothing is in flight, and the close is quiet.
+pub async fn close(session: zenoh::Session) {
+    tokio::time::sleep(CLOSE_GRACE).await;
+    let _ = session.close().await;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -160,6 +160,7 @@ pub async fn run(
         counters.get("maps").copied().unwrap_or(0)
     );
     telemetry.close();
-    let _ = session.close().await;
+    drop(obs_sub);
+    mast_bus::close(session).await;
     Ok(())
 }

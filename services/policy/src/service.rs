@@ -446,7 +446,8 @@ pub async fn run(
         }
     }
     telemetry.close();
-    let _ = session.close().await;
+    drop((obs_sub, map_sub, weights_sub));
+    mast_bus::close(session).await;
     Ok(())
 }
 

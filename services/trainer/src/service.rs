@@ -669,7 +669,8 @@ pub async fn run(
     drop(job_tx);
     let _ = learner_thread.join();
     telemetry.close();
-    let _ = session.close().await;
+    drop((obs_sub, map_sub, act_sub, status_sub));
+    mast_bus::close(session).await;
     result
 }
 
