@@ -863,7 +863,8 @@ async fn collect(plan: &Plan, job: &Job, system: &mut System) -> anyhow::Result<
                 }
             }
             _ = tick.tick() => {
-                if let Some((name, status)) = system.reap().into_iter().next() {
+                if let Some(gone) = system.reap().into_iter().next() {
+                    let (name, status) = (gone.name, gone.status);
                     anyhow::bail!(
                         "{what}: {name} exited ({status}) after {}/{} episodes; its log is above \
                          (--verbose shows more)",

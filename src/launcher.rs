@@ -153,6 +153,57 @@ pub async fn open_router_with(
 struct Running {
     name: String,
     child: Child,
+    /// How it was started, to start it again ([`System::respawn`]).
+    spec: ChildSpec,
+}
+
+/// A child that has exited ([`System::reap`]), which
+/// [`System::respawn`] can start again.
+#[derive(Debug)]
+pub struct Exited {
+    pub name: String,
+    pub status: std::process::ExitStatus,
+    spec: ChildSpec,
+}
+
+/// A child's program, arguments and extra environment: what
+/// [`System::respawn`] starts again.
+#[derive(Debug, Clone)]
+struct ChildSpec {
+    program: PathBuf,
+    args: Vec<std::ffi::OsString>,
+    env: Vec<(String, String)>,
+}
+
+impl ChildSpec {
+    fn new(program: &Path) -> ChildSpec {
+        ChildSpec {
+            program: program.to_path_buf(),
+            args: Vec::new(),
+            env: Vec::new(),
+        }
+    }
+    fn arg(mut self, a: impl AsRef<std::ffi::OsStr>) -> ChildSpec {
+        self.args.push(a.as_ref().to_os_string());
+        self
+    }
+    fn args<I: IntoIterator<Item = S>, S: AsRef<std::ffi::OsStr>>(mut self, a: I) -> ChildSpec {
+        self.args
+            .extend(a.into_iter().map(|x| x.as_ref().to_os_string()));
+        self
+    }
+    fn env(mut self, k: &str, v: &str) -> ChildSpec {
+        self.env.push((k.to_string(), v.to_string()));
+        self
+    }
+    fn command(&self, extra: &[String]) -> Command {
+        let mut cmd = Command::new(&self.program);
+        cmd.args(&self.args).args(extra);
+        for (k, v) in &self.env {
+            cmd.env(k, v);
+        }
+        cmd
+    }
 }
 
 /// The directory `mast up` finds service binaries in: the one holding the
@@ -263,8 +314,8 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
         // The recorder's first status comes after its subscriptions are
         // declared; Zenoh gives them to each service as it connects.
         let ready = mast_bus::subscribe(&router, &keys.status("recorder"), 16).await?;
-        let mut cmd = Command::new(&exe);
-        cmd.arg("record")
+        let mut spec = ChildSpec::new(&exe)
+            .arg("record")
             .arg("--connect")
             .arg(&opts.router)
             .arg("--out")
@@ -275,9 +326,9 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
             // (a recorder started on its own picks a free name instead).
             .args(["--set", "recorder.overwrite=true"]);
         for t in &opts.record_topics {
-            cmd.arg("--topics").arg(t);
+            spec = spec.arg("--topics").arg(t);
         }
-        running.push(spawn("recorder", cmd, &mute)?);
+        running.push(spawn("recorder", spec, &[], &mute)?);
         match tokio::time::timeout(RECORDER_READY, ready.recv_async()).await {
             Ok(Ok(_)) => tracing::info!("recorder: recording into {}", out.display()),
             _ => {
@@ -307,23 +358,23 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
             );
             continue;
         };
-        let mut cmd = Command::new(&bin);
-        cmd.env(mast_telemetry::RECORDING_ID_ENV, &recording_id);
-        cmd.arg("--connect")
+        let spec = ChildSpec::new(&bin)
+            .env(mast_telemetry::RECORDING_ID_ENV, &recording_id)
+            .arg("--connect")
             .arg(&opts.router)
             .args(&opts.child_args)
             .args(opts.tls_args(name));
-        running.push(spawn(name, cmd, &mute)?);
+        running.push(spawn(name, spec, &[], &mute)?);
     }
     if opts.agent.is_some() {
-        let mut cmd = Command::new(&exe);
-        cmd.env(mast_telemetry::RECORDING_ID_ENV, &recording_id);
-        cmd.arg("oracle")
+        let spec = ChildSpec::new(&exe)
+            .env(mast_telemetry::RECORDING_ID_ENV, &recording_id)
+            .arg("oracle")
             .arg("--connect")
             .arg(&opts.router)
             .args(&opts.child_args)
             .args(opts.tls_args("policy"));
-        running.push(spawn("oracle", cmd, &mute)?);
+        running.push(spawn("oracle", spec, &[], &mute)?);
     }
     anyhow::ensure!(
         !running.is_empty(),
@@ -349,13 +400,16 @@ impl System {
         &self.episodes
     }
 
-    /// Forgets the children that have exited and returns their names and
-    /// exit statuses.
-    pub fn reap(&mut self) -> Vec<(String, std::process::ExitStatus)> {
+    /// Forgets the children that have exited and returns them.
+    pub fn reap(&mut self) -> Vec<Exited> {
         let mut gone = Vec::new();
         self.running.retain_mut(|r| match r.child.try_wait() {
             Ok(Some(status)) => {
-                gone.push((r.name.clone(), status));
+                gone.push(Exited {
+                    name: r.name.clone(),
+                    status,
+                    spec: r.spec.clone(),
+                });
                 false
             }
             _ => true,
@@ -363,17 +417,35 @@ impl System {
         gone
     }
 
-    /// CPU time (user + system) each running child has used so far, by
-    /// name, and the launcher's own (the router runs in it) as
-    /// `"launcher"`. Read from /proc; empty where there is none.
-    pub fn cpu_times(&self) -> Vec<(String, Duration)> {
-        let mut out: Vec<(String, Duration)> = self
-            .running
+    /// The pids of the running children, by name.
+    pub fn pids(&self) -> Vec<(String, u32)> {
+        self.running
             .iter()
-            .filter_map(|r| Some((r.name.clone(), process_cpu(r.child.id()?)?)))
+            .filter_map(|r| Some((r.name.clone(), r.child.id()?)))
+            .collect()
+    }
+
+    /// Starts again a child that [`System::reap`] reported gone, as it was
+    /// started the first time, with `extra` arguments after the others
+    /// (the trainer's `--set trainer.resume=…`). Its CPU time starts over.
+    pub fn respawn(&mut self, gone: &Exited, extra: &[String]) -> anyhow::Result<u32> {
+        let r = spawn(&gone.name, gone.spec.clone(), extra, &self.mute)?;
+        let pid = r.child.id().unwrap_or(0);
+        self.running.push(r);
+        Ok(pid)
+    }
+
+    /// CPU time (user + system) each running child has used so far, by
+    /// name and pid, and the launcher's own (the router runs in it) as
+    /// `"launcher"`. Read from /proc; empty where there is none.
+    pub fn cpu_times(&self) -> Vec<(String, u32, Duration)> {
+        let mut out: Vec<(String, u32, Duration)> = self
+            .pids()
+            .into_iter()
+            .filter_map(|(name, pid)| Some((name, pid, process_cpu(pid)?)))
             .collect();
         if let Some(t) = process_cpu(std::process::id()) {
-            out.push(("launcher".into(), t));
+            out.push(("launcher".into(), std::process::id(), t));
         }
         out
     }
@@ -421,8 +493,8 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
                 }
             }
             _ = check.tick() => {
-                for (name, status) in system.reap() {
-                    tracing::warn!("{name} exited ({status}); the others keep running");
+                for gone in system.reap() {
+                    tracing::warn!("{} exited ({}); the others keep running", gone.name, gone.status);
                 }
                 if system.running.is_empty() {
                     tracing::info!("every service has exited");
@@ -442,7 +514,13 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn spawn(name: &str, mut cmd: Command, mute: &Arc<AtomicBool>) -> anyhow::Result<Running> {
+fn spawn(
+    name: &str,
+    spec: ChildSpec,
+    extra: &[String],
+    mute: &Arc<AtomicBool>,
+) -> anyhow::Result<Running> {
+    let mut cmd = spec.command(extra);
     cmd.stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .stdin(Stdio::null())
@@ -461,6 +539,7 @@ fn spawn(name: &str, mut cmd: Command, mute: &Arc<AtomicBool>) -> anyhow::Result
     Ok(Running {
         name: name.to_string(),
         child,
+        spec,
     })
 }
 
@@ -480,8 +559,20 @@ async fn stream<R: tokio::io::AsyncRead + Unpin>(
     }
 }
 
+/// Stops every child: the services first, then the recorder, so that the
+/// recording holds what the services publish as they stop (their last
+/// status heartbeats, with the final counters).
 async fn stop_all(running: &mut [Running]) {
-    for r in running.iter() {
+    let (mut recorder, mut services): (Vec<&mut Running>, Vec<&mut Running>) =
+        running.iter_mut().partition(|r| r.name == "recorder");
+    stop_group(&mut services).await;
+    stop_group(&mut recorder).await;
+}
+
+/// SIGTERM to each of `group`, then a kill for those still there after
+/// [`GRACE`].
+async fn stop_group(group: &mut [&mut Running]) {
+    for r in group.iter() {
         if let Some(pid) = r.child.id() {
             // SAFETY: kill(2) with a pid we spawned and still own.
             unsafe {
@@ -489,7 +580,7 @@ async fn stop_all(running: &mut [Running]) {
             }
         }
     }
-    for r in running.iter_mut() {
+    for r in group.iter_mut() {
         match tokio::time::timeout(GRACE, r.child.wait()).await {
             Ok(_) => tracing::info!("{}: stopped", r.name),
             Err(_) => {

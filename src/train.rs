@@ -81,6 +81,30 @@ pub struct TrainArgs {
     /// update). Default: asynchronous, like APPO.
     #[arg(long)]
     pub sync: bool,
+    /// Start a service again when it dies (a killed trainer resumes from
+    /// its newest checkpoint), as a supervisor would; a service that dies
+    /// more than 5 times in a minute ends the run. Default: a service that
+    /// exits ends the run.
+    #[arg(long)]
+    pub respawn: bool,
+}
+
+/// `--respawn` gives up on a service that dies this often ...
+const RESPAWN_BURST: usize = 5;
+/// ... within this long (a crash loop, not a fault being ridden out).
+const RESPAWN_WINDOW: Duration = Duration::from_secs(60);
+
+/// The extra `--set` a respawned trainer gets: resume from the run's newest
+/// checkpoint, if it has written one (else it starts over, as at first).
+pub fn respawned_trainer_args(out: &Path) -> Vec<String> {
+    if out.join("checkpoints").join("latest").exists() {
+        vec![
+            "--set".into(),
+            format!("trainer.resume={:?}", out.display().to_string()),
+        ]
+    } else {
+        Vec::new()
+    }
 }
 
 /// The launcher's telemetry target for `--viewer` / `--rrd DIR`.
@@ -231,7 +255,9 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     let mut last: Option<Status> = None;
     let mut shown_update = None;
     let mut outcome = Ok(());
-    let mut cpu: std::collections::BTreeMap<String, Duration> = Default::default();
+    // By (service, pid): a respawned service's time adds to its first one's.
+    let mut cpu: std::collections::BTreeMap<(String, u32), Duration> = Default::default();
+    let mut deaths: Vec<(String, std::time::Instant)> = Vec::new();
     loop {
         tokio::select! {
             _ = &mut shutdown => {
@@ -250,24 +276,21 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
             _ = check.tick() => {
                 // Sampled while they run: a child that has exited is gone
                 // from /proc, so its last sample (≤ 250 ms old) stands.
-                for (name, t) in system.cpu_times() {
-                    cpu.insert(name, t);
+                for (name, pid, t) in system.cpu_times() {
+                    cpu.insert((name, pid), t);
                 }
                 let gone = system.reap();
-                if let Some((_, st)) = gone.iter().find(|(n, _)| n == "trainer") {
-                    if !st.success() {
-                        outcome = Err(anyhow::anyhow!("the trainer failed ({st}); see its log above"));
-                    }
-                    break;
+                if gone.iter().any(|g| g.name == "trainer" && g.status.success()) {
+                    break; // the budget is spent
                 }
-                if let Some((name, st)) = gone.first() {
-                    outcome = Err(anyhow::anyhow!("{name} exited ({st}) during training"));
+                if let Err(e) = respawn_or_fail(a, &mut system, gone, &mut deaths) {
+                    outcome = Err(e);
                     break;
                 }
             }
         }
     }
-    system.stop_quietly().await;
+    system.stop().await;
     console::clear();
     outcome?;
     let model = final_model(&a.out);
@@ -283,7 +306,12 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
                 m["update"], m["env_steps"], m["episodes"],
                 m["success"].as_f64().unwrap_or(0.0), m["spl"].as_f64().unwrap_or(0.0)
             );
-            if let Some(line) = cpu_per_step_line(&cpu, m["env_steps"].as_u64().unwrap_or(0)) {
+            let mut by_service: std::collections::BTreeMap<String, Duration> = Default::default();
+            for ((name, _), t) in &cpu {
+                *by_service.entry(name.clone()).or_default() += *t;
+            }
+            if let Some(line) = cpu_per_step_line(&by_service, m["env_steps"].as_u64().unwrap_or(0))
+            {
                 eprintln!("{line}");
             }
         }
@@ -308,6 +336,50 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
             )
         }
         None => println!("no checkpoint was written (the budget ended before the first update)"),
+    }
+    Ok(())
+}
+
+/// What to do about children that died during training: with `--respawn`
+/// start each again (unless it is crash-looping), else end the run.
+fn respawn_or_fail(
+    a: &TrainArgs,
+    system: &mut launcher::System,
+    gone: Vec<launcher::Exited>,
+    deaths: &mut Vec<(String, std::time::Instant)>,
+) -> anyhow::Result<()> {
+    for g in gone {
+        let what = match g.name.as_str() {
+            "trainer" => format!("the trainer failed ({}); see its log above", g.status),
+            name => format!("{name} exited ({}) during training", g.status),
+        };
+        if !a.respawn {
+            anyhow::bail!("{what}");
+        }
+        let now = std::time::Instant::now();
+        deaths.retain(|(_, t)| now.duration_since(*t) < RESPAWN_WINDOW);
+        deaths.push((g.name.clone(), now));
+        let recent = deaths.iter().filter(|(n, _)| *n == g.name).count();
+        anyhow::ensure!(
+            recent <= RESPAWN_BURST,
+            "{what}: it died {recent} times in {RESPAWN_WINDOW:?}, so --respawn gives up on it"
+        );
+        let extra = if g.name == "trainer" {
+            respawned_trainer_args(&a.out)
+        } else {
+            Vec::new()
+        };
+        let pid = system.respawn(&g, &extra)?;
+        console::line(&format!(
+            "mast train: {} exited ({}); respawned it (pid {pid}{})",
+            g.name,
+            g.status,
+            if extra.is_empty() {
+                ""
+            } else {
+                ", resuming from its newest checkpoint"
+            }
+        ));
     }
     Ok(())
 }
@@ -484,6 +556,22 @@ mod tests {
 
     fn args(extra: &[&str]) -> TrainArgs {
         Cli::parse_from(std::iter::once("train").chain(extra.iter().copied())).train
+    }
+
+    #[test]
+    fn a_respawned_trainer_resumes_once_the_run_has_a_checkpoint() {
+        let dir = tempfile::tempdir().unwrap();
+        // No checkpoint yet: it starts over, as the first trainer did.
+        assert_eq!(respawned_trainer_args(dir.path()), Vec::<String>::new());
+        std::fs::create_dir_all(dir.path().join("checkpoints")).unwrap();
+        std::fs::write(dir.path().join("checkpoints/latest"), "update-000003\n").unwrap();
+        assert_eq!(
+            respawned_trainer_args(dir.path()),
+            vec![
+                "--set".to_string(),
+                format!("trainer.resume={:?}", dir.path().display().to_string())
+            ]
+        );
     }
 
     fn has(settings: &[String], s: &str) -> bool {

@@ -60,6 +60,8 @@ fn train_updates_publishes_checkpoints_and_resumes() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "mast train failed: {stderr}");
     assert!(stderr.contains("[mapper] "), "map variants run the mapper");
+    // A clean run and shutdown: no ERROR line from any service.
+    assert_eq!(common::error_lines(&stderr), Vec::<&str>::new(), "{stderr}");
     let m = metrics(&dir);
     assert_eq!(m.len(), 3, "{m:?}");
     for (i, line) in m.iter().enumerate() {
@@ -121,6 +123,94 @@ fn train_updates_publishes_checkpoints_and_resumes() {
             .trim(),
         "update-000004"
     );
+}
+
+/// The pid of `mast train`'s child running `exe` (`mast-sim`, …), if any.
+fn child_running(parent: u32, exe: &str) -> Option<u32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        let ppid: u32 = stat[stat.rfind(')')? + 2..]
+            .split_whitespace()
+            .nth(1)?
+            .parse()
+            .ok()?;
+        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+        let argv0 = cmd.split(|&b| b == 0).next()?;
+        (ppid == parent && String::from_utf8_lossy(argv0).ends_with(exe)).then_some(pid)
+    })
+}
+
+/// `mast train --respawn`: the sim and then the trainer are SIGKILLed
+/// mid-run; each is started again (the trainer from the run's newest
+/// checkpoint) and the run spends its whole budget.
+#[test]
+fn respawn_restarts_killed_services_and_the_run_finishes() {
+    for s in ["mast-sim", "mast-policy", "mast-trainer"] {
+        common::binary(s);
+    }
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().join("run");
+    let r = router();
+    let mut train = Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args([
+            "train",
+            "--variant",
+            "rgbd",
+            "--envs",
+            "2",
+            "--steps",
+            "1600",
+        ])
+        .args([
+            "--config",
+            "configs/tiny.toml",
+            "--set",
+            "ppo.rollout_length=16",
+        ])
+        .args(["--namespace", "e2e/respawn", "--router", &r, "--respawn"])
+        .arg("--out")
+        .arg(&dir)
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("mast runs");
+    let updates = |dir: &Path| {
+        std::fs::read_to_string(dir.join("metrics.jsonl"))
+            .map(|s| s.lines().count())
+            .unwrap_or(0)
+    };
+    let kill_after = |update: usize, exe: &str| {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+        while updates(&dir) < update {
+            assert!(std::time::Instant::now() < deadline, "no update {update}");
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        let pid = child_running(train.id(), exe).unwrap_or_else(|| panic!("no {exe} running"));
+        // SAFETY: kill(2) of a pid of this test's child's child.
+        unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) };
+    };
+    kill_after(2, "mast-sim");
+    kill_after(6, "mast-trainer");
+    let o = train.wait_with_output().expect("mast train ends");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("sim exited (signal: 9 (SIGKILL)); respawned it"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("trainer exited (signal: 9 (SIGKILL)); respawned it (pid")
+            && stderr.contains("resuming from its newest checkpoint"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("resumed from"), "{stderr}");
+    // 1600 steps of 2 envs × 16: 50 updates, the last at the budget; the
+    // resumed trainer numbers on from its checkpoint.
+    let m = metrics(&dir);
+    let last = m.last().expect("updates");
+    assert_eq!(last["update"], 50, "{m:?}");
+    assert_eq!(last["env_steps"], 1600, "{m:?}");
 }
 
 /// `mast train --sync`: every model serves exactly one rollout, so a run

@@ -151,6 +151,7 @@ pub async fn run(
     for obs in first {
         log_observation(&telemetry, &sim, &obs);
         send(&publishers, &mut last, &mut since, obs).await?;
+        *counters.entry("observations".into()).or_default() += 1;
     }
     tracing::info!("serving {} envs on {}", sim.num_envs(), keys.obs_all());
 
@@ -206,6 +207,7 @@ pub async fn run(
                     }
                     log_observation(&telemetry, &sim, &obs);
                     send(&publishers, &mut last, &mut since, obs).await?;
+                    *counters.entry("observations".into()).or_default() += 1;
                 }
             }
             _ = resend.tick() => {
@@ -217,6 +219,7 @@ pub async fn run(
                         publishers[env].put(last[env].clone()).await.map_err(zerr)?;
                         since[env] = Instant::now();
                         *counters.entry("resent".into()).or_default() += 1;
+                        *counters.entry("observations".into()).or_default() += 1;
                     }
                 }
             }
@@ -262,7 +265,8 @@ pub async fn run(
     };
     let _ = mast_bus::publish(&session, &status_key, &status).await;
     telemetry.close();
-    let _ = session.close().await;
+    drop((_actions, _scenes));
+    mast_bus::close(session).await;
     Ok(())
 }
 
