@@ -291,6 +291,70 @@ impl Recording {
     }
 }
 
+/// Checks that every length-prefixed field of a Schema or Channel record
+/// fits in the record. The mcap crate allocates what a string's length
+/// prefix claims before it reads the string, so a corrupt prefix (found by
+/// fuzzing: 4 290 670 190 bytes in a channel's topic) allocated gigabytes
+/// for a record of a few dozen bytes.
+fn check_field_lengths(opcode: u8, record: &[u8]) -> Result<(), String> {
+    use mcap::records::op;
+    let mut f = Fields {
+        bytes: record,
+        at: 0,
+    };
+    let what = |field: &str| format!("a record (opcode {opcode:#04x}) whose {field}");
+    match opcode {
+        op::SCHEMA => {
+            f.take(2).ok_or_else(|| what("id is cut short"))?;
+            for field in ["name", "encoding", "data"] {
+                f.prefixed()
+                    .ok_or_else(|| what(&format!("{field} runs past its end")))?;
+            }
+        }
+        op::CHANNEL => {
+            f.take(4).ok_or_else(|| what("ids are cut short"))?;
+            for field in ["topic", "message encoding"] {
+                f.prefixed()
+                    .ok_or_else(|| what(&format!("{field} runs past its end")))?;
+            }
+            let map = f
+                .prefixed()
+                .ok_or_else(|| what("metadata runs past its end"))?;
+            let mut m = Fields { bytes: map, at: 0 };
+            while m.at < map.len() {
+                for field in ["metadata key", "metadata value"] {
+                    m.prefixed()
+                        .ok_or_else(|| what(&format!("{field} runs past the metadata")))?;
+                }
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// A cursor over an MCAP record's fields.
+struct Fields<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Fields<'a> {
+    /// The next `n` bytes, if there are that many.
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len())?;
+        let out = &self.bytes[self.at..end];
+        self.at = end;
+        Some(out)
+    }
+
+    /// A field of a `u32` length and that many bytes.
+    fn prefixed(&mut self) -> Option<&'a [u8]> {
+        let n = u32::from_le_bytes(self.take(4)?.try_into().ok()?);
+        self.take(n as usize)
+    }
+}
+
 /// Every message of an MCAP file, in file order, into `out`; on an error
 /// the messages before it are kept and the error is returned.
 ///
@@ -326,6 +390,13 @@ fn read_messages(bytes: &[u8], out: &mut Vec<RecordedMessage>) -> Result<(), Str
                     // The summary repeats schemas and channels.
                     continue;
                 }
+                // Only what a replay needs is parsed, and only once its
+                // length-prefixed fields fit in the record.
+                use mcap::records::op;
+                if ![op::SCHEMA, op::CHANNEL, op::MESSAGE, op::DATA_END].contains(&opcode) {
+                    continue;
+                }
+                check_field_lengths(opcode, data)?;
                 match mcap::parse_record(opcode, data).map_err(|e| e.to_string())? {
                     Record::Schema { header, .. } => {
                         schemas.insert(header.id, header.name);
@@ -558,6 +629,52 @@ mod tests {
         let rec = Recording::open(&file).unwrap();
         let why = rec.truncated.expect("the bad record is reported");
         assert!(why.to_lowercase().contains("record"), "{why}");
+    }
+
+    /// Found by fuzzing (`mast-fuzz --target mcap --seed 1 --replay
+    /// 18440`): a channel whose topic claims 4 290 670 190 bytes, which the
+    /// mcap crate allocated before reading.
+    #[test]
+    fn a_field_longer_than_its_record_is_refused_before_anything_is_allocated() {
+        let file =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/fuzz-string-length.mcap");
+        let why = match Recording::open(&file) {
+            Ok(rec) => rec.truncated.expect("the bad record is reported"),
+            Err(e) => e.to_string(),
+        };
+        assert!(why.contains("runs past its end"), "{why}");
+        // A channel record: ids, then a topic of 5 bytes claiming 2^32 − 1.
+        let mut channel = vec![1, 0, 0, 0];
+        channel.extend(u32::MAX.to_le_bytes());
+        channel.extend(b"mast/");
+        let err = check_field_lengths(mcap::records::op::CHANNEL, &channel).unwrap_err();
+        assert!(err.contains("topic runs past its end"), "{err}");
+        // The same with the right lengths passes.
+        let mut channel = vec![1, 0, 0, 0];
+        for field in [&b"mast/x"[..], b"cbor"] {
+            channel.extend((field.len() as u32).to_le_bytes());
+            channel.extend(field);
+        }
+        let entry: Vec<u8> = [&b"k"[..], b"v"]
+            .iter()
+            .flat_map(|f| {
+                (f.len() as u32)
+                    .to_le_bytes()
+                    .into_iter()
+                    .chain(f.iter().copied())
+            })
+            .collect();
+        channel.extend((entry.len() as u32).to_le_bytes());
+        channel.extend(&entry);
+        check_field_lengths(mcap::records::op::CHANNEL, &channel).unwrap();
+        // A metadata value cut short inside the map is refused too.
+        let n = channel.len();
+        channel[n - 5] = 9;
+        let err = check_field_lengths(mcap::records::op::CHANNEL, &channel).unwrap_err();
+        assert!(
+            err.contains("metadata value runs past the metadata"),
+            "{err}"
+        );
     }
 
     #[test]
