@@ -244,6 +244,7 @@ where
         }
         fig = fig.merge(Toml::file_exact(path));
     }
+    check_environment(std::env::vars_os())?;
     fig = fig.merge(Env::prefixed("MAST_").ignore(&["config"]).split("__"));
     for kv in &args.set {
         let (key, value) = kv
@@ -268,7 +269,50 @@ where
     if let Some(run) = &args.run_id {
         fig = fig.merge(Serialized::global("run_id", run));
     }
-    Ok(fig.extract()?)
+    // A safety net over figment's parsers (one panic is known and checked
+    // for above): a panic there is a bad setting, not a crash.
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| fig.extract::<T>())) {
+        Ok(r) => Ok(r?),
+        Err(panic) => Err(ConfigError::Invalid(format!(
+            "the configuration library failed on a setting: {}",
+            panic
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or("(no message)")
+        ))),
+    }
+}
+
+/// Refuses `MAST_…` values that figment 0.10.19 cannot read: in a quoted
+/// value it takes a backslash's character index for a byte index
+/// (figment src/value/escape.rs), so a backslash after a non-ASCII
+/// character panics or garbles the value (found by fuzzing: crates/fuzz).
+fn check_environment(
+    vars: impl Iterator<Item = (std::ffi::OsString, std::ffi::OsString)>,
+) -> Result<(), ConfigError> {
+    for (key, value) in vars {
+        // figment matches the prefix without regard to case.
+        let ours = |k: &&str| k.get(..5).is_some_and(|p| p.eq_ignore_ascii_case("MAST_"));
+        let Some(key) = key.to_str().filter(ours) else {
+            continue;
+        };
+        let Some(value) = value.to_str() else {
+            return Err(ConfigError::Invalid(format!(
+                "environment variable {key} is not valid UTF-8"
+            )));
+        };
+        if let Some(first) = value.find(|c: char| !c.is_ascii()) {
+            if value[first..].contains('\\') {
+                return Err(ConfigError::Invalid(format!(
+                    "environment variable {key}: a backslash after a non-ASCII character, \
+                     which the configuration library misreads; set this value in the config file \
+                     or with --set instead"
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// A configuration as TOML, for `print-config`: settings are f32, so each
@@ -341,6 +385,36 @@ mod tests {
     // Environment variables are process-wide; one test covers every layer
     // so no two tests race on them.
     #[test]
+    fn environment_values_figment_misreads_are_refused_by_name() {
+        let vars = |pairs: &[(&str, &str)]| {
+            pairs
+                .iter()
+                .map(|(k, v)| (k.into(), v.into()))
+                .collect::<Vec<(std::ffi::OsString, std::ffi::OsString)>>()
+                .into_iter()
+        };
+        // Found by fuzzing: figment panicked on this one.
+        let bad = vars(&[("MAST_BUS__CONNECT", "[\"\u{de}\\ x\"]")]);
+        let err = check_environment(bad).unwrap_err().to_string();
+        assert!(
+            err.contains("MAST_BUS__CONNECT") && err.contains("backslash"),
+            "{err}"
+        );
+        let bad = vars(&[("mast_sim__scene_file", "\"/data/caf\u{e9}\\n\"")]);
+        assert!(check_environment(bad).is_err());
+        // Backslashes alone, non-ASCII alone, and other variables are fine.
+        let fine = vars(&[
+            ("MAST_SIM__SCENE_FILE", "\"C:\\scenes\\caf\u{e9}.glb\""),
+            ("MAST_RUN_ID", "caf\u{e9}"),
+            ("OTHER", "\u{e9}\\"),
+        ]);
+        // A backslash before the non-ASCII character is read correctly.
+        check_environment(fine).unwrap();
+        // (load() refusing such a variable is checked in the test below,
+        // which owns the process's MAST_ variables.)
+    }
+
+    #[test]
     fn layers_apply_in_documented_order_and_errors_name_the_key() {
         let dir = tempfile::tempdir().unwrap();
         let file = dir.path().join("m.toml");
@@ -385,6 +459,13 @@ mod tests {
         );
         std::env::remove_var("MAST_DEMO__NUM_ENVS");
         std::env::remove_var("MAST_DEMO__NAME");
+
+        // A value figment would panic on is an error that names it.
+        std::env::set_var("MAST_BUS__CONNECT", "[\"\u{de};\\ x\"]");
+        let r = load::<TestConfig>(&args);
+        std::env::remove_var("MAST_BUS__CONNECT");
+        let err = r.unwrap_err().to_string();
+        assert!(err.contains("MAST_BUS__CONNECT"), "{err}");
 
         std::fs::write(&file, "[demo]\nnum_env = 2\n").unwrap();
         let err = load::<TestConfig>(&args).unwrap_err().to_string();

@@ -263,6 +263,17 @@ struct HeaderOnly {
 /// The sim's configuration from `file` and one environment variable, then
 /// its checks, as `mast-sim` does at start.
 fn load_sim_config(file: Option<PathBuf>, env: Option<(String, String)>) -> bool {
+    /// Removes the variable however the load ends: a panic that left it
+    /// set made every later input of a run fail with it.
+    struct Unset(Option<String>);
+    impl Drop for Unset {
+        fn drop(&mut self) {
+            if let Some(k) = &self.0 {
+                std::env::remove_var(k);
+            }
+        }
+    }
+    let _unset = Unset(env.as_ref().map(|(k, _)| k.clone()));
     if let Some((k, v)) = &env {
         std::env::set_var(k, v);
     }
@@ -270,13 +281,9 @@ fn load_sim_config(file: Option<PathBuf>, env: Option<(String, String)>) -> bool
         config: file,
         ..Default::default()
     };
-    let ok = mast_bus::config::load::<mast_sim::service::SimServiceConfig>(&args)
+    mast_bus::config::load::<mast_sim::service::SimServiceConfig>(&args)
         .map(|c| c.sim.validate().is_ok())
-        .unwrap_or(false);
-    if let Some((k, _)) = &env {
-        std::env::remove_var(k);
-    }
-    ok
+        .unwrap_or(false)
 }
 
 const ENV_SEEDS: [&str; 6] = [
