@@ -49,6 +49,9 @@ fn train_updates_publishes_checkpoints_and_resumes() {
         "configs/tiny.toml",
         "--set",
         "ppo.rollout_length=16",
+        // The schedule under test below (the cpu preset's default is constant).
+        "--set",
+        "ppo.lr_decay=true",
         "--namespace",
         "e2e/train",
         "--out",
@@ -152,7 +155,7 @@ fn respawn_restarts_killed_services_and_the_run_finishes() {
     let out = tempfile::tempdir().unwrap();
     let dir = out.path().join("run");
     let r = router();
-    let mut train = Command::new(env!("CARGO_BIN_EXE_mast"))
+    let train = Command::new(env!("CARGO_BIN_EXE_mast"))
         .args([
             "train",
             "--variant",

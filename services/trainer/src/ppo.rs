@@ -55,7 +55,10 @@ pub struct PpoConfig {
     pub max_grad_norm: f32,
     /// Adam step size at the start. Default 2.5e-4 (cpu); the paper uses 1e-4.
     pub learning_rate: f64,
-    /// Decay the step size linearly to 0 over the run's budget. Default true.
+    /// Decay the step size linearly to 0 over the run's budget. Default
+    /// false (cpu): on the README's 20 000-step MaAST run a constant step
+    /// size doubled val success (docs/trainer.md, "Tuning"); the paper
+    /// preset decays, as Habitat does over its millions of steps.
     pub lr_decay: bool,
     /// Adam ε. Default 1e-5.
     pub adam_eps: f64,
@@ -77,7 +80,7 @@ impl Default for PpoConfig {
             entropy_coef: 0.01,
             max_grad_norm: 0.5,
             learning_rate: 2.5e-4,
-            lr_decay: true,
+            lr_decay: false,
             adam_eps: 1e-5,
             normalize_advantages: true,
         }
@@ -85,12 +88,13 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
-    /// The paper's numbers (DESIGN "Training"): rollout 256, lr 1e-4, and
+    /// The paper's numbers: rollout 256, lr 1e-4 decayed linearly, and
     /// Habitat's defaults for the rest.
     pub fn paper() -> PpoConfig {
         PpoConfig {
             rollout_length: 256,
             learning_rate: 1e-4,
+            lr_decay: true,
             ..PpoConfig::default()
         }
     }

@@ -52,7 +52,10 @@ pub struct TrainerConfig {
     pub seed: u64,
     /// libtorch threads. Default 1.
     pub threads: i32,
-    /// Weight of the exploration reward (variants other than `rgbd`). Default 1.0.
+    /// Weight of the exploration reward (variants other than `rgbd`).
+    /// Default 0.1: at 1.0 the share of the map newly revealed paid more
+    /// per step than the slack cost, and MaAST learned to look around
+    /// instead of reaching the goal (docs/trainer.md, "Tuning").
     pub exploration_coef: f32,
     /// Run directory: `checkpoints/`, `metrics.jsonl`. Default `runs/train`.
     pub out_dir: PathBuf,
@@ -97,7 +100,7 @@ impl Default for TrainerConfig {
             init_seed: 0,
             seed: 0,
             threads: 1,
-            exploration_coef: 1.0,
+            exploration_coef: 0.1,
             out_dir: PathBuf::from("runs/train"),
             checkpoint_every: 1,
             keep_checkpoints: 3,
