@@ -576,6 +576,20 @@ mod tests {
         assert_eq!((f.publish_time, f.data.as_slice()), (7, &b"hello"[..]));
     }
 
+    /// A sink at `path` holding actions 0..steps of env 0, each in a chunk
+    /// of its own (closed at once), not yet finished.
+    fn chunk_per_message(path: &Path, steps: u32) -> McapSink {
+        let opts = SinkOptions {
+            flush_every: Duration::ZERO,
+            ..SinkOptions::default()
+        };
+        let mut sink = McapSink::create(path, opts).unwrap();
+        for step in 0..steps {
+            sink.write(&action(0, step)).unwrap();
+        }
+        sink
+    }
+
     /// Found by `mast-fuzz` (target `mcap`): a chunk header claiming an
     /// impossible uncompressed size made the mcap reader reserve it and
     /// abort the process. Now the messages before it are read and the
@@ -584,15 +598,7 @@ mod tests {
     fn a_chunk_claiming_an_impossible_size_ends_the_recording_instead_of_the_process() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("a.mcap");
-        let opts = SinkOptions {
-            flush_every: Duration::ZERO,
-            ..SinkOptions::default()
-        };
-        let mut sink = McapSink::create(&path, opts).unwrap();
-        for step in 0..6 {
-            sink.write(&action(0, step)).unwrap();
-        }
-        sink.finish().unwrap();
+        chunk_per_message(&path, 6).finish().unwrap();
         let mut bytes = std::fs::read(&path).unwrap();
         // The chunks, by walking the records: opcode 0x06.
         let mut chunks = Vec::new();
@@ -681,14 +687,7 @@ mod tests {
     fn a_file_cut_anywhere_reads_up_to_its_last_complete_chunk() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("a.mcap");
-        let opts = SinkOptions {
-            flush_every: Duration::ZERO,
-            ..SinkOptions::default()
-        };
-        let mut sink = McapSink::create(&path, opts).unwrap();
-        for step in 0..20 {
-            sink.write(&action(0, step)).unwrap();
-        }
+        let sink = chunk_per_message(&path, 20);
         // Never finished, as if the process were killed: no summary, no footer.
         std::mem::forget(sink);
         let full = std::fs::read(&path).unwrap();
