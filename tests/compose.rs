@@ -95,6 +95,19 @@ struct Project {
 }
 
 impl Project {
+    /// A project of a fresh name with these environment settings and overlays.
+    fn new(tool: Vec<String>, env: &[(&str, String)], overlays: Vec<PathBuf>) -> Project {
+        Project {
+            tool,
+            name: project_name(),
+            env: env
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.clone()))
+                .collect(),
+            overlays,
+        }
+    }
+
     fn command(&self, args: &[&str]) -> Command {
         let mut c = Command::new(&self.tool[0]);
         c.args(&self.tool[1..])
@@ -330,7 +343,6 @@ fn compose_up_swap_policy_for_oracle() {
 
     let config = mounted_config(TASK);
 
-    let name = project_name();
     let env = [
         ("MAST_CONFIG_DIR", config.path().display().to_string()),
         ("MAST_CONFIG_FILE", "test.toml".to_string()),
@@ -341,15 +353,7 @@ fn compose_up_swap_policy_for_oracle() {
         ("MAST_ROUTER_PUBLISH", "127.0.0.1:".into()),
         ("COMPOSE_PROFILES", "oracle".into()),
     ];
-    let project = Project {
-        tool,
-        name,
-        env: env
-            .iter()
-            .map(|(k, v)| (k.to_string(), v.clone()))
-            .collect(),
-        overlays: vec![],
-    };
+    let project = Project::new(tool, &env, vec![]);
 
     let t_up = Instant::now();
     project.run(&["up", "-d", "router", "sim", "mapper", "policy", "recorder"]);
@@ -573,15 +577,7 @@ fn compose_kill_and_restart_each_service() {
         ("MAST_RUN_ID", "compose-faults".into()),
         ("MAST_ROUTER_PUBLISH", "127.0.0.1:".into()),
     ];
-    let project = Project {
-        tool,
-        name: project_name(),
-        env: env
-            .iter()
-            .map(|(k, v)| (k.to_string(), v.clone()))
-            .collect(),
-        overlays: vec![],
-    };
+    let project = Project::new(tool, &env, vec![]);
     project.run(&["up", "-d"]);
     let port = project.stdout(&["port", "router", "7447"]);
     let endpoint = format!(
@@ -809,15 +805,7 @@ fn compose_secured_bus_trains_and_refuses_intruders() {
         ("MAST_RUN_ID", "compose-tls".into()),
         ("MAST_ROUTER_PUBLISH", "127.0.0.1:".into()),
     ];
-    let project = Project {
-        tool,
-        name: project_name(),
-        env: env
-            .iter()
-            .map(|(k, v)| (k.to_string(), v.clone()))
-            .collect(),
-        overlays: vec![repo().join("docker/compose.tls.yaml")],
-    };
+    let project = Project::new(tool, &env, vec![repo().join("docker/compose.tls.yaml")]);
     project.run(&["up", "-d"]);
     // The secured router takes QUIC (UDP); compose.yaml's TCP port stays
     // published but nothing inside answers on it.
