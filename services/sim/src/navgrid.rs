@@ -7,6 +7,15 @@
 //! with 16 neighbours (orthogonal, diagonal and knight moves, each allowed only
 //! when the cells its segment crosses are navigable), which over-estimates a
 //! straight-line distance by at most 2.8 % (8-neighbour grids: 8.2 %).
+//!
+//! A [`GeodesicField`] is computed on demand: Dijkstra's search from its
+//! source runs only as far as the distances asked for so far, and resumes
+//! when a farther one is asked. An episode of the tiny task (goal 1.5 m
+//! away) then settles a few thousand cells instead of the whole house: the
+//! sim spent about nine tenths of its CPU on whole-house fields before.
+//! Pausing never changes a result: the search pops cells in the same order
+//! whether or not it stops in between, so every distance is bit for bit
+//! the one a complete search gives.
 
 use crate::world::World;
 use mast_scene::{ObjectShape, Scene};
@@ -16,6 +25,7 @@ use parry3d::shape::{Cuboid, TriMesh};
 use serde::{Deserialize, Serialize};
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
+use std::sync::{Arc, Mutex};
 
 /// Grid settings (the `[sim.nav]` config section).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -52,10 +62,13 @@ pub struct NavGrid {
     pub cell: f32,
     pub width: usize,
     pub depth: usize,
-    navigable: Vec<bool>,
+    /// Shared with the geodesic fields, which search it.
+    navigable: Arc<[bool]>,
     /// Connected component ("island") of each navigable cell, `u32::MAX` elsewhere.
-    island: Vec<u32>,
+    island: Arc<[u32]>,
     island_sizes: Vec<usize>,
+    /// The navigable cells, row-major.
+    navigable_cells: Vec<(usize, usize)>,
 }
 
 /// A move: `(di, dj, cost in cells, cells the segment also crosses)`.
@@ -210,51 +223,31 @@ impl NavGrid {
         navigable: Vec<bool>,
     ) -> NavGrid {
         assert_eq!(navigable.len(), width * depth, "mask size");
-        let mut grid = NavGrid {
+        let (island, island_sizes) = label_islands(&navigable, width, depth);
+        let navigable_cells = (0..depth)
+            .flat_map(|i| (0..width).map(move |j| (i, j)))
+            .filter(|&(i, j)| navigable[i * width + j])
+            .collect();
+        NavGrid {
             origin,
             cell,
             width,
             depth,
-            navigable,
-            island: vec![u32::MAX; width * depth],
-            island_sizes: vec![],
-        };
-        grid.label_islands();
-        grid
-    }
-
-    /// Islands are 4-connected components: every allowed move (diagonal and
-    /// knight moves included) stays inside one.
-    fn label_islands(&mut self) {
-        let mut stack = Vec::new();
-        for start in 0..self.navigable.len() {
-            if !self.navigable[start] || self.island[start] != u32::MAX {
-                continue;
-            }
-            let id = self.island_sizes.len() as u32;
-            let mut size = 0;
-            self.island[start] = id;
-            stack.push(start);
-            while let Some(k) = stack.pop() {
-                size += 1;
-                let (i, j) = (k / self.width, k % self.width);
-                for (di, dj) in [(0i32, 1i32), (0, -1), (1, 0), (-1, 0)] {
-                    if let Some(n) = self.index(i as i32 + di, j as i32 + dj) {
-                        if self.navigable[n] && self.island[n] == u32::MAX {
-                            self.island[n] = id;
-                            stack.push(n);
-                        }
-                    }
-                }
-            }
-            self.island_sizes.push(size);
+            navigable: navigable.into(),
+            island: island.into(),
+            island_sizes,
+            navigable_cells,
         }
     }
 
     #[inline]
     fn index(&self, i: i32, j: i32) -> Option<usize> {
-        (i >= 0 && j >= 0 && (i as usize) < self.depth && (j as usize) < self.width)
-            .then(|| i as usize * self.width + j as usize)
+        cell_index(self.width, self.depth, i, j)
+    }
+
+    /// The navigable cells `(row, column)`, row-major.
+    pub fn navigable_cells(&self) -> &[(usize, usize)] {
+        &self.navigable_cells
     }
 
     /// The cell `(row, column)` holding world point `(x, z)`, if inside the grid.
@@ -305,75 +298,224 @@ impl NavGrid {
         self.navigable.iter().map(|&b| b as u8).collect()
     }
 
-    /// Geodesic distances from every cell to the cell holding `(x, z)`.
+    /// Geodesic distances from every cell to the cell holding `(x, z)`,
+    /// computed as they are asked for.
     pub fn geodesic_field(&self, x: f32, z: f32) -> GeodesicField {
-        let mut dist = vec![f32::INFINITY; self.width * self.depth];
-        if let Some((i, j)) = self.cell_of(x, z).filter(|&(i, j)| self.is_navigable(i, j)) {
-            self.dijkstra(i * self.width + j, &mut dist);
+        let source = self
+            .cell_of(x, z)
+            .filter(|&(i, j)| self.is_navigable(i, j))
+            .map(|(i, j)| i * self.width + j);
+        let mut search = Search {
+            dist: vec![f32::INFINITY; self.width * self.depth],
+            heap: BinaryHeap::new(),
+        };
+        if let Some(k) = source {
+            search.dist[k] = 0.0;
+            search.heap.push(Entry(0.0, k));
         }
         GeodesicField {
-            grid_width: self.width,
-            distances: dist,
-        }
-    }
-
-    fn dijkstra(&self, source: usize, dist: &mut [f32]) {
-        #[derive(PartialEq)]
-        struct Entry(f32, usize);
-        impl Eq for Entry {}
-        impl Ord for Entry {
-            fn cmp(&self, o: &Self) -> Ordering {
-                o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
-            }
-        }
-        impl PartialOrd for Entry {
-            fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-                Some(self.cmp(o))
-            }
-        }
-        let mut heap = BinaryHeap::new();
-        dist[source] = 0.0;
-        heap.push(Entry(0.0, source));
-        while let Some(Entry(d, k)) = heap.pop() {
-            if d > dist[k] {
-                continue;
-            }
-            let (i, j) = ((k / self.width) as i32, (k % self.width) as i32);
-            for &(di, dj, cost, via) in &MOVES {
-                let Some(n) = self.index(i + di, j + dj) else {
-                    continue;
-                };
-                if !self.navigable[n] {
-                    continue;
-                }
-                let crossable = via.iter().all(|&(vi, vj)| {
-                    self.index(i + vi, j + vj)
-                        .is_some_and(|v| self.navigable[v])
-                });
-                if !crossable {
-                    continue;
-                }
-                let nd = d + cost * self.cell;
-                if nd < dist[n] {
-                    dist[n] = nd;
-                    heap.push(Entry(nd, n));
-                }
-            }
+            width: self.width,
+            depth: self.depth,
+            cell: self.cell,
+            navigable: self.navigable.clone(),
+            island: self.island.clone(),
+            source,
+            search: Mutex::new(search),
         }
     }
 }
 
-/// Geodesic distance to one point from every cell of a [`NavGrid`].
+#[inline]
+fn cell_index(width: usize, depth: usize, i: i32, j: i32) -> Option<usize> {
+    (i >= 0 && j >= 0 && (i as usize) < depth && (j as usize) < width)
+        .then(|| i as usize * width + j as usize)
+}
+
+/// Islands are 4-connected components: every allowed move (diagonal and
+/// knight moves included) stays inside one. Returns each cell's island
+/// (`u32::MAX` off the navigable area) and each island's size.
+fn label_islands(navigable: &[bool], width: usize, depth: usize) -> (Vec<u32>, Vec<usize>) {
+    let mut island = vec![u32::MAX; width * depth];
+    let mut sizes = Vec::new();
+    let mut stack = Vec::new();
+    for start in 0..navigable.len() {
+        if !navigable[start] || island[start] != u32::MAX {
+            continue;
+        }
+        let id = sizes.len() as u32;
+        let mut size = 0;
+        island[start] = id;
+        stack.push(start);
+        while let Some(k) = stack.pop() {
+            size += 1;
+            let (i, j) = ((k / width) as i32, (k % width) as i32);
+            for (di, dj) in [(0i32, 1i32), (0, -1), (1, 0), (-1, 0)] {
+                if let Some(n) = cell_index(width, depth, i + di, j + dj) {
+                    if navigable[n] && island[n] == u32::MAX {
+                        island[n] = id;
+                        stack.push(n);
+                    }
+                }
+            }
+        }
+        sizes.push(size);
+    }
+    (island, sizes)
+}
+
+/// A cell waiting in Dijkstra's queue: its tentative distance, metres.
 #[derive(Debug, Clone, PartialEq)]
+struct Entry(f32, usize);
+impl Eq for Entry {}
+impl Ord for Entry {
+    // Reversed: `BinaryHeap` is a max-heap and the nearest cell comes first;
+    // ties by index, so the order is fixed.
+    fn cmp(&self, o: &Self) -> Ordering {
+        o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
+    }
+}
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+
+/// A paused Dijkstra search: the distances found so far and the queue.
+#[derive(Debug, Clone)]
+struct Search {
+    dist: Vec<f32>,
+    heap: BinaryHeap<Entry>,
+}
+
+/// Geodesic distance to one point (the source) from every cell of a
+/// [`NavGrid`], found on demand (see the module docs). Queries take `&self`;
+/// the search state sits behind a lock, so an episode can be read from the
+/// render threads.
+#[derive(Debug)]
 pub struct GeodesicField {
-    grid_width: usize,
-    distances: Vec<f32>,
+    width: usize,
+    depth: usize,
+    cell: f32,
+    navigable: Arc<[bool]>,
+    island: Arc<[u32]>,
+    /// The source cell; `None` when the point is not navigable, and every
+    /// distance is infinite.
+    source: Option<usize>,
+    search: Mutex<Search>,
+}
+
+impl Clone for GeodesicField {
+    fn clone(&self) -> Self {
+        GeodesicField {
+            width: self.width,
+            depth: self.depth,
+            cell: self.cell,
+            navigable: self.navigable.clone(),
+            island: self.island.clone(),
+            source: self.source,
+            search: Mutex::new(self.lock().clone()),
+        }
+    }
+}
+
+impl PartialEq for GeodesicField {
+    fn eq(&self, o: &Self) -> bool {
+        self.width == o.width && self.depth == o.depth && self.distances() == o.distances()
+    }
 }
 
 impl GeodesicField {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Search> {
+        // A panic while searching leaves nothing half-written that matters:
+        // every distance is a valid upper bound at any point of the search.
+        self.search.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Pops the nearest queued cell and relaxes its moves; false when the
+    /// queue is empty.
+    fn advance(&self, s: &mut Search) -> bool {
+        let Some(Entry(d, k)) = s.heap.pop() else {
+            return false;
+        };
+        if d > s.dist[k] {
+            return true; // a stale entry: the cell was reached shorter since
+        }
+        let (i, j) = ((k / self.width) as i32, (k % self.width) as i32);
+        let at = |i: i32, j: i32| cell_index(self.width, self.depth, i, j);
+        for &(di, dj, cost, via) in &MOVES {
+            let Some(n) = at(i + di, j + dj) else {
+                continue;
+            };
+            if !self.navigable[n] {
+                continue;
+            }
+            let crossable = via
+                .iter()
+                .all(|&(vi, vj)| at(i + vi, j + vj).is_some_and(|v| self.navigable[v]));
+            if !crossable {
+                continue;
+            }
+            let nd = d + cost * self.cell;
+            if nd < s.dist[n] {
+                s.dist[n] = nd;
+                s.heap.push(Entry(nd, n));
+            }
+        }
+        true
+    }
+
+    /// The final distance of cell `k`. A cell's distance is final once the
+    /// queue holds nothing nearer than it: every later relaxation starts at
+    /// least that far and adds a positive move.
+    fn settled(&self, s: &mut Search, k: usize) -> f32 {
+        if self
+            .source
+            .is_none_or(|src| self.island[k] != self.island[src])
+        {
+            return f32::INFINITY; // another island, or off the navigable area
+        }
+        loop {
+            let t = s.dist[k];
+            match s.heap.peek() {
+                Some(e) if !(t.is_finite() && e.0 >= t) => {
+                    self.advance(s);
+                }
+                _ => return t,
+            }
+        }
+    }
+
     /// Distance from the centre of cell `(i, j)`; `+inf` if unreachable.
     pub fn at_cell(&self, i: usize, j: usize) -> f32 {
-        self.distances[i * self.grid_width + j]
+        let mut s = self.lock();
+        self.settled(&mut s, i * self.width + j)
+    }
+
+    /// Every cell within `bound` metres of the source, row-major, with its
+    /// distance: the search runs until nothing nearer than `bound` is queued,
+    /// and no farther.
+    pub fn cells_within(&self, bound: f32) -> Vec<(usize, usize, f32)> {
+        let mut s = self.lock();
+        while s.heap.peek().is_some_and(|e| e.0 <= bound) {
+            self.advance(&mut s);
+        }
+        // A cell within `bound` is never more than `bound` away in a straight
+        // line: look in the square around the source only.
+        let Some(source) = self.source else {
+            return Vec::new();
+        };
+        let (si, sj) = (source / self.width, source % self.width);
+        let r = (bound.max(0.0) / self.cell).ceil() as usize + 1;
+        let mut out = Vec::new();
+        for i in si.saturating_sub(r)..(si + r + 1).min(self.depth) {
+            for j in sj.saturating_sub(r)..(sj + r + 1).min(self.width) {
+                let d = s.dist[i * self.width + j];
+                if d <= bound {
+                    out.push((i, j, d));
+                }
+            }
+        }
+        out
     }
 
     /// Distance from world point `(x, z)`: the best over the point's cell
@@ -383,11 +525,12 @@ impl GeodesicField {
         let Some((i, j)) = grid.cell_of(x, z) else {
             return f32::INFINITY;
         };
+        let mut s = self.lock();
         let mut best = f32::INFINITY;
         for di in -1..=1 {
             for dj in -1..=1 {
                 if let Some(k) = grid.index(i as i32 + di, j as i32 + dj) {
-                    let d = self.distances[k];
+                    let d = self.settled(&mut s, k);
                     if d.is_finite() {
                         let (cx, cz) = grid.centre(k / grid.width, k % grid.width);
                         best = best.min(d + ((x - cx).powi(2) + (z - cz).powi(2)).sqrt());
@@ -398,9 +541,11 @@ impl GeodesicField {
         best
     }
 
-    /// All distances, row-major like the grid.
-    pub fn distances(&self) -> &[f32] {
-        &self.distances
+    /// All distances, row-major like the grid (this completes the search).
+    pub fn distances(&self) -> Vec<f32> {
+        let mut s = self.lock();
+        while self.advance(&mut s) {}
+        s.dist.clone()
     }
 }
 
@@ -491,6 +636,63 @@ mod tests {
                 prop_assert_eq!(a.is_finite(), same);
             }
         }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, rng_seed: proptest::test_runner::RngSeed::Fixed(0x6c61_7a79), ..ProptestConfig::default() })]
+        /// However the questions come (cells in any order, bounded lists,
+        /// points), each answer is bit for bit the complete search's.
+        #[test]
+        fn a_paused_search_answers_exactly_as_a_complete_one(
+            mask in proptest::collection::vec(proptest::bool::weighted(0.8), 144),
+            src in 0usize..144,
+            asks in proptest::collection::vec((0usize..144, 0u8..3, 0.0f32..6.0), 1..12),
+        ) {
+            let mut mask = mask;
+            mask[src] = true;
+            let g = NavGrid::from_mask([0.0, 0.0], 0.5, 12, 12, mask);
+            let (x, z) = g.centre(src / 12, src % 12);
+            let complete = g.geodesic_field(x, z).distances();
+            let lazy = g.geodesic_field(x, z);
+            for (k, kind, r) in asks {
+                let (i, j) = (k / 12, k % 12);
+                match kind {
+                    0 => prop_assert_eq!(lazy.at_cell(i, j).to_bits(), complete[k].to_bits()),
+                    1 => {
+                        let want: Vec<(usize, usize, f32)> = (0..144)
+                            .filter(|&c| complete[c] <= r)
+                            .map(|c| (c / 12, c % 12, complete[c]))
+                            .collect();
+                        prop_assert_eq!(lazy.cells_within(r), want);
+                    }
+                    _ => {
+                        let (px, pz) = (j as f32 * 0.5 + 0.1, i as f32 * 0.5 + 0.37);
+                        let fresh = g.geodesic_field(x, z);
+                        fresh.distances();
+                        prop_assert_eq!(lazy.at_point(&g, px, pz).to_bits(), fresh.at_point(&g, px, pz).to_bits());
+                    }
+                }
+            }
+            prop_assert_eq!(lazy.distances(), complete);
+        }
+    }
+
+    #[test]
+    fn a_short_question_searches_a_small_part_of_a_large_grid() {
+        // 10 m × 10 m of open floor in 5 cm cells: 40 000 cells.
+        let g = NavGrid::from_mask([0.0, 0.0], 0.05, 200, 200, vec![true; 40_000]);
+        let f = g.geodesic_field(5.0, 5.0);
+        let near = f.cells_within(1.5);
+        // The disc of radius 1.5 m holds about π·30² ≈ 2 800 cells.
+        assert!((2_500..3_100).contains(&near.len()), "{}", near.len());
+        let searched = f.lock().dist.iter().filter(|d| d.is_finite()).count();
+        assert!(
+            searched < 4_000,
+            "{searched} cells reached for a 1.5 m question"
+        );
+        // From the source cell's centre (5.025, 5.025): at least 6.89 m straight.
+        assert!(f.at_point(&g, 9.9, 9.9) > 6.89);
+        assert!(f.distances().iter().all(|d| d.is_finite()));
     }
 
     #[test]

@@ -431,7 +431,7 @@ impl Simulator {
                     }
                 })
                 .collect(),
-            geodesic_to_goal: Tensor::from_f32(vec![d, w], e.episode.field().distances()),
+            geodesic_to_goal: Tensor::from_f32(vec![d, w], &e.episode.field().distances()),
         }
     }
 }

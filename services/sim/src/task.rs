@@ -105,10 +105,7 @@ pub fn sample_episode(
     p: &TaskParams,
 ) -> Result<EpisodeSpec, NoEpisode> {
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
-    let cells: Vec<(usize, usize)> = (0..grid.depth)
-        .flat_map(|i| (0..grid.width).map(move |j| (i, j)))
-        .filter(|&(i, j)| grid.is_navigable(i, j))
-        .collect();
+    let cells = grid.navigable_cells();
     let fail = NoEpisode {
         tries: SAMPLE_TRIES,
         navigable: cells.len(),
@@ -120,18 +117,16 @@ pub fn sample_episode(
     for _ in 0..SAMPLE_TRIES {
         let (si, sj) = cells[rng.random_range(0..cells.len())];
         let (sx, sz) = grid.centre(si, sj);
+        // Only the cells up to the farthest goal allowed are searched, and
+        // they come row-major, as the navigable cells do.
         let field = grid.geodesic_field(sx, sz);
-        let candidates: Vec<(usize, usize, f32, f32)> = cells
-            .iter()
-            .filter_map(|&(i, j)| {
-                let g = field.at_cell(i, j);
+        let candidates: Vec<(usize, usize, f32, f32)> = field
+            .cells_within(p.max_geodesic)
+            .into_iter()
+            .filter_map(|(i, j, g)| {
                 let (x, z) = grid.centre(i, j);
                 let e = ((x - sx).powi(2) + (z - sz).powi(2)).sqrt();
-                (g.is_finite()
-                    && g >= p.min_geodesic
-                    && g <= p.max_geodesic
-                    && g >= p.min_ratio * e)
-                    .then_some((i, j, g, e))
+                (g >= p.min_geodesic && g >= p.min_ratio * e).then_some((i, j, g, e))
             })
             .collect();
         if candidates.is_empty() {
