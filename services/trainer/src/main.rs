@@ -76,20 +76,32 @@ fn main() -> ExitCode {
                 "PPO update: {} envs × {} steps, {} epochs × {} minibatches, {threads} thread(s)",
                 envs, cfg.ppo.rollout_length, cfg.ppo.epochs, cfg.ppo.minibatches
             );
-            println!("| variant | preset | parameters | s/update | samples/s | ms/minibatch |");
-            println!("| --- | --- | --- | --- | --- | --- |");
-            for r in mast_trainer::bench::bench(&variants, &presets, &cfg.ppo, envs, runs, threads)
-            {
+            let rows =
+                mast_trainer::bench::bench(&variants, &presets, &cfg.ppo, envs, runs, threads);
+            // Measured after the updates, on the same threads: the peak
+            // the update's GFLOP/s is read against.
+            let peak = mast_trainer::bench::matmul_gflops(512, 0.5);
+            println!(
+                "| variant | preset | parameters | s/update | samples/s | ms/minibatch | GFLOP/update | GFLOP/s | of peak |"
+            );
+            println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+            for r in rows {
                 println!(
-                    "| {} | {:?} | {} | {:.3} | {:.0} | {:.1} |",
+                    "| {} | {:?} | {} | {:.3} | {:.0} | {:.1} | {:.1} | {:.2} | {:.0} % |",
                     r.variant,
                     r.preset,
                     r.parameters,
                     r.seconds_per_update,
                     r.samples_per_second,
-                    r.seconds_per_minibatch * 1e3
+                    r.seconds_per_minibatch * 1e3,
+                    r.flops_per_update / 1e9,
+                    r.gflops,
+                    100.0 * r.gflops / peak
                 );
             }
+            println!(
+                "peak: {peak:.2} GFLOP/s fp32 ({threads} thread(s)), a 512 × 512 matrix product through libtorch, best of 3"
+            );
             Ok(())
         }
     };
