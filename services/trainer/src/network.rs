@@ -39,7 +39,8 @@ pub struct NetOutputs {
     pub value: Tensor,
     /// `[B,N_h]`: the state after the last step.
     pub h_last: Tensor,
-    /// `[N,heads,T,T]`: the last layer's map attention (Transformer variants).
+    /// `[N,heads,T,T]`: the last layer's map attention (Transformer variants,
+    /// from [`PolicyNet::forward_sequence_with_attention`] only).
     pub attention: Option<Tensor>,
 }
 
@@ -183,8 +184,12 @@ impl PolicyNet {
         )
     }
 
-    /// The map Transformer: `[N,C,S,S]` → (`[N,N_h]`, last attention).
-    fn transformer(&self, map: &Tensor) -> (Tensor, Tensor) {
+    /// The map Transformer: `[N,C,S,S]` → (`[N,N_h]`, the last layer's
+    /// attention if `want_attention`). Without it the attention runs as one
+    /// fused kernel (`scaled_dot_product_attention`), which never builds the
+    /// `[N,heads,T,T]` probabilities: the same function, in a third less
+    /// time per MaAST update (`mast-trainer bench`).
+    fn transformer(&self, map: &Tensor, want_attention: bool) -> (Tensor, Option<Tensor>) {
         let cfg = &self.cfg;
         let n = map.size()[0];
         let c = map.size()[1];
@@ -206,8 +211,25 @@ impl PolicyNet {
             let q = split(self.linear(&x, &format!("{p}.q")));
             let k = split(self.linear(&x, &format!("{p}.k")));
             let v = split(self.linear(&x, &format!("{p}.v")));
-            let att = (q.matmul(&k.transpose(-2, -1)) * scale).softmax(-1, Kind::Float);
-            let ctx = att.matmul(&v).permute([0, 2, 1, 3]).reshape([n, t, d]);
+            let last = l + 1 == cfg.layers;
+            let ctx = if want_attention && last {
+                let att = (q.matmul(&k.transpose(-2, -1)) * scale).softmax(-1, Kind::Float);
+                let ctx = att.matmul(&v);
+                probs = Some(att);
+                ctx
+            } else {
+                Tensor::scaled_dot_product_attention(
+                    &q,
+                    &k,
+                    &v,
+                    None::<Tensor>,
+                    0.0,
+                    false,
+                    scale,
+                    false,
+                )
+            };
+            let ctx = ctx.permute([0, 2, 1, 3]).reshape([n, t, d]);
             let o = self.linear(&ctx, &format!("{p}.o"));
             let h1 = self.layer_norm(&(&x + o), &format!("{p}.ln1"));
             let ff = self.linear(
@@ -215,23 +237,17 @@ impl PolicyNet {
                 &format!("{p}.ff2"),
             );
             x = self.layer_norm(&(h1 + ff), &format!("{p}.ln2"));
-            probs = Some(att);
         }
         let pooled = x.mean_dim([1i64].as_slice(), false, Kind::Float);
-        (
-            self.linear(&pooled, "map.proj").relu(),
-            probs.expect("at least one layer (validated)"),
-        )
+        (self.linear(&pooled, "map.proj").relu(), probs)
     }
 
-    /// One GRU step (ONNX's gates z, r, h; `linear_before_reset = 1`).
-    fn gru_step(&self, x: &Tensor, h: &Tensor) -> Tensor {
-        let hid = self.cfg.hidden as i64;
-        let w = self.p("gru.w").squeeze_dim(0);
-        let r = self.p("gru.r").squeeze_dim(0);
-        let b = self.p("gru.b").squeeze_dim(0);
-        let gx = x.matmul(&w.tr()) + b.narrow(0, 0, 3 * hid);
-        let gh = h.matmul(&r.tr()) + b.narrow(0, 3 * hid, 3 * hid);
+    /// One GRU step (ONNX's gates z, r, h; `linear_before_reset = 1`) from
+    /// the input's gate pre-activations `gx = x Wᵀ + b_x` (computed for
+    /// every step at once by the caller: one large product instead of one
+    /// per step). `r_t` is the recurrent weight transposed, `b_h` its bias.
+    fn gru_step(&self, gx: &Tensor, h: &Tensor, r_t: &Tensor, b_h: &Tensor) -> Tensor {
+        let gh = h.matmul(r_t) + b_h;
         let gx = gx.chunk(3, -1);
         let gh = gh.chunk(3, -1);
         let z = (&gx[0] + &gh[0]).sigmoid();
@@ -252,6 +268,31 @@ impl PolicyNet {
         steps: i64,
         batch: i64,
     ) -> NetOutputs {
+        self.forward(inputs, h0, not_done, steps, batch, false)
+    }
+
+    /// [`PolicyNet::forward_sequence`], with the last map-attention layer's
+    /// probabilities in [`NetOutputs::attention`] (Transformer variants).
+    pub fn forward_sequence_with_attention(
+        &self,
+        inputs: &NetInputs,
+        h0: &Tensor,
+        not_done: &Tensor,
+        steps: i64,
+        batch: i64,
+    ) -> NetOutputs {
+        self.forward(inputs, h0, not_done, steps, batch, true)
+    }
+
+    fn forward(
+        &self,
+        inputs: &NetInputs,
+        h0: &Tensor,
+        not_done: &Tensor,
+        steps: i64,
+        batch: i64,
+        want_attention: bool,
+    ) -> NetOutputs {
         let n = steps * batch;
         assert_eq!(inputs.rgbd.size()[0], n, "rgbd holds steps × batch samples");
         let r_emb = self.cnn(&inputs.rgbd, "visual", &self.cfg.visual_cnn);
@@ -261,8 +302,8 @@ impl PolicyNet {
                 let m_emb = match enc {
                     MapEncoder::Cnn => self.cnn(map, "map", &self.cfg.map_cnn),
                     MapEncoder::Transformer => {
-                        let (emb, att) = self.transformer(map);
-                        attention = Some(att);
+                        let (emb, att) = self.transformer(map, want_attention);
+                        attention = att;
                         emb
                     }
                 };
@@ -275,12 +316,18 @@ impl PolicyNet {
             .p("prev_action.embedding")
             .index_select(0, &inputs.prev_action);
         let goal = self.linear(&inputs.goal, "goal");
-        let x = Tensor::cat(&[fused, act, goal], 1).reshape([steps, batch, -1]);
+        let x = Tensor::cat(&[fused, act, goal], 1);
+        let hid = self.cfg.hidden as i64;
+        let b = self.p("gru.b").squeeze_dim(0);
+        let gx = (x.matmul(&self.p("gru.w").squeeze_dim(0).tr()) + b.narrow(0, 0, 3 * hid))
+            .reshape([steps, batch, 3 * hid]);
+        let r_t = self.p("gru.r").squeeze_dim(0).tr();
+        let b_h = b.narrow(0, 3 * hid, 3 * hid);
         let masks = not_done.reshape([steps, batch, 1]);
         let mut h = h0.shallow_clone();
         let mut states = Vec::with_capacity(steps as usize);
         for t in 0..steps {
-            h = self.gru_step(&x.get(t), &(&h * masks.get(t)));
+            h = self.gru_step(&gx.get(t), &(&h * masks.get(t)), &r_t, &b_h);
             states.push(h.shallow_clone());
         }
         let hs = Tensor::stack(&states, 0).reshape([n, -1]);
@@ -414,7 +461,7 @@ mod tests {
             let h0 = tensor_f32(&x.h0, &[3, h], Device::Cpu);
             let nd = Tensor::from_slice(&x.not_done);
             // Three envs, one step each.
-            let got = tch::no_grad(|| net.forward_sequence(&inputs, &h0, &nd, 1, 3));
+            let got = tch::no_grad(|| net.forward_sequence_with_attention(&inputs, &h0, &nd, 1, 3));
             let tol = 1e-4;
             assert!(max_diff(&got.logits, &want.logits) < tol, "{v} logits");
             assert!(max_diff(&got.value, &want.value) < tol, "{v} value");
