@@ -149,6 +149,17 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
     }
     if a.sync {
         s.extend(["trainer.sync=true", "policy.swap=\"sync\""].map(String::from));
+    } else {
+        // The envs run at most one rollout ahead of the learner (the
+        // policy's `LagBound`, docs/policy.md), and the learner takes
+        // every core the env loop leaves. (`--sync` keeps one thread: its
+        // runs reproduce bit for bit.)
+        s.push(format!(
+            "policy.max_actions_per_version={}",
+            rollout_length(a)
+        ));
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        s.push(format!("trainer.threads={cores}"));
     }
     match &a.resume {
         Some(r) => s.push(format!("trainer.resume=\"{}\"", r.display())),
@@ -157,6 +168,39 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
         None => s.push("trainer.auto_resume=false".into()),
     }
     s
+}
+
+/// The trainer's default `ppo.rollout_length` for the cpu preset
+/// (`PpoConfig::default` in services/trainer/src/ppo.rs; the launcher does
+/// not link the trainer). tests/train.rs checks the two agree.
+pub const CPU_ROLLOUT_LENGTH: u32 = 64;
+
+/// `ppo.rollout_length` as the trainer will read it: the paper preset's
+/// 256, else the config file's and the `--set`s' over the cpu default. A
+/// config that does not load gives the default here; the services report
+/// the error themselves.
+fn rollout_length(a: &TrainArgs) -> u32 {
+    #[derive(Default, serde::Serialize, serde::Deserialize)]
+    struct Ppo {
+        rollout_length: Option<u32>,
+    }
+    #[derive(Default, serde::Serialize, serde::Deserialize)]
+    struct Only {
+        #[serde(default)]
+        ppo: Ppo,
+    }
+    if a.preset == Preset::Paper {
+        return 256;
+    }
+    let common = mast_bus::config::CommonArgs {
+        config: a.config.clone(),
+        set: a.set.clone(),
+        ..Default::default()
+    };
+    mast_bus::config::load::<Only>(&common)
+        .ok()
+        .and_then(|o| o.ppo.rollout_length)
+        .unwrap_or(CPU_ROLLOUT_LENGTH)
 }
 
 fn preset_name(p: Preset) -> &'static str {

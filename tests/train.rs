@@ -338,6 +338,27 @@ fn bad_train_arguments_stop_before_anything_starts() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--steps must be positive"));
 }
 
+/// `mast train` bounds the policy's lead by the rollout length without
+/// linking the trainer, from a constant of its own: it must be the
+/// trainer's default.
+#[test]
+fn the_launchers_rollout_length_is_the_trainers_default() {
+    let o = Command::new(common::binary("mast-trainer"))
+        .arg("print-config")
+        .output()
+        .expect("mast-trainer runs");
+    let text = String::from_utf8_lossy(&o.stdout);
+    let ppo = text.split("\n[ppo]\n").nth(1).expect("a [ppo] section");
+    let line = ppo
+        .lines()
+        .find(|l| l.starts_with("rollout_length"))
+        .expect("ppo.rollout_length");
+    assert_eq!(
+        line.trim(),
+        format!("rollout_length = {}", mast::train::CPU_ROLLOUT_LENGTH)
+    );
+}
+
 /// The learning check, in CI: rgbd on the tiny task for 24 000 env steps
 /// (about two minutes on 2 cores), then the `mast eval` line that `mast
 /// train` printed, scoring the final model against the random agent on the

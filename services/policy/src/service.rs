@@ -26,7 +26,7 @@ use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The `[policy]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,6 +53,17 @@ pub struct PolicyConfig {
     /// `sync` (each model for the actions per env its message names, then
     /// wait for the next; needs `trainer.sync`; docs/policy.md).
     pub swap: SwapMode,
+    /// In the `async` mode, the actions per env one model serves before the
+    /// env waits for the next model ([`LagBound`]). Default 0: no bound.
+    /// `mast train` sets it to the rollout length, so the sim and the
+    /// policy run at most one rollout ahead of the learner instead of
+    /// collecting steps the trainer can only drop.
+    pub max_actions_per_version: u32,
+    /// How long an env held by that bound waits before it is served anyway
+    /// (the trainer may be gone, or its update slow), ms. Default 1500:
+    /// under the sim's `action_timeout_ms` (2000), so that a held env does
+    /// not make the sim publish its observation again.
+    pub max_wait_ms: u64,
 }
 
 /// `policy.swap`.
@@ -79,6 +90,8 @@ impl Default for PolicyConfig {
             deterministic: false,
             threads: 1,
             swap: SwapMode::Async,
+            max_actions_per_version: 0,
+            max_wait_ms: 1500,
         }
     }
 }
@@ -211,6 +224,73 @@ impl SyncGate {
     }
 }
 
+/// The asynchronous mode's bound on how far the envs run ahead of the
+/// learner: each env gets `limit` actions from a model, then waits for the
+/// next model, or `max_wait` at most (after which it gets `limit` more
+/// from the same one). With `limit` = the rollout length, the envs collect
+/// the next rollout while the learner trains on the last one, and then
+/// wait: a trainer whose updates are slower than collection drops no
+/// steps, and the CPU the sim and policy would have spent on them goes to
+/// the learner.
+#[derive(Debug)]
+pub struct LagBound {
+    limit: u32,
+    max_wait: Duration,
+    served: BTreeMap<u32, u32>,
+    held_since: BTreeMap<u32, Instant>,
+    /// Times an env was held (reached the limit and had to wait).
+    pub held: u64,
+    /// Times an env waited `max_wait` and was served anyway.
+    pub released: u64,
+}
+
+impl LagBound {
+    pub fn new(limit: u32, max_wait: Duration) -> LagBound {
+        LagBound {
+            limit,
+            max_wait,
+            served: BTreeMap::new(),
+            held_since: BTreeMap::new(),
+            held: 0,
+            released: 0,
+        }
+    }
+
+    /// A new model serves: every env may have `limit` actions again.
+    pub fn new_model(&mut self) {
+        self.served.clear();
+        self.held_since.clear();
+    }
+
+    /// Whether `env` may have an action at `now`.
+    pub fn may_serve(&mut self, env: u32, now: Instant) -> bool {
+        if self.limit == 0 || self.served.get(&env).copied().unwrap_or(0) < self.limit {
+            return true;
+        }
+        let since = *self.held_since.entry(env).or_insert_with(|| {
+            self.held += 1;
+            now
+        });
+        if now.duration_since(since) < self.max_wait {
+            return false;
+        }
+        self.served.insert(env, 0);
+        self.held_since.remove(&env);
+        self.released += 1;
+        true
+    }
+
+    /// Counts an action of `env`.
+    pub fn served(&mut self, env: u32) {
+        *self.served.entry(env).or_default() += 1;
+    }
+
+    /// When the first held env is due for release, if any is held.
+    pub fn next_release(&self) -> Option<Instant> {
+        self.held_since.values().min().map(|t| *t + self.max_wait)
+    }
+}
+
 /// Runs the policy until `shutdown` resolves.
 pub async fn run(
     cfg: PolicyServiceConfig,
@@ -254,6 +334,10 @@ pub async fn run(
         flume::bounded::<(Result<Loaded, String>, Option<SyncSchedule>)>(4);
     let sync = p.swap == SwapMode::Sync && p.agent == AgentKind::Learned;
     let mut gate = SyncGate::default();
+    let mut lag = LagBound::new(
+        if sync { 0 } else { p.max_actions_per_version },
+        Duration::from_millis(p.max_wait_ms),
+    );
     // (version, checksum) of the model serving and of the one loading.
     let mut serving: Option<(u64, String)> = start;
     let mut loading: Option<(u64, String)> = None;
@@ -271,42 +355,19 @@ pub async fn run(
     );
     tokio::pin!(shutdown);
     loop {
+        // Wakes the loop when a held env is due to be served anyway.
+        let release = lag.next_release();
         tokio::select! {
             _ = &mut shutdown => break,
+            _ = tokio::time::sleep_until(release.unwrap_or_else(Instant::now).into()), if release.is_some() => {}
             s = obs_sub.recv_async() => {
                 let Ok(s) = s else { break };
                 input.seen();
-                match decode::<Observation>(&s.payload().to_bytes()) {
-                    Ok(o) if o.done => {}
-                    Ok(o) => {
-                        let h = &o.header;
-                        let key = (h.env_id, h.episode_id, h.step);
-                        if unanswered(answered.get(&h.env_id), h.episode_id, h.step) {
-                            if h.step == 0 {
-                                // A sim only moves forward, so a waiting
-                                // observation of a later episode than this
-                                // first step is a restarted sim's
-                                // predecessor's: answering it would make the
-                                // new sim's next step look answered.
-                                let (env, episode) = (h.env_id, h.episode_id);
-                                observations.retain(|k, _| k.0 != env || k.1 <= episode);
-                                maps.retain(|k, _| k.0 != env || k.1 <= episode);
-                            }
-                            observations.insert(key, o);
-                        }
-                    }
-                    Err(e) => { rejects.reject(&format!("obs/{}", e.kind()), &e); }
-                }
+                take_observation(&s, &mut observations, &mut maps, &answered, &rejects);
             }
             s = map_sub.recv_async() => {
                 let Ok(s) = s else { break };
-                match decode::<MapMsg>(&s.payload().to_bytes()) {
-                    Ok(m) => {
-                        let h = &m.header;
-                        maps.insert((h.env_id, h.episode_id, h.step), m);
-                    }
-                    Err(e) => { rejects.reject(&format!("map/{}", e.kind()), &e); }
-                }
+                take_map(&s, &mut maps, &rejects);
             }
             s = weights_sub.recv_async() => {
                 let Ok(s) = s else { break };
@@ -345,6 +406,7 @@ pub async fn run(
                             }
                         }
                         let old = policy.swap(model);
+                        lag.new_model();
                         *counters.entry("swaps".into()).or_default() += 1;
                         tracing::info!("now serving weights version {new} (was {old})");
                     }
@@ -363,6 +425,10 @@ pub async fn run(
                     all.insert("telemetry/dropped".into(), telemetry.dropped());
                 }
                 all.insert("weights_version".into(), policy.version());
+                if p.max_actions_per_version > 0 && !sync {
+                    all.insert("lag/held".into(), lag.held);
+                    all.insert("lag/released".into(), lag.released);
+                }
                 if sync {
                     all.insert("awaiting_weights".into(), gate.awaiting() as u64);
                     all.insert("sync_schedules".into(), gate.accepted);
@@ -379,13 +445,25 @@ pub async fn run(
                 continue;
             }
         }
+        // Whatever else has arrived joins this batch: a sim publishes its
+        // envs together, and one inference over all of them costs much less
+        // than one per env.
+        while let Ok(s) = obs_sub.try_recv() {
+            input.seen();
+            take_observation(&s, &mut observations, &mut maps, &answered, &rejects);
+        }
+        while let Ok(s) = map_sub.try_recv() {
+            take_map(&s, &mut maps, &rejects);
+        }
         // Every env whose observation (and map, if the model reads one) is here.
         let needs_map = policy.needs_map();
+        let now = Instant::now();
         let ready: Vec<Key> = observations
             .keys()
             .copied()
             .filter(|k| !needs_map || maps.contains_key(k))
             .filter(|k| !sync || gate.may_serve(k.0))
+            .filter(|k| sync || lag.may_serve(k.0, now))
             .collect();
         if ready.is_empty() {
             continue;
@@ -406,9 +484,12 @@ pub async fn run(
                 policy.act(&samples)
             }
         });
-        if sync {
-            for k in &ready {
+        *counters.entry("batches".into()).or_default() += 1;
+        for k in &ready {
+            if sync {
                 gate.served(k.0);
+            } else {
+                lag.served(k.0);
             }
         }
         let mut out: Vec<ActionMsg> = Vec::new();
@@ -451,6 +532,52 @@ pub async fn run(
     Ok(())
 }
 
+/// Files an observation sample to be answered, unless it is a final one
+/// (nothing to answer) or already answered.
+fn take_observation(
+    s: &zenoh::sample::Sample,
+    observations: &mut BTreeMap<Key, Observation>,
+    maps: &mut BTreeMap<Key, MapMsg>,
+    answered: &BTreeMap<u32, (u64, u32)>,
+    rejects: &Rejects,
+) {
+    match decode::<Observation>(&s.payload().to_bytes()) {
+        Ok(o) if o.done => {}
+        Ok(o) => {
+            let h = &o.header;
+            let key = (h.env_id, h.episode_id, h.step);
+            if unanswered(answered.get(&h.env_id), h.episode_id, h.step) {
+                if h.step == 0 {
+                    // A sim only moves forward, so a waiting observation of a
+                    // later episode than this first step is a restarted
+                    // sim's predecessor's: answering it would make the new
+                    // sim's next step look answered.
+                    let (env, episode) = (h.env_id, h.episode_id);
+                    observations.retain(|k, _| k.0 != env || k.1 <= episode);
+                    maps.retain(|k, _| k.0 != env || k.1 <= episode);
+                }
+                observations.insert(key, o);
+            }
+        }
+        Err(e) => {
+            rejects.reject(&format!("obs/{}", e.kind()), &e);
+        }
+    }
+}
+
+/// Files a map sample under its (env, episode, step).
+fn take_map(s: &zenoh::sample::Sample, maps: &mut BTreeMap<Key, MapMsg>, rejects: &Rejects) {
+    match decode::<MapMsg>(&s.payload().to_bytes()) {
+        Ok(m) => {
+            let h = &m.header;
+            maps.insert((h.env_id, h.episode_id, h.step), m);
+        }
+        Err(e) => {
+            rejects.reject(&format!("map/{}", e.kind()), &e);
+        }
+    }
+}
+
 /// Whether an env's observation at `(episode, step)` still needs an answer,
 /// given the last one answered: it comes later in the episode order, or it
 /// is a step 0 after any other answered step. The second case is a
@@ -491,8 +618,50 @@ fn log_decision(
 
 #[cfg(test)]
 mod tests {
-    use super::{unanswered, SyncGate};
+    use super::{unanswered, LagBound, SyncGate};
     use mast_msgs::SyncSchedule;
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn the_lag_bound_holds_an_env_after_its_actions_until_a_new_model_or_the_wait() {
+        let t0 = Instant::now();
+        let wait = Duration::from_millis(1500);
+        let mut lag = LagBound::new(3, wait);
+        for _ in 0..3 {
+            assert!(lag.may_serve(0, t0));
+            lag.served(0);
+        }
+        assert!(!lag.may_serve(0, t0), "three actions from this model: held");
+        assert!(lag.may_serve(1, t0), "another env has its own count");
+        assert_eq!(lag.next_release(), Some(t0 + wait));
+        assert!(!lag.may_serve(0, t0 + Duration::from_millis(1499)));
+        assert_eq!(lag.held, 1, "held once, however often asked");
+        // A new model: served again at once.
+        lag.new_model();
+        assert!(lag.may_serve(0, t0 + Duration::from_millis(1499)));
+        assert_eq!(lag.next_release(), None);
+        // No new model: served after the wait, with a fresh allowance.
+        for _ in 0..3 {
+            lag.served(0);
+        }
+        let t1 = t0 + Duration::from_secs(2);
+        assert!(!lag.may_serve(0, t1));
+        assert!(lag.may_serve(0, t1 + wait));
+        assert_eq!((lag.held, lag.released), (2, 1));
+        for _ in 0..2 {
+            lag.served(0);
+        }
+        assert!(
+            lag.may_serve(0, t1 + wait),
+            "two of the three new actions used"
+        );
+        // Without a limit nothing is held.
+        let mut free = LagBound::new(0, wait);
+        for _ in 0..100 {
+            free.served(0);
+        }
+        assert!(free.may_serve(0, t0));
+    }
 
     #[test]
     fn in_sync_mode_each_model_serves_its_schedule_once() {
