@@ -149,17 +149,6 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
     }
     if a.sync {
         s.extend(["trainer.sync=true", "policy.swap=\"sync\""].map(String::from));
-    } else {
-        // The envs run at most one rollout ahead of the learner (the
-        // policy's `LagBound`, docs/policy.md), and the learner takes
-        // every core the env loop leaves. (`--sync` keeps one thread: its
-        // runs reproduce bit for bit.)
-        s.push(format!(
-            "policy.max_actions_per_version={}",
-            rollout_length(a)
-        ));
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        s.push(format!("trainer.threads={cores}"));
     }
     match &a.resume {
         Some(r) => s.push(format!("trainer.resume=\"{}\"", r.display())),
@@ -168,6 +157,22 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
         None => s.push("trainer.auto_resume=false".into()),
     }
     s
+}
+
+/// Settings `mast train` chooses for a run that the user's `--set`s may
+/// change (they come before them): in an asynchronous run the envs run at
+/// most one rollout ahead of the learner (the policy's `LagBound`,
+/// docs/policy.md) and the learner has one libtorch thread per core.
+/// (`--sync` keeps one thread: its runs reproduce bit for bit.)
+pub fn default_settings(a: &TrainArgs) -> Vec<String> {
+    if a.sync {
+        return Vec::new();
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    vec![
+        format!("policy.max_actions_per_version={}", rollout_length(a)),
+        format!("trainer.threads={cores}"),
+    ]
 }
 
 /// The trainer's default `ppo.rollout_length` for the cpu preset
@@ -250,8 +255,13 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         child_args.push("--config".into());
         child_args.push(c.display().to_string());
     }
-    // The user's settings first, the agreed ones last (they win).
-    for s in a.set.iter().cloned().chain(agreed_settings(a)) {
+    // The run's defaults, the user's settings over them, and the agreed
+    // ones last (they win).
+    for s in default_settings(a)
+        .into_iter()
+        .chain(a.set.iter().cloned())
+        .chain(agreed_settings(a))
+    {
         child_args.push("--set".into());
         child_args.push(s);
     }
@@ -616,6 +626,19 @@ mod tests {
                 format!("trainer.resume={:?}", dir.path().display().to_string())
             ]
         );
+    }
+
+    #[test]
+    fn an_asynchronous_run_bounds_the_policy_lead_by_the_rollout_and_sync_runs_do_not() {
+        let cores = std::thread::available_parallelism().unwrap().get();
+        let s = default_settings(&args(&[]));
+        assert!(has(&s, "policy.max_actions_per_version=64"), "{s:?}");
+        assert!(has(&s, &format!("trainer.threads={cores}")), "{s:?}");
+        let s = default_settings(&args(&["--set", "ppo.rollout_length=32"]));
+        assert!(has(&s, "policy.max_actions_per_version=32"), "{s:?}");
+        let s = default_settings(&args(&["--preset", "paper"]));
+        assert!(has(&s, "policy.max_actions_per_version=256"), "{s:?}");
+        assert!(default_settings(&args(&["--sync"])).is_empty());
     }
 
     fn has(settings: &[String], s: &str) -> bool {
