@@ -364,7 +364,7 @@ fn label_islands(navigable: &[bool], width: usize, depth: usize) -> (Vec<u32>, V
 }
 
 /// A cell waiting in Dijkstra's queue: its tentative distance, metres.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, PartialEq)]
 struct Entry(f32, usize);
 impl Eq for Entry {}
 impl Ord for Entry {
@@ -381,7 +381,7 @@ impl PartialOrd for Entry {
 }
 
 /// A paused Dijkstra search: the distances found so far and the queue.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 struct Search {
     dist: Vec<f32>,
     heap: BinaryHeap<Entry>,
@@ -402,26 +402,6 @@ pub struct GeodesicField {
     /// distance is infinite.
     source: Option<usize>,
     search: Mutex<Search>,
-}
-
-impl Clone for GeodesicField {
-    fn clone(&self) -> Self {
-        GeodesicField {
-            width: self.width,
-            depth: self.depth,
-            cell: self.cell,
-            navigable: self.navigable.clone(),
-            island: self.island.clone(),
-            source: self.source,
-            search: Mutex::new(self.lock().clone()),
-        }
-    }
-}
-
-impl PartialEq for GeodesicField {
-    fn eq(&self, o: &Self) -> bool {
-        self.width == o.width && self.depth == o.depth && self.distances() == o.distances()
-    }
 }
 
 impl GeodesicField {

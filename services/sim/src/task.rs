@@ -158,7 +158,7 @@ pub struct StepOutcome {
 }
 
 /// A running episode: the agent's state and the measures so far.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Episode {
     pub spec: EpisodeSpec,
     field: GeodesicField,
