@@ -256,6 +256,11 @@ impl LagBound {
         }
     }
 
+    /// Whether the bound holds envs at all (`limit` > 0).
+    pub fn is_bounded(&self) -> bool {
+        self.limit > 0
+    }
+
     /// A new model serves: every env may have `limit` actions again.
     pub fn new_model(&mut self) {
         self.served.clear();
@@ -425,7 +430,7 @@ pub async fn run(
                     all.insert("telemetry/dropped".into(), telemetry.dropped());
                 }
                 all.insert("weights_version".into(), policy.version());
-                if p.max_actions_per_version > 0 && !sync {
+                if lag.is_bounded() {
                     all.insert("lag/held".into(), lag.held);
                     all.insert("lag/released".into(), lag.released);
                 }
@@ -463,7 +468,7 @@ pub async fn run(
             .copied()
             .filter(|k| !needs_map || maps.contains_key(k))
             .filter(|k| !sync || gate.may_serve(k.0))
-            .filter(|k| sync || lag.may_serve(k.0, now))
+            .filter(|k| lag.may_serve(k.0, now))
             .collect();
         if ready.is_empty() {
             continue;
