@@ -86,6 +86,14 @@ impl McapSink {
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(opts.zstd_level)
             .chunk_size(Some(opts.chunk_size))
+            // The writer keeps one chunk index per chunk until the file is
+            // finished, and with message indexes each holds a map over the
+            // chunk's channels: about 2 KiB a chunk here, one chunk a
+            // second (`flush_every`), a recorder that grew by 7 MiB an
+            // hour. Without them a chunk index is about 100 bytes. Readers
+            // lose nothing they use: `Recording::open` reads linearly, and
+            // other MCAP readers scan a chunk whose index names no channels.
+            .emit_message_indexes(false)
             .create(BufWriter::new(file))
             .map_err(|e| mcap_err(path, e))?;
         if !opts.metadata.is_empty() {
@@ -574,6 +582,34 @@ mod tests {
             (None, "text/plain")
         );
         assert_eq!((f.publish_time, f.data.as_slice()), (7, &b"hello"[..]));
+    }
+
+    /// The writer's memory grows by a chunk index per chunk for as long as
+    /// it records; without message indexes each stays small, whatever the
+    /// number of channels (docs/recording.md, "What a recorder holds").
+    #[test]
+    fn chunk_indexes_carry_no_per_channel_maps() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.mcap");
+        let mut sink = McapSink::create(&path, SinkOptions::default()).unwrap();
+        // Four chunks of 30 channels each.
+        for step in 0..4 {
+            for env in 0..30 {
+                sink.write(&action(env, step)).unwrap();
+            }
+            sink.flush().unwrap();
+        }
+        sink.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+        assert_eq!(summary.channels.len(), 30);
+        assert_eq!(summary.chunk_indexes.len(), 4);
+        for c in &summary.chunk_indexes {
+            assert!(c.message_index_offsets.is_empty(), "{c:?}");
+        }
+        let rec = Recording::open(&path).unwrap();
+        assert_eq!(rec.messages.len(), 120);
+        assert_eq!(rec.topics()["mast/policy/29/action"], 4);
     }
 
     /// A sink at `path` holding actions 0..steps of env 0, each in a chunk
