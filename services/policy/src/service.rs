@@ -53,11 +53,12 @@ pub struct PolicyConfig {
     /// `sync` (each model for the actions per env its message names, then
     /// wait for the next; needs `trainer.sync`; docs/policy.md).
     pub swap: SwapMode,
-    /// In the `async` mode, the actions per env one model serves before the
-    /// env waits for the next model ([`LagBound`]). Default 0: no bound.
-    /// `mast train` sets it to the rollout length, so the sim and the
-    /// policy run at most one rollout ahead of the learner instead of
-    /// collecting steps the trainer can only drop.
+    /// In the `async` mode, the actions per env each new model allows, two
+    /// such allowances at most in hand: an env that has spent them waits
+    /// for the next model ([`LagBound`]). Default 0: no bound. `mast
+    /// train` sets it to the rollout length, so the sim and the policy run
+    /// at most one rollout ahead of the learner instead of collecting
+    /// steps the trainer can only drop.
     pub max_actions_per_version: u32,
     /// How long an env held by that bound waits before it is served anyway
     /// (the trainer may be gone, or its update slow), ms. Default 1500:
@@ -225,20 +226,30 @@ impl SyncGate {
 }
 
 /// The asynchronous mode's bound on how far the envs run ahead of the
-/// learner: each env gets `limit` actions from a model, then waits for the
-/// next model, or `max_wait` at most (after which it gets `limit` more
-/// from the same one). With `limit` = the rollout length, the envs collect
-/// the next rollout while the learner trains on the last one, and then
-/// wait: a trainer whose updates are slower than collection drops no
-/// steps, and the CPU the sim and policy would have spent on them goes to
-/// the learner.
+/// learner, as a credit of actions per env. An env starts with two
+/// allowances of `limit` actions, and each new model grants one more, up
+/// to two in hand; it is held when its credit is spent, until a new model
+/// comes or it has waited `max_wait` (then it gets one allowance from the
+/// same model: the trainer may be gone, or its update slow).
+///
+/// With `limit` = the rollout length, the trainer's updates consume one
+/// rollout per model, so an env may be at most one rollout ahead of the
+/// one being learned: it collects the next rollout while the learner
+/// trains on the last, and then waits. A learner slower than collection
+/// drops no steps (the CPU the sim and the policy would have spent on
+/// them goes to it), and a learner faster than collection never waits for
+/// an env that is held. A bound that gave each model `limit` actions
+/// afresh, instead, falls into lockstep after any wait at a rollout's end:
+/// the env collects while the learner waits, then waits while it learns.
 #[derive(Debug)]
 pub struct LagBound {
     limit: u32,
     max_wait: Duration,
-    served: BTreeMap<u32, u32>,
+    /// Actions each env may still have; an env not in it has the full
+    /// credit, `2 * limit`.
+    credit: BTreeMap<u32, u32>,
     held_since: BTreeMap<u32, Instant>,
-    /// Times an env was held (reached the limit and had to wait).
+    /// Times an env was held (spent its credit and had to wait).
     pub held: u64,
     /// Times an env waited `max_wait` and was served anyway.
     pub released: u64,
@@ -249,7 +260,7 @@ impl LagBound {
         LagBound {
             limit,
             max_wait,
-            served: BTreeMap::new(),
+            credit: BTreeMap::new(),
             held_since: BTreeMap::new(),
             held: 0,
             released: 0,
@@ -261,15 +272,24 @@ impl LagBound {
         self.limit > 0
     }
 
-    /// A new model serves: every env may have `limit` actions again.
+    fn full(&self) -> u32 {
+        self.limit.saturating_mul(2)
+    }
+
+    /// A new model serves: every env gets `limit` more actions, up to the
+    /// full credit.
     pub fn new_model(&mut self) {
-        self.served.clear();
+        let (limit, full) = (self.limit, self.full());
+        self.credit.retain(|_, c| {
+            *c = (*c + limit).min(full);
+            *c < full
+        });
         self.held_since.clear();
     }
 
     /// Whether `env` may have an action at `now`.
     pub fn may_serve(&mut self, env: u32, now: Instant) -> bool {
-        if self.limit == 0 || self.served.get(&env).copied().unwrap_or(0) < self.limit {
+        if self.limit == 0 || self.credit.get(&env).is_none_or(|&c| c > 0) {
             return true;
         }
         let since = *self.held_since.entry(env).or_insert_with(|| {
@@ -279,7 +299,7 @@ impl LagBound {
         if now.duration_since(since) < self.max_wait {
             return false;
         }
-        self.served.insert(env, 0);
+        self.credit.insert(env, self.limit);
         self.held_since.remove(&env);
         self.released += 1;
         true
@@ -287,7 +307,12 @@ impl LagBound {
 
     /// Counts an action of `env`.
     pub fn served(&mut self, env: u32) {
-        *self.served.entry(env).or_default() += 1;
+        if self.limit == 0 {
+            return;
+        }
+        let full = self.full();
+        let c = self.credit.entry(env).or_insert(full);
+        *c = c.saturating_sub(1);
     }
 
     /// When the first held env is due for release, if any is held.
@@ -628,38 +653,43 @@ mod tests {
     use std::time::{Duration, Instant};
 
     #[test]
-    fn the_lag_bound_holds_an_env_after_its_actions_until_a_new_model_or_the_wait() {
+    fn the_lag_bound_lets_an_env_run_one_allowance_ahead_and_no_further() {
         let t0 = Instant::now();
         let wait = Duration::from_millis(1500);
         let mut lag = LagBound::new(3, wait);
-        for _ in 0..3 {
-            assert!(lag.may_serve(0, t0));
-            lag.served(0);
-        }
-        assert!(!lag.may_serve(0, t0), "three actions from this model: held");
-        assert!(lag.may_serve(1, t0), "another env has its own count");
+        let serve = |lag: &mut LagBound, n: usize, at: Instant| {
+            for _ in 0..n {
+                assert!(lag.may_serve(0, at));
+                lag.served(0);
+            }
+        };
+        // Two allowances before any new model: the rollout the learner
+        // will train on, and the one after it.
+        serve(&mut lag, 6, t0);
+        assert!(!lag.may_serve(0, t0), "six actions: held");
+        assert!(lag.may_serve(1, t0), "another env has its own credit");
         assert_eq!(lag.next_release(), Some(t0 + wait));
         assert!(!lag.may_serve(0, t0 + Duration::from_millis(1499)));
         assert_eq!(lag.held, 1, "held once, however often asked");
-        // A new model: served again at once.
+        // A new model grants one allowance, served at once.
         lag.new_model();
-        assert!(lag.may_serve(0, t0 + Duration::from_millis(1499)));
         assert_eq!(lag.next_release(), None);
-        // No new model: served after the wait, with a fresh allowance.
-        for _ in 0..3 {
-            lag.served(0);
+        serve(&mut lag, 3, t0 + Duration::from_millis(1499));
+        assert!(!lag.may_serve(0, t0 + Duration::from_millis(1499)));
+        // Models that come while the env is behind bank at most two
+        // allowances: the env never gets further ahead than that.
+        for _ in 0..5 {
+            lag.new_model();
         }
         let t1 = t0 + Duration::from_secs(2);
-        assert!(!lag.may_serve(0, t1));
+        serve(&mut lag, 6, t1);
+        assert!(!lag.may_serve(0, t1), "two allowances banked, not five");
+        // No new model: served after the wait, one allowance.
         assert!(lag.may_serve(0, t1 + wait));
-        assert_eq!((lag.held, lag.released), (2, 1));
-        for _ in 0..2 {
-            lag.served(0);
-        }
-        assert!(
-            lag.may_serve(0, t1 + wait),
-            "two of the three new actions used"
-        );
+        assert_eq!((lag.held, lag.released), (3, 1));
+        lag.served(0);
+        serve(&mut lag, 2, t1 + wait);
+        assert!(!lag.may_serve(0, t1 + wait), "the allowance is spent");
         // Without a limit nothing is held.
         let mut free = LagBound::new(0, wait);
         for _ in 0..100 {
