@@ -2,19 +2,13 @@
 //! that decode a seed into a CBOR, JSON or TOML tree, change one node and
 //! encode it again.
 
+use mast_msgs::seed::splitmix64;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 /// The random source of one input: a function of (run seed, input index).
 pub fn rng_for(seed: u64, index: u64) -> Pcg64Mcg {
     Pcg64Mcg::seed_from_u64(splitmix64(seed ^ splitmix64(index)))
-}
-
-fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
 }
 
 /// Bytes that mean something to CBOR (major-type heads with 8-byte

@@ -194,6 +194,8 @@ pub struct ModelConfig {
 pub const NUM_ACTIONS: u32 = 4;
 /// Previous-action vocabulary: the 4 actions and "none" (episode start).
 pub const PREV_ACTIONS: u32 = 5;
+/// The `prev_action` input meaning "none": the first step of an episode.
+pub const NO_ACTION: i64 = NUM_ACTIONS as i64;
 /// Goal features: distance, cos(angle), sin(angle).
 pub const GOAL_FEATURES: u32 = 3;
 

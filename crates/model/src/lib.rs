@@ -13,7 +13,7 @@ pub mod onnx;
 pub mod position;
 pub mod reference;
 
-pub use config::{ModelConfig, Preset, Variant};
+pub use config::{ModelConfig, Preset, Variant, NO_ACTION};
 pub use network::{
     export, param_specs, Exported, ModelError, NamedWeights, ParamSource, SeededInit,
 };

@@ -1,4 +1,4 @@
-//! The policy network as an ONNX graph (paper §III-B/C, DESIGN "The model").
+//! The policy network as an ONNX graph (paper §III-B/C; docs/model.md).
 //!
 //! ```text
 //! rgbd ─ f_CNN ─────────────┐

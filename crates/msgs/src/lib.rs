@@ -13,6 +13,7 @@
 pub mod keys;
 pub mod messages;
 pub mod mpcat40;
+pub mod seed;
 pub mod tensor;
 
 pub use keys::{KeyError, Keys};

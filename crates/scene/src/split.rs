@@ -4,6 +4,7 @@
 //! of train, val and test are disjoint by construction: no seed, hence no
 //! house, belongs to two splits.
 
+use mast_msgs::seed::splitmix64;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -65,14 +66,6 @@ impl FromStr for Split {
             other => Err(UnknownSplit(other.to_string())),
         }
     }
-}
-
-/// SplitMix64: a bijective 64-bit mixer (so distinct inputs give distinct seeds).
-pub fn splitmix64(x: u64) -> u64 {
-    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
 }
 
 #[cfg(test)]

@@ -19,6 +19,7 @@
 
 use mast_msgs::mpcat40::{self as c, ClassId, NUM_CLASSES};
 use mast_msgs::occupancy::{FREE, OBSTACLE, UNEXPLORED};
+use mast_msgs::seed::splitmix64;
 use mast_msgs::{
     CameraInfo, Coverage, DType, EpisodeRef, Header, MapMsg, Observation, PolarGoal, Pose,
     RewardTerms, Tensor,
@@ -281,15 +282,6 @@ pub fn coarse_class(class: ClassId) -> ClassId {
         | c::MISC => c::OBJECTS,
         other => other,
     }
-}
-
-/// SplitMix64 finaliser: a well-mixed 64-bit hash.
-#[inline]
-fn splitmix64(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^ (x >> 31)
 }
 
 /// The seed of the predicted-semantics generator of one observation.

@@ -10,6 +10,8 @@
 
 use crate::runtime::{Batch, PolicySession, RuntimeError};
 use mast_model::features::{self, FeatureError};
+use mast_model::NO_ACTION;
+use mast_msgs::seed::splitmix64;
 use mast_msgs::{Action, ActionMsg, BehaviourInfo, Header, MapMsg, Observation, Tensor};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -29,9 +31,6 @@ pub enum AgentKind {
     /// Habitat's goal follower: turn towards the goal, move, STOP within 0.2 m.
     GoalFollower,
 }
-
-/// Previous-action index meaning "none" (episode start).
-pub const NO_ACTION: i64 = 4;
 
 struct EnvState {
     episode_id: u64,
@@ -75,13 +74,6 @@ pub struct Policy {
     /// Envs `0..diagnose` keep [`Diagnostics`] (telemetry); 0: none.
     diagnose: u32,
     diagnostics: BTreeMap<u32, Diagnostics>,
-}
-
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
 }
 
 /// The action distribution of `logits` and, when the model gave attention
@@ -159,8 +151,11 @@ impl Policy {
     }
 
     fn rng(&self, h: &Header) -> Pcg64Mcg {
-        Pcg64Mcg::seed_from_u64(mix(
-            self.seed ^ mix(h.env_id as u64 ^ mix(h.episode_id ^ mix(h.step as u64)))
+        Pcg64Mcg::seed_from_u64(splitmix64(
+            self.seed
+                ^ splitmix64(
+                    h.env_id as u64 ^ splitmix64(h.episode_id ^ splitmix64(h.step as u64)),
+                ),
         ))
     }
 

@@ -12,12 +12,13 @@ use crate::camera::{self, CameraSpec};
 use crate::navgrid::{NavGrid, NavParams};
 use crate::task::{sample_episode, Episode, EpisodeSpec, NoEpisode, StepOutcome, TaskParams};
 use crate::world::World;
+use mast_msgs::seed::splitmix64;
 use mast_msgs::{
     Action, EpisodeInfo, EpisodeRef, Header, NavGridInfo, ObjectInfo, Observation, SceneInfo,
     Tensor, PROTOCOL_VERSION,
 };
 use mast_scene::house::{self, HouseParams};
-use mast_scene::split::{splitmix64, Split};
+use mast_scene::split::Split;
 use mast_scene::Scene;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};

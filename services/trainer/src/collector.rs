@@ -18,12 +18,10 @@
 use crate::network::NetInputs;
 use crate::ppo::Rollout;
 use mast_model::features::{self, Interface};
+use mast_model::NO_ACTION;
 use mast_msgs::{ActionMsg, EpisodeMetrics, MapMsg, Observation, RewardTerms};
 use std::collections::{BTreeMap, VecDeque};
 use tch::{Device, Tensor};
-
-/// Previous-action index meaning "none" (episode start), as the policy feeds it.
-pub const NO_ACTION: i64 = 4;
 
 /// How a variant's reward is made from the published terms.
 #[derive(Debug, Clone, Copy, PartialEq)]

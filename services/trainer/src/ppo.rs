@@ -21,6 +21,7 @@
 //!   so a resumed run shuffles exactly as the uninterrupted one.
 
 use crate::network::{NetInputs, PolicyNet};
+use mast_msgs::seed::splitmix64;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
@@ -356,13 +357,6 @@ pub struct Learner {
     pub seed: u64,
 }
 
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
 impl Learner {
     pub fn new(net: PolicyNet, cfg: PpoConfig, total_updates: u64, seed: u64) -> Learner {
         let params: Vec<Tensor> = net
@@ -461,8 +455,9 @@ impl Learner {
         let mut n = 0f64;
         for epoch in 0..cfg.epochs {
             let mut order: Vec<usize> = (0..b).collect();
-            let mut rng =
-                Pcg64Mcg::seed_from_u64(mix(self.seed ^ mix(self.updates ^ mix(epoch as u64))));
+            let mut rng = Pcg64Mcg::seed_from_u64(splitmix64(
+                self.seed ^ splitmix64(self.updates ^ splitmix64(epoch as u64)),
+            ));
             order.shuffle(&mut rng);
             for mb in order.chunks(per_mb) {
                 // Rows of these envs at every step (and the bootstrap row is
