@@ -510,24 +510,21 @@ type Seen = std::sync::Arc<std::sync::Mutex<Vec<mast_msgs::Header>>>;
 /// Waits (up to 120 s) until `n` new steps were taken after the first
 /// `from` observations: distinct observations past an episode's first
 /// step, less the one per env that a waiting sim re-sends.
-fn steps_after(seen: &Seen, from: usize, n: usize, what: &str) {
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let got = seen.lock().unwrap()[from..]
+fn steps_after(rt: &tokio::runtime::Runtime, seen: &Seen, from: usize, n: usize, what: &str) {
+    let progress = || {
+        seen.lock().unwrap()[from..]
             .iter()
             .filter(|h| h.step > 0)
             .collect::<std::collections::HashSet<_>>()
             .len()
-            .saturating_sub(2);
-        if got >= n {
-            return;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "{what}: the run did not go on ({got} steps)"
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
+            .saturating_sub(2)
+    };
+    rt.block_on(common::wait_for_progress(
+        what,
+        Duration::from_secs(120),
+        n,
+        progress,
+    ));
 }
 
 /// The trainer's status counters, once they pass `ok` (within 180 s).
@@ -537,20 +534,12 @@ fn trainer_counters(
     what: &str,
     ok: impl Fn(&std::collections::BTreeMap<String, u64>) -> bool,
 ) -> std::collections::BTreeMap<String, u64> {
-    rt.block_on(async {
-        let deadline = Instant::now() + Duration::from_secs(180);
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            let Ok(Ok(s)) = tokio::time::timeout(left, sub.recv_async()).await else {
-                panic!("{what}: no such trainer status within 180 s");
-            };
-            if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
-                if ok(&st.counters) {
-                    return st.counters;
-                }
-            }
-        }
-    })
+    rt.block_on(common::trainer_counters(
+        sub,
+        what,
+        Duration::from_secs(180),
+        ok,
+    ))
 }
 
 /// Kill and restart under compose: the whole system (router, sim, mapper,
@@ -625,7 +614,13 @@ fn compose_kill_and_restart_each_service() {
         let t = Instant::now();
         let from = seen.lock().unwrap().len();
         crash_and_wait_for_restart(&project, victim);
-        steps_after(&seen, from, 20, &format!("after the {victim}'s restart"));
+        steps_after(
+            &rt,
+            &seen,
+            from,
+            20,
+            &format!("after the {victim}'s restart"),
+        );
         println!(
             "{victim}: killed, restarted, 20 steps on in {:.1} s",
             t.elapsed().as_secs_f32()
@@ -641,7 +636,13 @@ fn compose_kill_and_restart_each_service() {
     std::thread::sleep(Duration::from_secs(5));
     let from = seen.lock().unwrap().len();
     project.run(&["start", "sim"]);
-    steps_after(&seen, from, 20, "after the sim was stopped and started");
+    steps_after(
+        &rt,
+        &seen,
+        from,
+        20,
+        "after the sim was stopped and started",
+    );
     for service in ["mapper", "policy"] {
         let text = logs(service);
         let waiting = text.find("; waiting (is it down or restarting?)");
@@ -708,7 +709,7 @@ fn compose_kill_and_restart_each_service() {
     // The recorder: a new file; the killed one keeps what it wrote.
     crash_and_wait_for_restart(&project, "recorder");
     let from = seen.lock().unwrap().len();
-    steps_after(&seen, from, 20, "after the recorder's restart");
+    steps_after(&rt, &seen, from, 20, "after the recorder's restart");
     project.run(&["stop", "recorder"]);
     let out = tempfile::tempdir().unwrap();
     let copied = Command::new("docker")

@@ -24,11 +24,10 @@
 
 mod common;
 
-use common::{binary, free_port, router};
-use mast_msgs::{decode, ActionMsg, Header, Keys, Observation, Status};
+use common::{free_port, router, Service};
+use mast_msgs::{decode, ActionMsg, Header, Keys, Observation};
 use std::collections::HashSet;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -41,55 +40,6 @@ struct Seen {
     actions: Vec<Header>,
 }
 
-/// A service process with its stderr in `log`, killed when dropped.
-struct Proc {
-    child: Child,
-}
-
-impl Proc {
-    fn start(bin: &str, args: &[String], log: &Path) -> Proc {
-        let child = Command::new(binary(bin))
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(log).unwrap())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {bin}: {e}"));
-        Proc { child }
-    }
-
-    fn running(&mut self) -> bool {
-        self.child.try_wait().unwrap().is_none()
-    }
-
-    fn kill(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-
-    /// SIGTERM, and the exit code within 20 s.
-    fn terminate(&mut self) -> Option<i32> {
-        // SAFETY: kill(2) on our own child.
-        unsafe {
-            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
-        }
-        let start = Instant::now();
-        while start.elapsed() < Duration::from_secs(20) {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                return status.code();
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        None
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
-
 /// Distinct observation headers seen so far.
 fn distinct(seen: &Mutex<Seen>) -> usize {
     let s = seen.lock().unwrap();
@@ -99,23 +49,16 @@ fn distinct(seen: &Mutex<Seen>) -> usize {
 /// Waits (up to 90 s: a liveness guard) until `n` more distinct
 /// observations than `from` have been seen.
 async fn advances(seen: &Mutex<Seen>, from: usize, n: usize, what: &str) {
-    let deadline = Instant::now() + Duration::from_secs(90);
-    while distinct(seen) < from + n {
-        assert!(
-            Instant::now() < deadline,
-            "{what}: the run did not go on ({} new observations)",
-            distinct(seen) - from
-        );
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    let progress = || distinct(seen).saturating_sub(from);
+    common::wait_for_progress(what, Duration::from_secs(90), n, progress).await;
 }
 
 /// Kills `victim`, checks that nothing advances while it is down and the
 /// others keep running, and returns the distinct count after the pause.
 async fn down_for_a_while(
     seen: &Mutex<Seen>,
-    victim: &mut Proc,
-    others: &mut [&mut Proc],
+    victim: &mut Service,
+    others: &mut [&mut Service],
     name: &str,
 ) -> usize {
     victim.kill();
@@ -198,15 +141,15 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
     let mut record_args = vec!["record".to_string(), "--out".into()];
     record_args.push(recording.display().to_string());
     record_args.extend(base.iter().cloned());
-    let mut recorder = Proc::start("mast", &record_args, &log("recorder"));
+    let mut recorder = Service::spawn_logged("mast", &record_args, &log("recorder"));
     tokio::time::timeout(Duration::from_secs(30), recorder_status.recv_async())
         .await
         .expect("the recorder reports within 30 s")
         .unwrap();
 
-    let mut mapper = Proc::start("mast-mapper", &base, &log("mapper-1"));
-    let mut policy = Proc::start("mast-policy", &policy_args, &log("policy-1"));
-    let mut sim = Proc::start("mast-sim", &sim_args, &log("sim-1"));
+    let mut mapper = Service::spawn_logged("mast-mapper", &base, &log("mapper-1"));
+    let mut policy = Service::spawn_logged("mast-policy", &policy_args, &log("policy-1"));
+    let mut sim = Service::spawn_logged("mast-sim", &sim_args, &log("sim-1"));
     advances(&seen, 0, 20, "at start").await;
 
     // The policy.
@@ -216,17 +159,17 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
         sim_log.contains("no action for episode"),
         "the sim says it waits: {sim_log}"
     );
-    let mut policy = Proc::start("mast-policy", &policy_args, &log("policy-2"));
+    let mut policy = Service::spawn_logged("mast-policy", &policy_args, &log("policy-2"));
     advances(&seen, n, 20, "after the policy's restart").await;
 
     // The mapper (the MaAST policy needs its maps).
     let n = down_for_a_while(&seen, &mut mapper, &mut [&mut sim, &mut policy], "mapper").await;
-    let mut mapper = Proc::start("mast-mapper", &base, &log("mapper-2"));
+    let mut mapper = Service::spawn_logged("mast-mapper", &base, &log("mapper-2"));
     advances(&seen, n, 20, "after the mapper's restart").await;
 
     // The sim: the mapper and the policy wait for observations.
     let n = down_for_a_while(&seen, &mut sim, &mut [&mut mapper, &mut policy], "sim").await;
-    let _sim = Proc::start("mast-sim", &sim_args, &log("sim-2"));
+    let _sim = Service::spawn_logged("mast-sim", &sim_args, &log("sim-2"));
     // A restarted sim starts its episodes again: count fresh observations
     // by arrival, not by header.
     let (arrived, acted) = {
@@ -295,7 +238,13 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
         let s = seen.lock().unwrap();
         (s.obs.len(), s.actions.len())
     };
-    assert_eq!(recorder.terminate(), Some(0), "the recorder exits cleanly");
+    assert_eq!(
+        recorder
+            .terminate(Duration::from_secs(20))
+            .and_then(|s| s.code()),
+        Some(0),
+        "the recorder exits cleanly"
+    );
     let rec = mast_recording::Recording::open(&recording).unwrap();
     assert!(rec.truncated.is_none(), "{:?}", rec.truncated);
     let mut got_obs: Vec<Header> = Vec::new();
@@ -342,17 +291,7 @@ async fn trainer_status(
     what: &str,
     ok: impl Fn(&std::collections::BTreeMap<String, u64>) -> bool,
 ) -> std::collections::BTreeMap<String, u64> {
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        let Ok(Ok(s)) = tokio::time::timeout(left, sub.recv_async()).await else {
-            panic!("{what}: no such trainer status within 120 s");
-        };
-        let st: Status = decode(&s.payload().to_bytes()).unwrap();
-        if ok(&st.counters) {
-            return st.counters;
-        }
-    }
+    common::trainer_counters(sub, what, Duration::from_secs(120), ok).await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -402,9 +341,9 @@ async fn killed_trainer_resumes(ns: &str, sync: bool) {
     }
     let args = common::tiny_task_args(&connect, ns, &settings);
 
-    let _policy = Proc::start("mast-policy", &args, &log("policy"));
-    let mut sim = Proc::start("mast-sim", &args, &log("sim-1"));
-    let mut trainer = Proc::start("mast-trainer", &args, &log("trainer-1"));
+    let _policy = Service::spawn_logged("mast-policy", &args, &log("policy"));
+    let mut sim = Service::spawn_logged("mast-sim", &args, &log("sim-1"));
+    let mut trainer = Service::spawn_logged("mast-trainer", &args, &log("trainer-1"));
     trainer_status(&status, "two updates", |c| c["updates"] >= 2).await;
     trainer.kill();
     while status.try_recv().is_ok() {}
@@ -412,7 +351,7 @@ async fn killed_trainer_resumes(ns: &str, sync: bool) {
     assert!(at >= 2, "checkpoints up to update {at}");
 
     // Started again with the same settings: on from update `at`.
-    let mut trainer = Proc::start("mast-trainer", &args, &log("trainer-2"));
+    let mut trainer = Service::spawn_logged("mast-trainer", &args, &log("trainer-2"));
     let first = trainer_status(&status, "the restarted trainer", |_| true).await;
     assert_eq!(
         first["updates"], at,
@@ -433,7 +372,7 @@ async fn killed_trainer_resumes(ns: &str, sync: bool) {
     // notices and goes on collecting.
     let before = c["updates"];
     sim.kill();
-    let _sim = Proc::start("mast-sim", &args, &log("sim-2"));
+    let _sim = Service::spawn_logged("mast-sim", &args, &log("sim-2"));
     let c = trainer_status(&status, "updates after the sim's restart", |c| {
         c["updates"] >= before + 2
     })

@@ -94,6 +94,53 @@ pub async fn recv<M: mast_msgs::Message>(sub: &Sub) -> M {
     mast_msgs::decode(&sample.payload().to_bytes()).expect("a valid message")
 }
 
+/// Waits (up to `limit`: a liveness guard, never a timing assertion) until
+/// `progress()` reaches `n`, polling every 100 ms; panics with `what` and
+/// the progress made.
+#[allow(dead_code)]
+pub async fn wait_for_progress(
+    what: &str,
+    limit: Duration,
+    n: usize,
+    progress: impl Fn() -> usize,
+) {
+    let deadline = Instant::now() + limit;
+    loop {
+        let got = progress();
+        if got >= n {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{what}: the run did not go on ({got} of {n} within {limit:?})"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// The counters of the first trainer status on `sub` (within `limit`)
+/// that pass `ok`; statuses that do not decode are passed over.
+#[allow(dead_code)]
+pub async fn trainer_counters(
+    sub: &Sub,
+    what: &str,
+    limit: Duration,
+    ok: impl Fn(&std::collections::BTreeMap<String, u64>) -> bool,
+) -> std::collections::BTreeMap<String, u64> {
+    let deadline = Instant::now() + limit;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(s)) = tokio::time::timeout(left, sub.recv_async()).await else {
+            panic!("{what}: no such trainer status within {limit:?}");
+        };
+        if let Ok(st) = mast_msgs::decode::<mast_msgs::Status>(&s.payload().to_bytes()) {
+            if ok(&st.counters) {
+                return st.counters;
+            }
+        }
+    }
+}
+
 /// A child process, SIGTERMed (then killed) when dropped.
 pub struct Service {
     pub child: Child,
@@ -107,6 +154,32 @@ impl Service {
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start {bin}: {e}"));
         Service { child }
+    }
+
+    /// Starts `bin` with its stderr (the log) into the file `log` and its
+    /// stdout discarded.
+    pub fn spawn_logged(bin: &str, args: &[String], log: &std::path::Path) -> Service {
+        let stderr = std::fs::File::create(log)
+            .unwrap_or_else(|e| panic!("cannot create {}: {e}", log.display()));
+        let child = Command::new(binary(bin))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {bin}: {e}"));
+        Service { child }
+    }
+
+    /// Whether the process is still running.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// SIGKILL, and the exit reaped.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 
     /// Sends SIGTERM and waits (up to `limit`) for the exit status.
