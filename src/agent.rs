@@ -7,9 +7,8 @@
 
 use crate::oracle::{OracleGuide, OracleParams};
 use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
-use mast_msgs::{
-    decode, encode, ActionMsg, Header, Keys, Observation, SceneInfo, Status, PROTOCOL_VERSION,
-};
+use mast_msgs::ServiceState;
+use mast_msgs::{decode, encode, ActionMsg, Header, Keys, Observation, SceneInfo, Status};
 use std::collections::{BTreeMap, HashSet};
 use std::time::Duration;
 
@@ -26,7 +25,7 @@ pub async fn run(
     max_episodes: Option<u64>,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), BusError> {
-    let keys = Keys::new(&bus.namespace).map_err(|e| BusError::Config(e.to_string()))?;
+    let keys = Keys::new(&bus.namespace).map_err(|e| BusError::Service(e.to_string()))?;
     let session = mast_bus::open_session(&bus).await?;
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
     let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 4096).await?;
@@ -51,14 +50,9 @@ pub async fn run(
                 for (k, v) in rejects.snapshot() {
                     counters.insert(format!("dropped/{k}"), v);
                 }
-                let status = Status {
-                    version: PROTOCOL_VERSION,
-                    service: "oracle".into(),
-                    run_id: run_id.to_string(),
-                    state: if waiting { "waiting".into() } else { "running".into() },
-                    detail: format!("{acted} actions, {finished} episodes"),
-                    counters,
-                };
+                let state = if waiting { ServiceState::Waiting } else { ServiceState::Running };
+                let mut status = Status::new("oracle", run_id, state, format!("{acted} actions, {finished} episodes"));
+                status.counters = counters;
                 mast_bus::publish(&session, &keys.status("oracle"), &status).await?;
                 continue;
             }

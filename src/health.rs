@@ -78,7 +78,7 @@ pub async fn check(
         if !run_id.is_empty() && st.run_id != run_id {
             continue;
         }
-        break if st.state == "stopping" {
+        break if st.state == mast_msgs::ServiceState::Stopping {
             Err(Unhealthy::Stopping {
                 service: service.to_string(),
                 detail: st.detail,

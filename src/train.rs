@@ -556,7 +556,8 @@ fn show_progress(bar: &ProgressBar, st: &Status, out: &Path, shown_update: &mut 
         return;
     }
     if update == 0 {
-        bar.set_message(format!("{}: {}", st.state, st.detail));
+        // The trainer's detail says what it does ("collecting: …").
+        bar.set_message(st.detail.clone());
         return;
     }
     let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap_or_default();
@@ -777,14 +778,14 @@ mod tests {
     }
 
     fn status(counters: &[(&str, u64)]) -> Status {
-        Status {
-            version: mast_msgs::PROTOCOL_VERSION,
-            service: "trainer".into(),
-            run_id: "r".into(),
-            state: "collecting".into(),
-            detail: "update 0/4, rollout 10/256 steps".into(),
-            counters: counters.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
-        }
+        let mut s = Status::new(
+            "trainer",
+            "r",
+            mast_msgs::ServiceState::Running,
+            "collecting: update 0/4, rollout 10/256 steps".into(),
+        );
+        s.counters = counters.iter().map(|(k, v)| (k.to_string(), *v)).collect();
+        s
     }
 
     #[test]

@@ -15,7 +15,8 @@
 mod common;
 
 use common::{binary, free_port, Service};
-use mast_msgs::{decode, ActionMsg, Header, MapMsg, Observation, Status, PROTOCOL_VERSION};
+use mast_msgs::ServiceState;
+use mast_msgs::{decode, ActionMsg, Header, MapMsg, Observation, Status};
 use mast_recording::Recording;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -401,14 +402,8 @@ async fn record_then(signal: libc::c_int, dir: &Path) -> (Recording, u64) {
         .unwrap();
     let n = 300u64;
     for i in 0..n {
-        let status = Status {
-            version: PROTOCOL_VERSION,
-            service: "test".into(),
-            run_id: "r".into(),
-            state: "running".into(),
-            detail: "x".repeat(2000),
-            counters: BTreeMap::from([("i".to_string(), i)]),
-        };
+        let mut status = Status::new("test", "r", ServiceState::Running, "x".repeat(2000));
+        status.counters = BTreeMap::from([("i".to_string(), i)]);
         mast_bus::publish(&router, "mast/test/status", &status)
             .await
             .unwrap();

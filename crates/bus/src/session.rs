@@ -19,6 +19,10 @@ pub enum BusError {
     },
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// A service could not start or go on for a reason of its own (a
+    /// setting, a file, its model, a thread), said in full.
+    #[error("{0}")]
+    Service(String),
 }
 
 /// The Zenoh config a [`BusConfig`] describes.

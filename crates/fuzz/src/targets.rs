@@ -15,6 +15,7 @@ use mast_msgs::{
     NavGridInfo, ObjectInfo, Observation, Pose, SceneInfo, Status, Tensor, WeightsMsg,
     PROTOCOL_VERSION,
 };
+use mast_msgs::{ServiceState, Serving, SyncServing};
 use rand::RngExt;
 use std::path::{Path, PathBuf};
 
@@ -394,16 +395,23 @@ fn gltf_with_data_uri(mut json: serde_json::Value, bin: &[u8]) -> Vec<u8> {
 }
 
 fn status() -> Status {
-    Status {
-        version: PROTOCOL_VERSION,
-        service: "policy".into(),
-        run_id: "fuzz".into(),
-        state: "running".into(),
-        detail: "serving weights version 3".into(),
-        counters: [("weights_version".to_string(), 3u64), ("steps".into(), 120)]
-            .into_iter()
-            .collect(),
-    }
+    let mut s = Status::new(
+        "policy",
+        "fuzz",
+        ServiceState::Running,
+        "serving weights version 3".into(),
+    );
+    s.counters = [("weights_version".to_string(), 3u64), ("steps".into(), 120)]
+        .into_iter()
+        .collect();
+    s.serving = Some(Serving {
+        weights_version: 3,
+        sync: Some(SyncServing {
+            awaiting: true,
+            schedules_accepted: 2,
+        }),
+    });
+    s
 }
 
 fn weights(sync: bool) -> WeightsMsg {

@@ -459,12 +459,85 @@ pub struct Status {
     /// Service name (`sim`, `mapper`, …).
     pub service: String,
     pub run_id: String,
-    /// `starting`, `running`, `waiting` or `stopping`.
-    pub state: String,
-    /// One human-readable line.
+    pub state: ServiceState,
+    /// One human-readable line (what a waiting service waits for, what the
+    /// trainer is doing).
     pub detail: String,
-    /// Monotonic counters (steps, episodes, dropped messages by kind, …).
+    /// Monotonic counters (steps, episodes, dropped messages by kind, …),
+    /// for people and dashboards: no service acts on another's counters.
     pub counters: BTreeMap<String, u64>,
+    /// The policy's side of the weights handshake; null in every other
+    /// service's heartbeat (and absent from those sent before it existed).
+    #[serde(default)]
+    pub serving: Option<Serving>,
+}
+
+impl Status {
+    /// A heartbeat of this protocol version, without counters.
+    pub fn new(service: &str, run_id: &str, state: ServiceState, detail: String) -> Status {
+        Status {
+            version: PROTOCOL_VERSION,
+            service: service.to_string(),
+            run_id: run_id.to_string(),
+            state,
+            detail,
+            counters: BTreeMap::new(),
+            serving: None,
+        }
+    }
+}
+
+/// What a service is doing (`Status.state`; lower case on the wire).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ServiceState {
+    /// Up, not yet doing its work (loading a model, building a scene).
+    Starting,
+    /// Doing its work.
+    Running,
+    /// Up, and waiting for another service's messages (`detail` says which).
+    Waiting,
+    /// Shutting down: its last heartbeat.
+    Stopping,
+}
+
+impl ServiceState {
+    /// The wire name: `starting`, `running`, `waiting` or `stopping`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ServiceState::Starting => "starting",
+            ServiceState::Running => "running",
+            ServiceState::Waiting => "waiting",
+            ServiceState::Stopping => "stopping",
+        }
+    }
+}
+
+impl std::fmt::Display for ServiceState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Which model a policy serves (`Status.serving`): what the trainer reads
+/// to republish a model the policy missed, and in the synchronous mode to
+/// see that every env waits for the next one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Serving {
+    /// Version of the model serving (0: the policy's own start model).
+    pub weights_version: u64,
+    /// The synchronous mode's state; `None` in the asynchronous mode.
+    pub sync: Option<SyncServing>,
+}
+
+/// A synchronous policy's handshake state (docs/policy.md, `sync`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct SyncServing {
+    /// Every env served so far has had the serving model's schedule (or
+    /// no model came yet): the policy waits for the next version.
+    pub awaiting: bool,
+    /// Models accepted with a schedule since the policy started.
+    pub schedules_accepted: u64,
 }
 
 impl Message for Status {
@@ -568,6 +641,74 @@ mod tests {
         assert_eq!(sha256_hex(b"").len(), 64);
     }
     use crate::{decode, encode, DecodeError};
+
+    #[test]
+    fn a_status_names_its_state_and_only_the_policy_says_what_it_serves() {
+        let mut s = Status::new("policy", "r", ServiceState::Waiting, "no model yet".into());
+        s.serving = Some(Serving {
+            weights_version: 3,
+            sync: Some(SyncServing {
+                awaiting: true,
+                schedules_accepted: 2,
+            }),
+        });
+        assert_eq!(decode::<Status>(&encode(&s)).unwrap(), s);
+        // On the wire: the state's lower-case name, as the docs say.
+        let v = crate::decode_value(&encode(&s)).unwrap();
+        let field = |v: &ciborium::Value, k: &str| {
+            v.as_map()
+                .unwrap()
+                .iter()
+                .find(|(key, _)| key.as_text() == Some(k))
+                .map(|(_, v)| v.clone())
+        };
+        assert_eq!(field(&v, "state").unwrap().as_text(), Some("waiting"));
+        // Another service's heartbeat has `serving: null`.
+        let sim = Status::new("sim", "r", ServiceState::Running, String::new());
+        let serving = field(&crate::decode_value(&encode(&sim)).unwrap(), "serving");
+        assert!(serving.as_ref().is_some_and(|v| v.is_null()), "{serving:?}");
+        // A state outside the four is a malformed status.
+        #[derive(Serialize)]
+        struct Foreign<'a> {
+            version: u16,
+            service: &'a str,
+            run_id: &'a str,
+            state: &'a str,
+            detail: &'a str,
+            counters: BTreeMap<String, u64>,
+        }
+        let mut bytes = Vec::new();
+        ciborium::into_writer(
+            &Foreign {
+                version: PROTOCOL_VERSION,
+                service: "trainer",
+                run_id: "r",
+                state: "updating",
+                detail: "",
+                counters: BTreeMap::new(),
+            },
+            &mut bytes,
+        )
+        .unwrap();
+        let err = decode::<Status>(&bytes).unwrap_err().to_string();
+        assert!(err.contains("updating"), "{err}");
+        // The same heartbeat with a state of the four decodes: one sent
+        // before `serving` existed (the field absent) is still a status.
+        bytes.clear();
+        ciborium::into_writer(
+            &Foreign {
+                version: PROTOCOL_VERSION,
+                service: "trainer",
+                run_id: "r",
+                state: "running",
+                detail: "",
+                counters: BTreeMap::new(),
+            },
+            &mut bytes,
+        )
+        .unwrap();
+        assert_eq!(decode::<Status>(&bytes).unwrap().serving, None);
+    }
 
     fn observation(w: u32, h: u32) -> Observation {
         let n = (w * h) as usize;

@@ -509,7 +509,7 @@ fn implausible_chunk(bytes: &[u8]) -> Option<(usize, String)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mast_msgs::{encode, ActionMsg, Message, Status, PROTOCOL_VERSION};
+    use mast_msgs::{encode, ActionMsg, Message, ServiceState, Status};
 
     fn action(env: u32, step: u32) -> Incoming {
         let msg = ActionMsg {
@@ -535,14 +535,7 @@ mod tests {
             sink.write(&action(0, step)).unwrap();
             sink.write(&action(1, step)).unwrap();
         }
-        let status = Status {
-            version: PROTOCOL_VERSION,
-            service: "sim".into(),
-            run_id: "r".into(),
-            state: "running".into(),
-            detail: String::new(),
-            counters: Default::default(),
-        };
+        let status = Status::new("sim", "r", ServiceState::Running, String::new());
         let foreign = Incoming {
             topic: "mast/other".into(),
             encoding: "text/plain".into(),

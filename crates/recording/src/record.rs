@@ -6,7 +6,8 @@
 
 use crate::file::{Incoming, McapSink, SinkOptions};
 use crate::{parse_patterns, RecordingError};
-use mast_msgs::{Keys, Status, PROTOCOL_VERSION};
+use mast_msgs::ServiceState;
+use mast_msgs::{Keys, Status};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -219,14 +220,13 @@ pub async fn record(
                     break;
                 }
                 let n = received.load(Ordering::Relaxed);
-                let status = Status {
-                    version: PROTOCOL_VERSION,
-                    service: "recorder".into(),
-                    run_id: run_id.to_string(),
-                    state: "recording".into(),
-                    detail: format!("{n} messages into {}", out.display()),
-                    counters: BTreeMap::from([("received".to_string(), n)]),
-                };
+                let mut status = Status::new(
+                    "recorder",
+                    run_id,
+                    ServiceState::Running,
+                    format!("recording: {n} messages into {}", out.display()),
+                );
+                status.counters = BTreeMap::from([("received".to_string(), n)]);
                 mast_bus::publish(session, &status_key, &status).await?;
             }
         }

@@ -10,7 +10,8 @@
 
 use crate::map::{EnvMapper, MapperConfig};
 use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
-use mast_msgs::{decode, encode, Keys, MapMsg, Observation, Status, PROTOCOL_VERSION};
+use mast_msgs::ServiceState;
+use mast_msgs::{decode, encode, Keys, MapMsg, Observation, Status};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -50,11 +51,11 @@ pub async fn run(
     cfg: MapperServiceConfig,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), BusError> {
-    cfg.mapper.validate().map_err(BusError::Config)?;
+    cfg.mapper.validate().map_err(BusError::Service)?;
     let keys = Keys::new(&cfg.bus.namespace)
-        .map_err(|e| BusError::Config(format!("bus.namespace: {e}")))?;
+        .map_err(|e| BusError::Service(format!("bus.namespace: {e}")))?;
     let telemetry = Telemetry::start("mapper", &cfg.run_id, &cfg.telemetry)
-        .map_err(|e| BusError::Config(e.to_string()))?;
+        .map_err(|e| BusError::Service(e.to_string()))?;
     let session = mast_bus::open_session(&cfg.bus).await?;
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
     let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), INBOX).await?;
@@ -139,18 +140,14 @@ pub async fn run(
                 if telemetry.enabled() {
                     all.insert("telemetry/dropped".into(), telemetry.dropped());
                 }
-                let status = Status {
-                    version: PROTOCOL_VERSION,
-                    service: "mapper".into(),
-                    run_id: cfg.run_id.clone(),
-                    state: if maps == 0 || waiting { "waiting".into() } else { "running".into() },
-                    detail: format!(
-                        "{maps} maps ({:.1}/s) for {} envs",
-                        maps as f64 / started.elapsed().as_secs_f64().max(1e-9),
-                        envs.len()
-                    ),
-                    counters: all,
-                };
+                let state = if maps == 0 || waiting { ServiceState::Waiting } else { ServiceState::Running };
+                let detail = format!(
+                    "{maps} maps ({:.1}/s) for {} envs",
+                    maps as f64 / started.elapsed().as_secs_f64().max(1e-9),
+                    envs.len()
+                );
+                let mut status = Status::new("mapper", &cfg.run_id, state, detail);
+                status.counters = all;
                 mast_bus::publish(&session, &status_key, &status).await?;
             }
         }

@@ -20,8 +20,8 @@ use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
 use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
 use mast_msgs::{
     decode, encode, ActionMsg, Keys, MapMsg, Observation, Status, SyncSchedule, WeightsMsg,
-    PROTOCOL_VERSION,
 };
+use mast_msgs::{ServiceState, Serving, SyncServing};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -327,17 +327,17 @@ pub async fn run(
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), BusError> {
     let keys = Keys::new(&cfg.bus.namespace)
-        .map_err(|e| BusError::Config(format!("bus.namespace: {e}")))?;
+        .map_err(|e| BusError::Service(format!("bus.namespace: {e}")))?;
     let p = cfg.policy.clone();
     let mut start = None;
     let model = if p.agent == AgentKind::Learned {
-        let bytes = start_model(&p).map_err(BusError::Config)?;
+        let bytes = start_model(&p).map_err(BusError::Service)?;
         start = Some((0, sha256_hex(&bytes)));
         let threads = p.threads;
         let session = tokio::task::spawn_blocking(move || PolicySession::new(&bytes, threads))
             .await
             .expect("session construction panicked")
-            .map_err(|e| BusError::Config(e.to_string()))?;
+            .map_err(|e| BusError::Service(e.to_string()))?;
         Some(Loaded {
             session,
             version: 0,
@@ -347,7 +347,7 @@ pub async fn run(
     };
     let mut policy = Policy::new(p.agent, model, p.seed, p.deterministic);
     let telemetry = Telemetry::start("policy", &cfg.run_id, &cfg.telemetry)
-        .map_err(|e| BusError::Config(e.to_string()))?;
+        .map_err(|e| BusError::Service(e.to_string()))?;
     policy.diagnose_envs(telemetry.envs());
     let session = mast_bus::open_session(&cfg.bus).await?;
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
@@ -460,17 +460,16 @@ pub async fn run(
                     all.insert("lag/released".into(), lag.released);
                 }
                 if sync {
-                    all.insert("awaiting_weights".into(), gate.awaiting() as u64);
                     all.insert("sync_schedules".into(), gate.accepted);
                 }
-                let status = Status {
-                    version: PROTOCOL_VERSION,
-                    service: "policy".into(),
-                    run_id: cfg.run_id.clone(),
-                    state: if waiting { "waiting".into() } else { "running".into() },
-                    detail: format!("weights version {}, {} actions", policy.version(), counters.get("actions").copied().unwrap_or(0)),
-                    counters: all,
-                };
+                let state = if waiting { ServiceState::Waiting } else { ServiceState::Running };
+                let detail = format!("weights version {}, {} actions", policy.version(), counters.get("actions").copied().unwrap_or(0));
+                let mut status = Status::new("policy", &cfg.run_id, state, detail);
+                status.counters = all;
+                status.serving = Some(Serving {
+                    weights_version: policy.version(),
+                    sync: sync.then(|| SyncServing { awaiting: gate.awaiting(), schedules_accepted: gate.accepted }),
+                });
                 mast_bus::publish(&session, &keys.status("policy"), &status).await?;
                 continue;
             }

@@ -10,9 +10,8 @@
 
 use crate::simulator::{SimConfig, SimError, Simulator};
 use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
-use mast_msgs::{
-    decode, encode, ActionMsg, EpisodeEnd, Keys, Observation, SceneInfo, Status, PROTOCOL_VERSION,
-};
+use mast_msgs::ServiceState;
+use mast_msgs::{decode, encode, ActionMsg, EpisodeEnd, Keys, Observation, SceneInfo, Status};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -237,14 +236,8 @@ pub async fn run(
                     steps as f64 / started.elapsed().as_secs_f64().max(1e-9),
                     stats.episodes, stats.success(), stats.spl()
                 );
-                let status = Status {
-                    version: PROTOCOL_VERSION,
-                    service: "sim".into(),
-                    run_id: run_id.clone(),
-                    state: "running".into(),
-                    detail,
-                    counters: all,
-                };
+                let mut status = Status::new("sim", &run_id, ServiceState::Running, detail);
+                status.counters = all;
                 mast_bus::publish(&session, &status_key, &status).await?;
             }
         }
@@ -255,14 +248,13 @@ pub async fn run(
         stats.success(),
         stats.spl()
     );
-    let status = Status {
-        version: PROTOCOL_VERSION,
-        service: "sim".into(),
-        run_id,
-        state: "stopping".into(),
-        detail: "shutting down".into(),
-        counters,
-    };
+    let mut status = Status::new(
+        "sim",
+        &run_id,
+        ServiceState::Stopping,
+        "shutting down".into(),
+    );
+    status.counters = counters;
     let _ = mast_bus::publish(&session, &status_key, &status).await;
     telemetry.close();
     drop((_actions, _scenes));

@@ -16,6 +16,7 @@ use crate::ppo::{Learner, PpoConfig, Rollout, UpdateStats};
 use mast_bus::{BusConfig, BusError, Rejects};
 use mast_model::features::Interface;
 use mast_model::{ModelConfig, Preset, SeededInit, Variant};
+use mast_msgs::ServiceState;
 use mast_msgs::{
     decode, ActionMsg, Keys, MapMsg, Observation, Status, SyncSchedule, WeightsMsg,
     PROTOCOL_VERSION,
@@ -322,12 +323,12 @@ pub async fn run(
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), BusError> {
     let keys = Keys::new(&cfg.bus.namespace)
-        .map_err(|e| BusError::Config(format!("bus.namespace: {e}")))?;
+        .map_err(|e| BusError::Service(format!("bus.namespace: {e}")))?;
     let t = cfg.trainer.clone();
     let model_cfg = ModelConfig::preset(t.variant, t.preset);
     let iface = Interface::of(&model_cfg);
     let (learner, resumed) =
-        tokio::task::block_in_place(|| build_learner(&cfg)).map_err(BusError::Config)?;
+        tokio::task::block_in_place(|| build_learner(&cfg)).map_err(BusError::Service)?;
     let total_updates = learner.total_updates;
     let mut updates = learner.updates;
     let parameters = learner.net.parameter_count();
@@ -347,10 +348,10 @@ pub async fn run(
         collector = collector.one_model_per_sequence();
     }
     std::fs::create_dir_all(&t.out_dir)
-        .map_err(|e| BusError::Config(format!("trainer.out_dir {}: {e}", t.out_dir.display())))?;
+        .map_err(|e| BusError::Service(format!("trainer.out_dir {}: {e}", t.out_dir.display())))?;
     if resumed.is_none() {
         let removed = clear_earlier_run(&t.out_dir).map_err(|e| {
-            BusError::Config(format!("trainer.out_dir {}: {e}", t.out_dir.display()))
+            BusError::Service(format!("trainer.out_dir {}: {e}", t.out_dir.display()))
         })?;
         if removed > 0 {
             tracing::warn!(
@@ -374,7 +375,7 @@ pub async fn run(
         .create(true)
         .append(true)
         .open(&metrics_path)
-        .map_err(|e| BusError::Config(format!("{}: {e}", metrics_path.display())))?;
+        .map_err(|e| BusError::Service(format!("{}: {e}", metrics_path.display())))?;
 
     // The learner thread: rollouts in, updated models out.
     let (job_tx, job_rx) = flume::bounded::<(Rollout, u64)>(1);
@@ -382,7 +383,7 @@ pub async fn run(
     let first_model = learner
         .net
         .export_onnx()
-        .map_err(|e| BusError::Config(e.to_string()))?
+        .map_err(|e| BusError::Service(e.to_string()))?
         .bytes;
     let ckpt_root = t.out_dir.join("checkpoints");
     let service_cfg = serde_json::to_value(&cfg).expect("config serialises");
@@ -439,10 +440,10 @@ pub async fn run(
                 }
             }
         })
-        .map_err(|e| BusError::Config(format!("learner thread: {e}")))?;
+        .map_err(|e| BusError::Service(format!("learner thread: {e}")))?;
 
     let telemetry = Telemetry::start("trainer", &cfg.run_id, &cfg.telemetry)
-        .map_err(|e| BusError::Config(e.to_string()))?;
+        .map_err(|e| BusError::Service(e.to_string()))?;
     let session = mast_bus::open_session(&cfg.bus).await?;
     let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 8192).await?;
     let map_sub = mast_bus::subscribe(&session, &keys.map_all(), 8192).await?;
@@ -506,7 +507,7 @@ pub async fn run(
             if let Some(r) = collector.take_rollout(Device::Cpu) {
                 busy = true;
                 if job_tx.send_async((r, episodes.total)).await.is_err() {
-                    result = Err(BusError::Config("the learner thread stopped".into()));
+                    result = Err(BusError::Service("the learner thread stopped".into()));
                     break;
                 }
             }
@@ -545,9 +546,9 @@ pub async fn run(
             }
             s = status_sub.recv_async() => {
                 let Ok(s) = s else { break };
-                if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
-                    let serving = st.counters.get("weights_version").copied().unwrap_or(0);
-                    let count = |k: &str| st.counters.get(k).copied().unwrap_or(0);
+                if let Some(policy) = decode::<Status>(&s.payload().to_bytes()).ok().and_then(|st| st.serving) {
+                    let serving = policy.weights_version;
+                    let (awaiting, schedules) = policy.sync.map_or((false, 0), |s| (s.awaiting, s.schedules_accepted));
                     // Sync mode: a policy that holds every env while this
                     // trainer has no rollout to learn from is starved. If
                     // it never got a model of this start (it came up after
@@ -559,10 +560,10 @@ pub async fn run(
                     // id, to serve one more rollout. (Between a policy's
                     // last action of a rollout and the update the trainer
                     // starts, it is starved for milliseconds only.)
-                    let starved = t.sync && first_published && !busy && count("awaiting_weights") > 0 && !collector.rollout_ready();
+                    let starved = t.sync && first_published && !busy && awaiting && !collector.rollout_ready();
                     if !starved {
                         starved_since = None;
-                    } else if count("sync_schedules") > 0 {
+                    } else if schedules > 0 {
                         let since = *starved_since.get_or_insert_with(Instant::now);
                         if since.elapsed() > SYNC_STARVED {
                             publication = publication.wrapping_add(1);
@@ -572,7 +573,7 @@ pub async fn run(
                             last_republish = Instant::now();
                         }
                     }
-                    let never_got = starved && count("sync_schedules") == 0;
+                    let never_got = starved && schedules == 0;
                     if first_published && (serving < current.0 || never_got) && last_republish.elapsed() > Duration::from_secs(2) {
                         tracing::info!("the policy serves version {serving}; publishing version {} again", current.0);
                         mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, publication)).await?;
@@ -584,8 +585,8 @@ pub async fn run(
                 busy = false;
                 let u = match d {
                     Ok(Ok(u)) => u,
-                    Ok(Err(e)) => { result = Err(BusError::Config(format!("update failed: {e}"))); break; }
-                    Err(_) => { result = Err(BusError::Config("the learner thread stopped".into())); break; }
+                    Ok(Err(e)) => { result = Err(BusError::Service(format!("update failed: {e}"))); break; }
+                    Err(_) => { result = Err(BusError::Service("the learner thread stopped".into())); break; }
                 };
                 updates = u.stats.update;
                 env_steps += steps as u64 * t.envs as u64;
@@ -658,14 +659,9 @@ pub async fn run(
                 for (k, v) in rejects.snapshot() { counters.insert(format!("dropped/{k}"), v); }
                 // Why messages or steps went unused (gaps, restarted sims).
                 for (k, v) in &collector.skipped { counters.insert(format!("skipped/{k}"), *v); }
-                let status = Status {
-                    version: PROTOCOL_VERSION,
-                    service: "trainer".into(),
-                    run_id: cfg.run_id.clone(),
-                    state: if busy { "updating".into() } else if have == 0 { "waiting".into() } else { "collecting".into() },
-                    detail: format!("update {updates}/{total_updates}, rollout {have}/{need} steps"),
-                    counters,
-                };
+                let (state, doing) = if busy { (ServiceState::Running, "updating") } else if have == 0 { (ServiceState::Waiting, "waiting for steps") } else { (ServiceState::Running, "collecting") };
+                let mut status = Status::new("trainer", &cfg.run_id, state, format!("{doing}: update {updates}/{total_updates}, rollout {have}/{need} steps"));
+                status.counters = counters;
                 mast_bus::publish(&session, &keys.status("trainer"), &status).await?;
             }
         }
