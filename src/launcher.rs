@@ -435,6 +435,22 @@ impl System {
         Ok(pid)
     }
 
+    /// Hands the heap memory this process has freed back to the OS. The
+    /// router runs here: each service that connects makes it allocate
+    /// buffers for the session, freed when the session closes, but glibc
+    /// keeps freed pages in its per-thread arenas. Measured with heaptrack
+    /// under `mast train --respawn` and a SIGKILL a minute: the live heap
+    /// stayed at 1.2 MB through every respawn while the resident size
+    /// climbed from 24.8 to 28.3 MiB in steps at the respawns
+    /// (docs/soak.md). A no-op where the allocator is not glibc's.
+    pub fn return_free_memory() {
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        // SAFETY: malloc_trim only walks the allocator's own free lists.
+        unsafe {
+            libc::malloc_trim(0);
+        }
+    }
+
     /// CPU time (user + system) each running child has used so far, by
     /// name and pid, and the launcher's own (the router runs in it) as
     /// `"launcher"`. Read from /proc; empty where there is none.
