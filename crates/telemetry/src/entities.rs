@@ -149,7 +149,18 @@ pub fn log_episode_end(logger: &mut super::Logger, end: &EpisodeEnd) {
     logger.state.check("episode", r);
 }
 
-/// An env's house (objects coloured by class) and goal, at an episode's start.
+/// The objects the 3D view draws: all but the ceiling, so that the view,
+/// which opens above the house, shows the agent, its path and the goal
+/// inside it instead of the ceiling's top.
+pub fn house_objects(objects: &[mast_msgs::ObjectInfo]) -> Vec<&mast_msgs::ObjectInfo> {
+    objects
+        .iter()
+        .filter(|o| o.class != mpcat40::CEILING)
+        .collect()
+}
+
+/// An env's house (objects coloured by class, without the ceiling) and
+/// goal, at an episode's start.
 pub fn log_scene(logger: &mut super::Logger, scene: &SceneInfo, header: &Header) {
     let rec = &logger.rec;
     set_time(rec, header);
@@ -160,9 +171,9 @@ pub fn log_scene(logger: &mut super::Logger, scene: &SceneInfo, header: &Header)
             .state
             .houses
             .insert(scene.env_id, scene.scene_name.clone());
-        let mins: Vec<[f32; 3]> = scene.objects.iter().map(|o| o.min).collect();
-        let sizes: Vec<[f32; 3]> = scene
-            .objects
+        let shown = house_objects(&scene.objects);
+        let mins: Vec<[f32; 3]> = shown.iter().map(|o| o.min).collect();
+        let sizes: Vec<[f32; 3]> = shown
             .iter()
             .map(|o| {
                 [
@@ -172,7 +183,7 @@ pub fn log_scene(logger: &mut super::Logger, scene: &SceneInfo, header: &Header)
                 ]
             })
             .collect();
-        let ids: Vec<u16> = scene.objects.iter().map(|o| o.class as u16).collect();
+        let ids: Vec<u16> = shown.iter().map(|o| o.class as u16).collect();
         let r = rec.log(
             format!("{base}/world/house"),
             &rerun::Boxes3D::from_mins_and_sizes(mins, sizes)
@@ -426,6 +437,23 @@ pub fn log_trainer(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_house_view_leaves_out_the_ceiling_and_nothing_else() {
+        let object = |class, y0: f32, y1: f32| mast_msgs::ObjectInfo {
+            class,
+            min: [0.0, y0, 0.0],
+            max: [5.0, y1, 4.0],
+        };
+        let objects = vec![
+            object(mpcat40::FLOOR, -0.1, 0.0),
+            object(mpcat40::WALL, 0.0, 2.6),
+            object(mpcat40::CEILING, 2.6, 2.7),
+            object(mpcat40::CHAIR, 0.0, 0.9),
+        ];
+        let shown: Vec<u8> = house_objects(&objects).iter().map(|o| o.class).collect();
+        assert_eq!(shown, vec![mpcat40::FLOOR, mpcat40::WALL, mpcat40::CHAIR]);
+    }
 
     #[test]
     fn cells_show_objects_over_structure() {
