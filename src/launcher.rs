@@ -224,6 +224,27 @@ pub struct System {
     episodes: QueuedSubscriber,
     /// Set: the children's output is no longer streamed.
     mute: Arc<AtomicBool>,
+    /// When [`return_free_memory`] last ran (from [`System::reap`]).
+    trimmed: std::time::Instant,
+}
+
+/// How often [`System::reap`] hands freed heap memory back to the OS.
+const TRIM_EVERY: Duration = Duration::from_secs(60);
+
+/// Hands the heap memory this process has freed back to the OS. The
+/// router runs here: each service that connects makes it allocate
+/// buffers for the session, freed when the session closes, but glibc
+/// keeps freed pages in its per-thread arenas. Measured with heaptrack
+/// under `mast train --respawn` and a SIGKILL a minute: the live heap
+/// stayed at 1.2 MB through every respawn while the resident size
+/// climbed from 24.8 to 28.3 MiB in steps at the respawns
+/// (docs/soak.md). A no-op where the allocator is not glibc's.
+fn return_free_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only walks the allocator's own free lists.
+    unsafe {
+        libc::malloc_trim(0);
+    }
 }
 
 /// Starts the router and the services `opts` asks for (see [`UpOptions`]).
@@ -386,6 +407,7 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
         running,
         episodes,
         mute,
+        trimmed: std::time::Instant::now(),
     })
 }
 
@@ -400,8 +422,16 @@ impl System {
         &self.episodes
     }
 
-    /// Forgets the children that have exited and returns them.
+    /// Forgets the children that have exited and returns them. Called
+    /// a few times a second by the loops that supervise the children
+    /// (`mast up`, `mast train`), it also hands the router's freed memory
+    /// back to the OS once every [`TRIM_EVERY`] ([`return_free_memory`]),
+    /// so the sessions of respawned services do not ratchet it up.
     pub fn reap(&mut self) -> Vec<Exited> {
+        if self.trimmed.elapsed() >= TRIM_EVERY {
+            return_free_memory();
+            self.trimmed = std::time::Instant::now();
+        }
         let mut gone = Vec::new();
         self.running.retain_mut(|r| match r.child.try_wait() {
             Ok(Some(status)) => {
@@ -433,22 +463,6 @@ impl System {
         let pid = r.child.id().unwrap_or(0);
         self.running.push(r);
         Ok(pid)
-    }
-
-    /// Hands the heap memory this process has freed back to the OS. The
-    /// router runs here: each service that connects makes it allocate
-    /// buffers for the session, freed when the session closes, but glibc
-    /// keeps freed pages in its per-thread arenas. Measured with heaptrack
-    /// under `mast train --respawn` and a SIGKILL a minute: the live heap
-    /// stayed at 1.2 MB through every respawn while the resident size
-    /// climbed from 24.8 to 28.3 MiB in steps at the respawns
-    /// (docs/soak.md). A no-op where the allocator is not glibc's.
-    pub fn return_free_memory() {
-        #[cfg(all(target_os = "linux", target_env = "gnu"))]
-        // SAFETY: malloc_trim only walks the allocator's own free lists.
-        unsafe {
-            libc::malloc_trim(0);
-        }
     }
 
     /// CPU time (user + system) each running child has used so far, by

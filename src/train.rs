@@ -306,9 +306,6 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     let shutdown = mast_bus::shutdown_signal();
     tokio::pin!(shutdown);
     let mut check = tokio::time::interval(Duration::from_millis(250));
-    // The router's freed session buffers go back to the OS once a minute
-    // (`System::return_free_memory`), so respawns do not ratchet it up.
-    let mut trim = tokio::time::interval(Duration::from_secs(60));
     let mut last: Option<Status> = None;
     let mut shown_update = None;
     let mut outcome = Ok(());
@@ -322,7 +319,6 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
                 break;
             }
             _ = episodes.recv_async() => {}
-            _ = trim.tick() => launcher::System::return_free_memory(),
             s = status.recv_async() => {
                 if let Ok(s) = s {
                     if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {

@@ -32,6 +32,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const NS: &str = "e2e/faults";
+/// How long a trainer-status wait may take: a first update on 2 cores.
+const TRAINER_WAIT: Duration = Duration::from_secs(120);
 
 /// What the test saw on the bus, in arrival order.
 #[derive(Default)]
@@ -285,15 +287,6 @@ fn latest_update(out: &Path) -> u64 {
         .unwrap_or(0)
 }
 
-/// Waits (up to 120 s) for a trainer status whose counters pass `ok`.
-async fn trainer_status(
-    sub: &common::Sub,
-    what: &str,
-    ok: impl Fn(&std::collections::BTreeMap<String, u64>) -> bool,
-) -> std::collections::BTreeMap<String, u64> {
-    common::trainer_counters(sub, what, Duration::from_secs(120), ok).await
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_trainer_resumes_from_its_last_checkpoint() {
     killed_trainer_resumes("e2e/faults-trainer", false).await;
@@ -344,7 +337,7 @@ async fn killed_trainer_resumes(ns: &str, sync: bool) {
     let _policy = Service::spawn_logged("mast-policy", &args, &log("policy"));
     let mut sim = Service::spawn_logged("mast-sim", &args, &log("sim-1"));
     let mut trainer = Service::spawn_logged("mast-trainer", &args, &log("trainer-1"));
-    trainer_status(&status, "two updates", |c| c["updates"] >= 2).await;
+    common::trainer_counters(&status, "two updates", TRAINER_WAIT, |c| c["updates"] >= 2).await;
     trainer.kill();
     while status.try_recv().is_ok() {}
     let at = latest_update(&out);
@@ -352,7 +345,8 @@ async fn killed_trainer_resumes(ns: &str, sync: bool) {
 
     // Started again with the same settings: on from update `at`.
     let mut trainer = Service::spawn_logged("mast-trainer", &args, &log("trainer-2"));
-    let first = trainer_status(&status, "the restarted trainer", |_| true).await;
+    let first =
+        common::trainer_counters(&status, "the restarted trainer", TRAINER_WAIT, |_| true).await;
     assert_eq!(
         first["updates"], at,
         "the restarted trainer starts at its last checkpoint's update"
@@ -362,7 +356,7 @@ async fn killed_trainer_resumes(ns: &str, sync: bool) {
         text.contains(&format!("update-{at:06}")) && text.contains("resumed from"),
         "it says where it resumed from: {text}"
     );
-    let c = trainer_status(&status, "updates after the restart", |c| {
+    let c = common::trainer_counters(&status, "updates after the restart", TRAINER_WAIT, |c| {
         c["updates"] >= at + 2
     })
     .await;
@@ -373,9 +367,12 @@ async fn killed_trainer_resumes(ns: &str, sync: bool) {
     let before = c["updates"];
     sim.kill();
     let _sim = Service::spawn_logged("mast-sim", &args, &log("sim-2"));
-    let c = trainer_status(&status, "updates after the sim's restart", |c| {
-        c["updates"] >= before + 2
-    })
+    let c = common::trainer_counters(
+        &status,
+        "updates after the sim's restart",
+        TRAINER_WAIT,
+        |c| c["updates"] >= before + 2,
+    )
     .await;
     assert!(
         c.get("skipped/sim-restart").copied().unwrap_or(0) >= 1,
