@@ -6,9 +6,8 @@
 //! oracle` waits for) and says when the observations stop and come back.
 
 use crate::oracle::{OracleGuide, OracleParams};
-use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
-use mast_msgs::ServiceState;
-use mast_msgs::{decode, encode, ActionMsg, Header, Keys, Observation, SceneInfo, Status};
+use mast_bus::{BusConfig, BusError, Node};
+use mast_msgs::{decode, ActionMsg, Header, Keys, Observation, SceneInfo, ServiceState};
 use std::collections::{BTreeMap, HashSet};
 use std::time::Duration;
 
@@ -25,17 +24,18 @@ pub async fn run(
     max_episodes: Option<u64>,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), BusError> {
-    let keys = Keys::new(&bus.namespace).map_err(|e| BusError::Service(e.to_string()))?;
-    let session = mast_bus::open_session(&bus).await?;
-    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
-    let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 4096).await?;
-    let rejects = Rejects::new();
+    let mut node = Node::open("oracle", run_id, &bus)
+        .await?
+        .with_heartbeat(STATUS_PERIOD);
+    // Present from the first heartbeat on, at 0.
+    node.count("actions", 0);
+    node.count("episodes", 0);
+    let keys = node.keys().clone();
+    let obs_sub = node.subscribe(&keys.obs_all(), 4096).await?;
     let mut guides: BTreeMap<u32, OracleGuide> = BTreeMap::new();
     let mut answered: HashSet<(u32, u64, u32)> = HashSet::new();
-    let mut finished = 0u64;
-    let mut acted = 0u64;
     let mut input = mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all()));
-    let mut tick = tokio::time::interval(STATUS_PERIOD);
+    let mut tick = node.heartbeat();
     tracing::info!("oracle waiting for observations on {}", keys.obs_all());
     tokio::pin!(shutdown);
     loop {
@@ -44,16 +44,9 @@ pub async fn run(
             s = obs_sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
             _ = tick.tick() => {
                 let waiting = input.check();
-                let mut counters: BTreeMap<String, u64> = BTreeMap::new();
-                counters.insert("actions".into(), acted);
-                counters.insert("episodes".into(), finished);
-                for (k, v) in rejects.snapshot() {
-                    counters.insert(format!("dropped/{k}"), v);
-                }
                 let state = if waiting { ServiceState::Waiting } else { ServiceState::Running };
-                let mut status = Status::new("oracle", run_id, state, format!("{acted} actions, {finished} episodes"));
-                status.counters = counters;
-                mast_bus::publish(&session, &keys.status("oracle"), &status).await?;
+                let detail = format!("{} actions, {} episodes", node.counter("actions"), node.counter("episodes"));
+                node.send_status(&node.status(state, detail)).await?;
                 continue;
             }
         };
@@ -61,13 +54,14 @@ pub async fn run(
         let obs: Observation = match decode(&sample.payload().to_bytes()) {
             Ok(o) => o,
             Err(e) => {
-                rejects.reject(&format!("obs/{}", e.kind()), &e);
+                node.reject(&format!("obs/{}", e.kind()), &e);
                 continue;
             }
         };
         let h = obs.header.clone();
         if obs.done {
-            finished += 1;
+            node.count("episodes", 1);
+            let finished = node.counter("episodes");
             if max_episodes.is_some_and(|n| finished >= n) {
                 tracing::info!("oracle: {finished} episodes done");
                 break;
@@ -82,12 +76,12 @@ pub async fn run(
             .get(&h.env_id)
             .is_none_or(|g| g.episode_id != h.episode_id)
         {
-            match fetch_guide(&session, &keys, h.env_id, h.episode_id, &params).await {
+            match fetch_guide(node.session(), &keys, h.env_id, h.episode_id, &params).await {
                 Ok(g) => {
                     guides.insert(h.env_id, g);
                 }
                 Err(e) => {
-                    rejects.reject("scene/unavailable", &e);
+                    node.reject("scene/unavailable", &e);
                     answered.remove(&(h.env_id, h.episode_id, h.step));
                     continue;
                 }
@@ -100,18 +94,13 @@ pub async fn run(
             action: action as u8,
             behaviour: None,
         };
-        session
-            .put(keys.action(h.env_id), encode(&msg))
-            .encoding(encoding_of::<ActionMsg>())
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .await
-            .map_err(zerr)?;
-        acted += 1;
+        node.put(&keys.action(h.env_id), &msg).await?;
+        node.count("actions", 1);
         // Forget answered steps of old episodes.
         answered.retain(|&(e, ep, _)| e != h.env_id || ep == h.episode_id);
     }
     drop(obs_sub);
-    mast_bus::close(session).await;
+    node.close().await;
     Ok(())
 }
 

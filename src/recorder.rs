@@ -2,7 +2,7 @@
 //! work is in `mast-recording`; this is the command line around it).
 
 use clap::Args;
-use mast_bus::{BusConfig, CommonArgs};
+use mast_bus::{BusConfig, CommonArgs, Node};
 use mast_msgs::Keys;
 use mast_recording::{Pace, RecorderConfig, Recording, ReplayOptions};
 use serde::{Deserialize, Serialize};
@@ -62,18 +62,10 @@ pub async fn record(args: &RecordArgs) -> anyhow::Result<()> {
         cfg.recorder.topics = args.topics.clone();
     }
     cfg.recorder.validate()?;
-    let keys = Keys::new(&cfg.bus.namespace)?;
-    let session = mast_bus::open_session(&cfg.bus).await?;
-    let summary = mast_recording::record(
-        &session,
-        &keys,
-        &cfg.run_id,
-        &cfg.recorder,
-        mast_bus::shutdown_signal(),
-    )
-    .await?;
+    let node = Node::open("recorder", &cfg.run_id, &cfg.bus).await?;
+    let summary = mast_recording::record(&node, &cfg.recorder, mast_bus::shutdown_signal()).await?;
     // record() has undeclared its subscribers.
-    mast_bus::close(session).await;
+    node.close().await;
     let secs = summary.elapsed.as_secs_f64().max(1e-9);
     eprintln!(
         "recorded {} messages in {:.1} s into {}: {:.2} MB ({:.2} MB of payload, {:.1}× compression)",

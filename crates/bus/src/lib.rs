@@ -1,18 +1,23 @@
-//! What every service shares to sit on the bus: the layered configuration
-//! ([`config`]), opening a Zenoh session from it ([`session`]), who may
-//! publish what on a secured bus ([`acl`]), typed
-//! publishing with the right encoding ([`publish`]), counting and logging bad
-//! input once per kind ([`Rejects`]), saying when an input went silent
-//! ([`IdleWatch`]), and log set-up ([`init_logging`]).
+//! What every service shares to sit on the bus. A service opens one
+//! [`Node`] (its session, keys, typed publishing, counters, reject counts
+//! and status heartbeat) and its `main` is [`main_support`]'s few lines.
+//! Beneath them: the layered configuration ([`config`]), opening a Zenoh
+//! session from it ([`session`]), who may publish what on a secured bus
+//! ([`acl`]), typed publishing with the right encoding ([`publish`]),
+//! counting and logging bad input once per kind ([`Rejects`]), saying when
+//! an input went silent ([`IdleWatch`]), and log set-up ([`init_logging`]).
 
 pub mod acl;
 pub mod config;
 pub mod idle;
+pub mod main_support;
+pub mod node;
 pub mod rejects;
 pub mod session;
 
 pub use config::{BusConfig, CommonArgs, ConfigError, Mode, TlsConfig};
 pub use idle::IdleWatch;
+pub use node::Node;
 pub use rejects::Rejects;
 pub use session::{
     close, encoding_of, open_session, publish, subscribe, BusError, QueuedSubscriber, CLOSE_GRACE,

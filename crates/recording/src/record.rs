@@ -6,8 +6,8 @@
 
 use crate::file::{Incoming, McapSink, SinkOptions};
 use crate::{parse_patterns, RecordingError};
+use mast_bus::Node;
 use mast_msgs::ServiceState;
-use mast_msgs::{Keys, Status};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -103,15 +103,16 @@ pub fn unused_path(path: &Path) -> PathBuf {
         .expect("a free name")
 }
 
-/// Records until `shutdown` resolves, then finishes the file.
+/// Records what `node`'s bus carries until `shutdown` resolves, then
+/// finishes the file. The node's heartbeat says how much was received;
+/// its run id and namespace go into the file's metadata.
 pub async fn record(
-    session: &zenoh::Session,
-    keys: &Keys,
-    run_id: &str,
+    node: &Node,
     cfg: &RecorderConfig,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<RecordSummary, RecordingError> {
     cfg.validate()?;
+    let (session, keys, run_id) = (node.session(), node.keys(), node.run_id());
     let topics = if cfg.topics.is_empty() {
         vec![format!("{}/**", keys.namespace())]
     } else {
@@ -208,7 +209,6 @@ pub async fn record(
     );
 
     let started = Instant::now();
-    let status_key = keys.status("recorder");
     let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
     tokio::pin!(shutdown);
     loop {
@@ -220,14 +220,12 @@ pub async fn record(
                     break;
                 }
                 let n = received.load(Ordering::Relaxed);
-                let mut status = Status::new(
-                    "recorder",
-                    run_id,
+                let mut status = node.status(
                     ServiceState::Running,
                     format!("recording: {n} messages into {}", out.display()),
                 );
-                status.counters = BTreeMap::from([("received".to_string(), n)]);
-                mast_bus::publish(session, &status_key, &status).await?;
+                status.counters.insert("received".to_string(), n);
+                node.send_status(&status).await?;
             }
         }
     }

@@ -309,6 +309,14 @@ impl Telemetry {
             .unwrap_or(0)
     }
 
+    /// Adds `telemetry/dropped` ([`Telemetry::dropped`]) to a status's
+    /// counters when anything is logged; leaves them alone when off.
+    pub fn count_into(&self, counters: &mut std::collections::BTreeMap<String, u64>) {
+        if self.enabled() {
+            counters.insert("telemetry/dropped".into(), self.dropped());
+        }
+    }
+
     /// Waits for the queued jobs and flushes the sink (at shutdown; a
     /// `.rrd` is complete after this). Later jobs are dropped.
     pub fn close(&self) {

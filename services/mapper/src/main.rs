@@ -1,9 +1,11 @@
 //! `mast-mapper`: the mapper service and its benchmark.
 
 use clap::{Parser, Subcommand};
-use mast_bus::CommonArgs;
+use mast_bus::{main_support, CommonArgs};
 use mast_mapper::service::{self, MapperServiceConfig};
 use std::process::ExitCode;
+
+const NAME: &str = "mast-mapper";
 
 #[derive(Parser)]
 #[command(
@@ -38,17 +40,13 @@ enum Command {
 fn main() -> ExitCode {
     mast_bus::init_logging();
     let cli = Cli::parse();
-    let cfg: MapperServiceConfig = match mast_bus::config::load(&cli.common) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("mast-mapper: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    if let Err(e) = cfg.mapper.validate() {
-        eprintln!("mast-mapper: invalid config: {e}");
-        return ExitCode::from(2);
-    }
+    let cfg: MapperServiceConfig =
+        match main_support::load_config(NAME, &cli.common, |c: &MapperServiceConfig| {
+            c.mapper.validate()
+        }) {
+            Ok(c) => c,
+            Err(code) => return code,
+        };
     let result = match cli.command.unwrap_or(Command::Serve) {
         Command::Serve => mast_bus::serve(|shutdown| service::run(cfg, shutdown)),
         Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
@@ -64,11 +62,5 @@ fn main() -> ExitCode {
             Ok(())
         }
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mast-mapper: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    main_support::exit(NAME, result)
 }

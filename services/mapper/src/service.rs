@@ -9,13 +9,12 @@
 //! service that subscribed late still gets it.
 
 use crate::map::{EnvMapper, MapperConfig};
-use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
-use mast_msgs::ServiceState;
-use mast_msgs::{decode, encode, Keys, MapMsg, Observation, Status};
+use mast_bus::{BusConfig, BusError, Node};
+use mast_msgs::{decode, encode, MapMsg, Observation, ServiceState};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// Everything `mast-mapper` reads from its configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -52,112 +51,128 @@ pub async fn run(
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), BusError> {
     cfg.mapper.validate().map_err(BusError::Service)?;
-    let keys = Keys::new(&cfg.bus.namespace)
-        .map_err(|e| BusError::Service(format!("bus.namespace: {e}")))?;
     let telemetry = Telemetry::start("mapper", &cfg.run_id, &cfg.telemetry)
         .map_err(|e| BusError::Service(e.to_string()))?;
-    let session = mast_bus::open_session(&cfg.bus).await?;
-    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
-    let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), INBOX).await?;
-    let rejects = Rejects::new();
-    let mut envs: BTreeMap<u32, EnvMapper> = BTreeMap::new();
-    // Each env's latest map, for re-sending on a repeated observation.
-    let mut last: BTreeMap<u32, (mast_msgs::Header, Vec<u8>)> = BTreeMap::new();
-    let mut counters: BTreeMap<String, u64> = BTreeMap::new();
-    let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
-    let status_key = keys.status("mapper");
-    let started = Instant::now();
-    let mut input = mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all()));
+    let node = Node::open("mapper", &cfg.run_id, &cfg.bus)
+        .await?
+        .with_heartbeat(Duration::from_millis(cfg.status_period_ms));
+    let obs_sub = node.subscribe(&node.keys().obs_all(), INBOX).await?;
+    let mut tick = node.heartbeat();
     tracing::info!(
         "mapping {} into {}x{} maps of {} m cells",
-        keys.obs_all(),
+        node.keys().obs_all(),
         2 * cfg.mapper.radius,
         2 * cfg.mapper.radius,
         cfg.mapper.cell_size
     );
+    let mut mapper = Mapper {
+        input: mast_bus::IdleWatch::new(format!("observations on {}", node.keys().obs_all())),
+        cfg: cfg.mapper,
+        node,
+        telemetry,
+        envs: BTreeMap::new(),
+        last: BTreeMap::new(),
+    };
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
             _ = &mut shutdown => break,
             s = obs_sub.recv_async() => {
                 let Ok(sample) = s else { break };
-                let key = sample.key_expr().to_string();
-                let obs: Observation = match decode(&sample.payload().to_bytes()) {
-                    Ok(o) => o,
-                    Err(e) => {
-                        rejects.reject(&format!("obs/{}", e.kind()), &format!("{key}: {e}"));
-                        continue;
-                    }
-                };
-                input.seen();
-                if keys.env_of(&key) != Some(obs.header.env_id) {
-                    rejects.reject("obs/key-mismatch", &format!("{key} carries env {}", obs.header.env_id));
-                    continue;
-                }
-                let env = obs.header.env_id;
-                let mapper = envs.entry(env).or_insert_with(|| EnvMapper::new(cfg.mapper.clone()));
-                let map: MapMsg = match tokio::task::block_in_place(|| mapper.update(&obs)) {
-                    Ok(Some(m)) => m,
-                    Ok(None) => {
-                        *counters.entry("repeats".into()).or_default() += 1;
-                        if let Some((_, bytes)) = last.get(&env).filter(|(h, _)| *h == obs.header) {
-                            session
-                                .put(keys.map(env), bytes.clone())
-                                .encoding(encoding_of::<MapMsg>())
-                                .congestion_control(zenoh::qos::CongestionControl::Block)
-                                .await
-                                .map_err(zerr)?;
-                            *counters.entry("republished".into()).or_default() += 1;
-                        }
-                        continue;
-                    }
-                    Err(e) => {
-                        rejects.reject(&format!("obs/{}", e.kind()), &format!("env {env} episode {} step {}: {e}", obs.header.episode_id, obs.header.step));
-                        continue;
-                    }
-                };
-                if telemetry.wants_env(env) {
-                    let m = map.clone();
-                    telemetry.log(move |l| entities::log_map(l, &m));
-                }
-                let bytes = encode(&map);
-                session
-                    .put(keys.map(env), bytes.clone())
-                    .encoding(encoding_of::<MapMsg>())
-                    .congestion_control(zenoh::qos::CongestionControl::Block)
-                    .await
-                    .map_err(zerr)?;
-                last.insert(env, (map.header, bytes));
-                *counters.entry("maps".into()).or_default() += 1;
+                mapper.on_observation(sample).await?;
             }
-            _ = tick.tick() => {
-                let maps = counters.get("maps").copied().unwrap_or(0);
-                let waiting = input.check();
-                let mut all = counters.clone();
-                for (k, v) in rejects.snapshot() {
-                    all.insert(format!("dropped/{k}"), v);
-                }
-                if telemetry.enabled() {
-                    all.insert("telemetry/dropped".into(), telemetry.dropped());
-                }
-                let state = if maps == 0 || waiting { ServiceState::Waiting } else { ServiceState::Running };
-                let detail = format!(
-                    "{maps} maps ({:.1}/s) for {} envs",
-                    maps as f64 / started.elapsed().as_secs_f64().max(1e-9),
-                    envs.len()
-                );
-                let mut status = Status::new("mapper", &cfg.run_id, state, detail);
-                status.counters = all;
-                mast_bus::publish(&session, &status_key, &status).await?;
-            }
+            _ = tick.tick() => mapper.on_tick().await?,
         }
     }
-    tracing::info!(
-        "stopping after {} maps",
-        counters.get("maps").copied().unwrap_or(0)
-    );
-    telemetry.close();
+    tracing::info!("stopping after {} maps", mapper.node.counter("maps"));
+    mapper.telemetry.close();
     drop(obs_sub);
-    mast_bus::close(session).await;
+    mapper.node.close().await;
     Ok(())
+}
+
+/// The mapper's state between events: one [`EnvMapper`] per env.
+struct Mapper {
+    cfg: MapperConfig,
+    node: Node,
+    telemetry: Telemetry,
+    envs: BTreeMap<u32, EnvMapper>,
+    /// Each env's latest map, for re-sending on a repeated observation.
+    last: BTreeMap<u32, (mast_msgs::Header, Vec<u8>)>,
+    input: mast_bus::IdleWatch,
+}
+
+impl Mapper {
+    /// Applies an observation to its env's map and publishes the map (or,
+    /// for a repeat of the latest, the same map again).
+    async fn on_observation(&mut self, sample: zenoh::sample::Sample) -> Result<(), BusError> {
+        let node = &mut self.node;
+        let key = sample.key_expr().to_string();
+        let obs: Observation = match decode(&sample.payload().to_bytes()) {
+            Ok(o) => o,
+            Err(e) => {
+                node.reject(&format!("obs/{}", e.kind()), &format!("{key}: {e}"));
+                return Ok(());
+            }
+        };
+        self.input.seen();
+        let env = obs.header.env_id;
+        if node.keys().env_of(&key) != Some(env) {
+            node.reject("obs/key-mismatch", &format!("{key} carries env {env}"));
+            return Ok(());
+        }
+        let map_key = node.keys().map(env);
+        let cfg = &self.cfg;
+        let mapper = self
+            .envs
+            .entry(env)
+            .or_insert_with(|| EnvMapper::new(cfg.clone()));
+        let map: MapMsg = match tokio::task::block_in_place(|| mapper.update(&obs)) {
+            Ok(Some(m)) => m,
+            Ok(None) => {
+                node.count("repeats", 1);
+                if let Some((_, bytes)) = self.last.get(&env).filter(|(h, _)| *h == obs.header) {
+                    node.put_encoded::<MapMsg>(&map_key, bytes.clone()).await?;
+                    node.count("republished", 1);
+                }
+                return Ok(());
+            }
+            Err(e) => {
+                let h = &obs.header;
+                node.reject(
+                    &format!("obs/{}", e.kind()),
+                    &format!("env {env} episode {} step {}: {e}", h.episode_id, h.step),
+                );
+                return Ok(());
+            }
+        };
+        if self.telemetry.wants_env(env) {
+            let m = map.clone();
+            self.telemetry.log(move |l| entities::log_map(l, &m));
+        }
+        let bytes = encode(&map);
+        node.put_encoded::<MapMsg>(&map_key, bytes.clone()).await?;
+        self.last.insert(env, (map.header, bytes));
+        node.count("maps", 1);
+        Ok(())
+    }
+
+    /// The status heartbeat.
+    async fn on_tick(&mut self) -> Result<(), BusError> {
+        let maps = self.node.counter("maps");
+        let waiting = self.input.check();
+        let state = if maps == 0 || waiting {
+            ServiceState::Waiting
+        } else {
+            ServiceState::Running
+        };
+        let detail = format!(
+            "{maps} maps ({:.1}/s) for {} envs",
+            self.node.per_second(maps),
+            self.envs.len()
+        );
+        let mut status = self.node.status(state, detail);
+        self.telemetry.count_into(&mut status.counters);
+        self.node.send_status(&status).await
+    }
 }

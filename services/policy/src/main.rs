@@ -1,11 +1,13 @@
 //! `mast-policy`: the policy service, its start models and its benchmark.
 
 use clap::{Parser, Subcommand};
-use mast_bus::CommonArgs;
+use mast_bus::{main_support, CommonArgs};
 use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
 use mast_policy::service::{self, PolicyServiceConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+const NAME: &str = "mast-policy";
 
 #[derive(Parser)]
 #[command(
@@ -56,17 +58,14 @@ enum Command {
 fn main() -> ExitCode {
     mast_bus::init_logging();
     let cli = Cli::parse();
-    let cfg: PolicyServiceConfig = match mast_bus::config::load::<PolicyServiceConfig>(&cli.common)
-    {
-        Ok(mut c) => {
-            c.policy.deterministic |= cli.deterministic;
-            c
-        }
-        Err(e) => {
-            eprintln!("mast-policy: {e}");
-            return ExitCode::from(2);
-        }
-    };
+    let mut cfg: PolicyServiceConfig =
+        match main_support::load_config(NAME, &cli.common, |_: &PolicyServiceConfig| {
+            Ok::<_, String>(())
+        }) {
+            Ok(c) => c,
+            Err(code) => return code,
+        };
+    cfg.policy.deterministic |= cli.deterministic;
     let result: Result<(), String> = match cli.command.unwrap_or(Command::Serve) {
         Command::Serve => mast_bus::serve(|shutdown| service::run(cfg, shutdown)),
         Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
@@ -123,11 +122,5 @@ fn main() -> ExitCode {
             res
         }
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mast-policy: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    main_support::exit(NAME, result)
 }

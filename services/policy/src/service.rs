@@ -16,11 +16,9 @@
 
 use crate::agent::{AgentKind, Loaded, Policy};
 use crate::runtime::PolicySession;
-use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
+use mast_bus::{BusConfig, BusError, Node, Rejects};
 use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
-use mast_msgs::{
-    decode, encode, ActionMsg, Keys, MapMsg, Observation, Status, SyncSchedule, WeightsMsg,
-};
+use mast_msgs::{decode, ActionMsg, MapMsg, Observation, SyncSchedule, WeightsMsg};
 use mast_msgs::{ServiceState, Serving, SyncServing};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
@@ -326,8 +324,6 @@ pub async fn run(
     cfg: PolicyServiceConfig,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), BusError> {
-    let keys = Keys::new(&cfg.bus.namespace)
-        .map_err(|e| BusError::Service(format!("bus.namespace: {e}")))?;
     let p = cfg.policy.clone();
     let mut start = None;
     let model = if p.agent == AgentKind::Learned {
@@ -349,128 +345,72 @@ pub async fn run(
     let telemetry = Telemetry::start("policy", &cfg.run_id, &cfg.telemetry)
         .map_err(|e| BusError::Service(e.to_string()))?;
     policy.diagnose_envs(telemetry.envs());
-    let session = mast_bus::open_session(&cfg.bus).await?;
-    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
-    let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 4096).await?;
-    let map_sub = mast_bus::subscribe(&session, &keys.map_all(), 4096).await?;
-    let weights_sub = mast_bus::subscribe(&session, &keys.weights(), 8).await?;
-    let rejects = Rejects::new();
-    let mut observations: BTreeMap<Key, Observation> = BTreeMap::new();
-    let mut maps: BTreeMap<Key, MapMsg> = BTreeMap::new();
-    let mut answered: BTreeMap<u32, (u64, u32)> = BTreeMap::new();
-    let mut input = mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all()));
-    let mut counters: BTreeMap<String, u64> = BTreeMap::new();
-    let (loaded_tx, loaded_rx) =
-        flume::bounded::<(Result<Loaded, String>, Option<SyncSchedule>)>(4);
+    let node = Node::open("policy", &cfg.run_id, &cfg.bus)
+        .await?
+        .with_heartbeat(Duration::from_millis(cfg.status_period_ms));
+    let keys = node.keys().clone();
+    let obs_sub = node.subscribe(&keys.obs_all(), 4096).await?;
+    let map_sub = node.subscribe(&keys.map_all(), 4096).await?;
+    let weights_sub = node.subscribe(&keys.weights(), 8).await?;
+    let (loaded_tx, loaded_rx) = flume::bounded(4);
     let sync = p.swap == SwapMode::Sync && p.agent == AgentKind::Learned;
-    let mut gate = SyncGate::default();
-    let mut lag = LagBound::new(
-        if sync { 0 } else { p.max_actions_per_version },
-        Duration::from_millis(p.max_wait_ms),
-    );
-    // (version, checksum) of the model serving and of the one loading.
-    let mut serving: Option<(u64, String)> = start;
-    let mut loading: Option<(u64, String)> = None;
     if sync {
         tracing::info!(
             "synchronous weights (policy.swap = sync): waiting for the trainer's first model"
         );
     }
-    let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
+    let mut tick = node.heartbeat();
     tracing::info!(
         "policy ({:?}, weights version {}) on {}",
         p.agent,
         policy.version(),
         keys.obs_all()
     );
+    let mut service = PolicyService {
+        input: mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all())),
+        policy,
+        node,
+        telemetry,
+        observations: BTreeMap::new(),
+        maps: BTreeMap::new(),
+        answered: BTreeMap::new(),
+        sync,
+        gate: SyncGate::default(),
+        lag: LagBound::new(
+            if sync { 0 } else { p.max_actions_per_version },
+            Duration::from_millis(p.max_wait_ms),
+        ),
+        serving: start,
+        loading: None,
+        loaded_tx,
+        threads: p.threads,
+    };
     tokio::pin!(shutdown);
     loop {
         // Wakes the loop when a held env is due to be served anyway.
-        let release = lag.next_release();
+        let release = service.lag.next_release();
         tokio::select! {
             _ = &mut shutdown => break,
             _ = tokio::time::sleep_until(release.unwrap_or_else(Instant::now).into()), if release.is_some() => {}
             s = obs_sub.recv_async() => {
                 let Ok(s) = s else { break };
-                input.seen();
-                take_observation(&s, &mut observations, &mut maps, &answered, &rejects);
+                service.on_observation(&s);
             }
             s = map_sub.recv_async() => {
                 let Ok(s) = s else { break };
-                take_map(&s, &mut maps, &rejects);
+                service.on_map(&s);
             }
             s = weights_sub.recv_async() => {
                 let Ok(s) = s else { break };
-                match decode::<WeightsMsg>(&s.payload().to_bytes()) {
-                    // The model serving, or being loaded, published again
-                    // (the trainer republishes while a policy's status still
-                    // shows the older version): nothing to do. In sync mode
-                    // the gate decides (a new schedule serves it again).
-                    Ok(w) if !sync && [&serving, &loading].into_iter().flatten().any(|m| *m == (w.weights_version, w.sha256.to_ascii_lowercase())) => {
-                        tracing::debug!("weights version {} again: already serving or loading it", w.weights_version);
-                    }
-                    Ok(w) => {
-                        loading = Some((w.weights_version, w.sha256.to_ascii_lowercase()));
-                        tracing::info!("weights version {} arrived ({} bytes); loading off the hot path", w.weights_version, w.model.len());
-                        let tx = loaded_tx.clone();
-                        let threads = p.threads;
-                        tokio::task::spawn_blocking(move || { let _ = tx.send((load_weights(&w, threads), w.sync)); });
-                    }
-                    Err(e) => { rejects.reject(&format!("weights/{}", e.kind()), &e); }
-                }
+                service.on_weights(&s);
             }
             l = loaded_rx.recv_async() => {
-                match l {
-                    Ok((Ok(model), schedule)) => {
-                        let new = model.version;
-                        if loading.as_ref().is_some_and(|l| l.0 == new) {
-                            serving = loading.take();
-                        }
-                        if sync {
-                            if schedule.is_none() && !gate.unlimited {
-                                tracing::warn!("weights version {new} has no sync schedule (is trainer.sync off?): serving it without limit");
-                            }
-                            if !gate.offer(new, schedule) {
-                                tracing::info!("weights version {new} again: already served under this schedule");
-                                continue;
-                            }
-                        }
-                        let old = policy.swap(model);
-                        lag.new_model();
-                        *counters.entry("swaps".into()).or_default() += 1;
-                        tracing::info!("now serving weights version {new} (was {old})");
-                    }
-                    Ok((Err(reason), _)) => {
-                        loading = None;
-                        rejects.reject("weights/rejected", &format!("new model rejected, version {} keeps serving: {reason}", policy.version()));
-                    }
-                    Err(_) => {}
+                if let Ok((model, schedule)) = l {
+                    service.on_loaded(model, schedule);
                 }
             }
             _ = tick.tick() => {
-                let waiting = input.check();
-                let mut all = counters.clone();
-                for (k, v) in rejects.snapshot() { all.insert(format!("dropped/{k}"), v); }
-                if telemetry.enabled() {
-                    all.insert("telemetry/dropped".into(), telemetry.dropped());
-                }
-                all.insert("weights_version".into(), policy.version());
-                if lag.is_bounded() {
-                    all.insert("lag/held".into(), lag.held);
-                    all.insert("lag/released".into(), lag.released);
-                }
-                if sync {
-                    all.insert("sync_schedules".into(), gate.accepted);
-                }
-                let state = if waiting { ServiceState::Waiting } else { ServiceState::Running };
-                let detail = format!("weights version {}, {} actions", policy.version(), counters.get("actions").copied().unwrap_or(0));
-                let mut status = Status::new("policy", &cfg.run_id, state, detail);
-                status.counters = all;
-                status.serving = Some(Serving {
-                    weights_version: policy.version(),
-                    sync: sync.then(|| SyncServing { awaiting: gate.awaiting(), schedules_accepted: gate.accepted }),
-                });
-                mast_bus::publish(&session, &keys.status("policy"), &status).await?;
+                service.on_heartbeat().await?;
                 continue;
             }
         }
@@ -478,16 +418,183 @@ pub async fn run(
         // envs together, and one inference over all of them costs much less
         // than one per env.
         while let Ok(s) = obs_sub.try_recv() {
-            input.seen();
-            take_observation(&s, &mut observations, &mut maps, &answered, &rejects);
+            service.on_observation(&s);
         }
         while let Ok(s) = map_sub.try_recv() {
-            take_map(&s, &mut maps, &rejects);
+            service.on_map(&s);
         }
-        // Every env whose observation (and map, if the model reads one) is here.
-        let needs_map = policy.needs_map();
+        service.answer_ready().await?;
+    }
+    service.telemetry.close();
+    drop((obs_sub, map_sub, weights_sub));
+    service.node.close().await;
+    Ok(())
+}
+
+/// A model loaded off the hot path, with the sync schedule it came with.
+type LoadedModel = (Result<Loaded, String>, Option<SyncSchedule>);
+
+/// The policy's state between events: the model serving, what waits for
+/// an answer, and the two bounds on serving (the sync gate, the lag bound).
+struct PolicyService {
+    policy: Policy,
+    node: Node,
+    telemetry: Telemetry,
+    /// Observations waiting for an answer (and, for map variants, a map).
+    observations: BTreeMap<Key, Observation>,
+    maps: BTreeMap<Key, MapMsg>,
+    /// Each env's last answered (episode, step).
+    answered: BTreeMap<u32, (u64, u32)>,
+    input: mast_bus::IdleWatch,
+    /// `policy.swap = sync` with a learned model.
+    sync: bool,
+    gate: SyncGate,
+    lag: LagBound,
+    /// (version, checksum) of the model serving and of the one loading.
+    serving: Option<(u64, String)>,
+    loading: Option<(u64, String)>,
+    /// Where the loading tasks send their model.
+    loaded_tx: flume::Sender<LoadedModel>,
+    /// ONNX Runtime threads of each loaded model.
+    threads: usize,
+}
+
+impl PolicyService {
+    /// Files an observation to be answered.
+    fn on_observation(&mut self, s: &zenoh::sample::Sample) {
+        self.input.seen();
+        take_observation(
+            s,
+            &mut self.observations,
+            &mut self.maps,
+            &self.answered,
+            self.node.rejects(),
+        );
+    }
+
+    /// Files a map.
+    fn on_map(&mut self, s: &zenoh::sample::Sample) {
+        take_map(s, &mut self.maps, self.node.rejects());
+    }
+
+    /// Starts loading a published model off the hot path, unless it is
+    /// the one serving or loading already.
+    fn on_weights(&mut self, s: &zenoh::sample::Sample) {
+        let w = match decode::<WeightsMsg>(&s.payload().to_bytes()) {
+            Ok(w) => w,
+            Err(e) => {
+                self.node.reject(&format!("weights/{}", e.kind()), &e);
+                return;
+            }
+        };
+        let id = (w.weights_version, w.sha256.to_ascii_lowercase());
+        // The model serving, or being loaded, published again (the trainer
+        // republishes while a policy's status still shows the older
+        // version): nothing to do. In sync mode the gate decides (a new
+        // schedule serves it again).
+        if !self.sync
+            && [&self.serving, &self.loading]
+                .into_iter()
+                .flatten()
+                .any(|m| *m == id)
+        {
+            tracing::debug!(
+                "weights version {} again: already serving or loading it",
+                id.0
+            );
+            return;
+        }
+        self.loading = Some(id);
+        tracing::info!(
+            "weights version {} arrived ({} bytes); loading off the hot path",
+            w.weights_version,
+            w.model.len()
+        );
+        let tx = self.loaded_tx.clone();
+        let threads = self.threads;
+        tokio::task::spawn_blocking(move || {
+            let _ = tx.send((load_weights(&w, threads), w.sync));
+        });
+    }
+
+    /// Swaps in a loaded model (in sync mode, if the gate takes its
+    /// schedule), or counts a rejected one.
+    fn on_loaded(&mut self, model: Result<Loaded, String>, schedule: Option<SyncSchedule>) {
+        let model = match model {
+            Ok(m) => m,
+            Err(reason) => {
+                self.loading = None;
+                self.node.reject(
+                    "weights/rejected",
+                    &format!(
+                        "new model rejected, version {} keeps serving: {reason}",
+                        self.policy.version()
+                    ),
+                );
+                return;
+            }
+        };
+        let new = model.version;
+        if self.loading.as_ref().is_some_and(|l| l.0 == new) {
+            self.serving = self.loading.take();
+        }
+        if self.sync {
+            if schedule.is_none() && !self.gate.unlimited {
+                tracing::warn!("weights version {new} has no sync schedule (is trainer.sync off?): serving it without limit");
+            }
+            if !self.gate.offer(new, schedule) {
+                tracing::info!("weights version {new} again: already served under this schedule");
+                return;
+            }
+        }
+        let old = self.policy.swap(model);
+        self.lag.new_model();
+        self.node.count("swaps", 1);
+        tracing::info!("now serving weights version {new} (was {old})");
+    }
+
+    /// The status heartbeat, with what the policy serves.
+    async fn on_heartbeat(&mut self) -> Result<(), BusError> {
+        let waiting = self.input.check();
+        let state = if waiting {
+            ServiceState::Waiting
+        } else {
+            ServiceState::Running
+        };
+        let version = self.policy.version();
+        let detail = format!(
+            "weights version {version}, {} actions",
+            self.node.counter("actions")
+        );
+        let mut status = self.node.status(state, detail);
+        let all = &mut status.counters;
+        self.telemetry.count_into(all);
+        all.insert("weights_version".into(), version);
+        if self.lag.is_bounded() {
+            all.insert("lag/held".into(), self.lag.held);
+            all.insert("lag/released".into(), self.lag.released);
+        }
+        if self.sync {
+            all.insert("sync_schedules".into(), self.gate.accepted);
+        }
+        status.serving = Some(Serving {
+            weights_version: version,
+            sync: self.sync.then(|| SyncServing {
+                awaiting: self.gate.awaiting(),
+                schedules_accepted: self.gate.accepted,
+            }),
+        });
+        self.node.send_status(&status).await
+    }
+
+    /// Answers, in one batch, every env whose observation (and map, if the
+    /// model reads one) is here and that the bounds let through.
+    async fn answer_ready(&mut self) -> Result<(), BusError> {
+        let needs_map = self.policy.needs_map();
         let now = Instant::now();
-        let ready: Vec<Key> = observations
+        let (sync, gate, lag, maps) = (self.sync, &self.gate, &mut self.lag, &self.maps);
+        let ready: Vec<Key> = self
+            .observations
             .keys()
             .copied()
             .filter(|k| !needs_map || maps.contains_key(k))
@@ -495,12 +602,13 @@ pub async fn run(
             .filter(|k| lag.may_serve(k.0, now))
             .collect();
         if ready.is_empty() {
-            continue;
+            return Ok(());
         }
         let samples: Vec<(&Observation, Option<&MapMsg>)> = ready
             .iter()
-            .map(|k| (&observations[k], maps.get(k)))
+            .map(|k| (&self.observations[k], self.maps.get(k)))
             .collect();
+        let policy = &mut self.policy;
         let results = tokio::task::block_in_place(|| {
             if sync {
                 // One env per run: floating-point results then never depend
@@ -513,52 +621,50 @@ pub async fn run(
                 policy.act(&samples)
             }
         });
-        *counters.entry("batches".into()).or_default() += 1;
+        self.node.count("batches", 1);
         for k in &ready {
             if sync {
-                gate.served(k.0);
+                self.gate.served(k.0);
             } else {
-                lag.served(k.0);
+                self.lag.served(k.0);
             }
         }
         let mut out: Vec<ActionMsg> = Vec::new();
         for (k, r) in ready.iter().zip(results) {
             match r {
                 Ok(a) => {
-                    if telemetry.wants_env(k.0) {
-                        log_decision(&telemetry, &policy, &a, &observations[k], maps.get(k));
+                    if self.telemetry.wants_env(k.0) {
+                        let obs = &self.observations[k];
+                        log_decision(&self.telemetry, &self.policy, &a, obs, self.maps.get(k));
                     }
                     out.push(a)
                 }
                 Err(e) => {
-                    rejects.reject(
+                    self.node.reject(
                         "obs/unusable",
                         &format!("env {} episode {} step {}: {e}", k.0, k.1, k.2),
                     );
                 }
             }
-            answered.insert(k.0, (k.1, k.2));
+            self.answered.insert(k.0, (k.1, k.2));
         }
         for k in &ready {
-            observations.remove(k);
+            self.observations.remove(k);
         }
         // Forget maps and observations that can no longer be answered.
-        maps.retain(|&(env, ep, step), _| unanswered(answered.get(&env), ep, step));
-        observations.retain(|&(env, ep, step), _| unanswered(answered.get(&env), ep, step));
+        let answered = &self.answered;
+        self.maps
+            .retain(|&(env, ep, step), _| unanswered(answered.get(&env), ep, step));
+        self.observations
+            .retain(|&(env, ep, step), _| unanswered(answered.get(&env), ep, step));
         for a in out {
-            session
-                .put(keys.action(a.header.env_id), encode(&a))
-                .encoding(encoding_of::<ActionMsg>())
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .await
-                .map_err(zerr)?;
-            *counters.entry("actions".into()).or_default() += 1;
+            self.node
+                .put(&self.node.keys().action(a.header.env_id), &a)
+                .await?;
+            self.node.count("actions", 1);
         }
+        Ok(())
     }
-    telemetry.close();
-    drop((obs_sub, map_sub, weights_sub));
-    mast_bus::close(session).await;
-    Ok(())
 }
 
 /// Files an observation sample to be answered, unless it is a final one

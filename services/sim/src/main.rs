@@ -1,12 +1,14 @@
 //! `mast-sim`: the simulator service and its tools.
 
 use clap::{Parser, Subcommand};
-use mast_bus::CommonArgs;
+use mast_bus::{main_support, CommonArgs};
 use mast_scene::split::Split;
 use mast_sim::service::{self, SimServiceConfig};
 use mast_sim::tools;
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+const NAME: &str = "mast-sim";
 
 #[derive(Parser)]
 #[command(
@@ -79,17 +81,12 @@ enum Command {
 fn main() -> ExitCode {
     mast_bus::init_logging();
     let cli = Cli::parse();
-    let cfg: SimServiceConfig = match mast_bus::config::load(&cli.common) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("mast-sim: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    if let Err(e) = cfg.sim.validate() {
-        eprintln!("mast-sim: {e}");
-        return ExitCode::from(2);
-    }
+    let cfg: SimServiceConfig =
+        match main_support::load_config(NAME, &cli.common, |c: &SimServiceConfig| c.sim.validate())
+        {
+            Ok(c) => c,
+            Err(code) => return code,
+        };
     let result: Result<(), String> = match cli.command.unwrap_or(Command::Serve) {
         Command::Serve => mast_bus::serve(|shutdown| service::run(cfg, shutdown)),
         Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
@@ -124,11 +121,5 @@ fn main() -> ExitCode {
                 }
             }),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mast-sim: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    main_support::exit(NAME, result)
 }

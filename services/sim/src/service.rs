@@ -9,12 +9,12 @@
 //! and counted, as are malformed ones; nothing a peer sends stops the loop.
 
 use crate::simulator::{SimConfig, SimError, Simulator};
-use mast_bus::{encoding_of, BusConfig, BusError, Rejects};
-use mast_msgs::ServiceState;
-use mast_msgs::{decode, encode, ActionMsg, EpisodeEnd, Keys, Observation, SceneInfo, Status};
+use mast_bus::{encoding_of, BusConfig, BusError, Node, Rejects};
+use mast_msgs::{
+    decode, encode, ActionMsg, EpisodeEnd, Keys, Observation, SceneInfo, ServiceState,
+};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
 
@@ -66,7 +66,8 @@ pub async fn run(
     cfg: SimServiceConfig,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), ServiceError> {
-    let keys = Keys::new(&cfg.bus.namespace)
+    // Checked before the (slow) house build, so a bad one fails at once.
+    Keys::new(&cfg.bus.namespace)
         .map_err(|e| ServiceError::Config(format!("bus.namespace: {e}")))?;
     let run_id = cfg.run_id.clone();
     tracing::info!(
@@ -79,19 +80,22 @@ pub async fn run(
     );
     let sim_cfg = cfg.sim.clone();
     let rid = run_id.clone();
-    let mut sim = tokio::task::spawn_blocking(move || Simulator::new(sim_cfg, &rid))
+    let sim = tokio::task::spawn_blocking(move || Simulator::new(sim_cfg, &rid))
         .await
         .expect("simulator construction panicked")?;
     let telemetry = Telemetry::start("sim", &run_id, &cfg.telemetry)
         .map_err(|e| ServiceError::Config(e.to_string()))?;
-    let session = mast_bus::open_session(&cfg.bus).await?;
+    let node = Node::open("sim", &run_id, &cfg.bus)
+        .await?
+        .with_heartbeat(Duration::from_millis(cfg.sim.status_period_ms));
+    let keys = node.keys().clone();
     let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
 
     let (tx, mut rx) = mpsc::channel::<Inbound>(INBOX);
-    let rejects = std::sync::Arc::new(Rejects::new());
     let action_tx = tx.clone();
-    let rj = rejects.clone();
-    let _actions = session
+    let rj = node.rejects().clone();
+    let _actions = node
+        .session()
         .declare_subscriber(keys.action_all())
         .callback(move |sample| {
             let bytes = sample.payload().to_bytes().into_owned();
@@ -105,8 +109,9 @@ pub async fn run(
         .await
         .map_err(zerr)?;
     let query_tx = tx.clone();
-    let rj = rejects.clone();
-    let _scenes = session
+    let rj = node.rejects().clone();
+    let _scenes = node
+        .session()
         .declare_queryable(keys.scene_all())
         .callback(move |query| {
             if query_tx.try_send(Inbound::Query(query)).is_err() {
@@ -117,47 +122,28 @@ pub async fn run(
         .map_err(zerr)?;
     drop(tx);
     let mut publishers = Vec::new();
-    for env in 0..sim.num_envs() {
-        publishers.push(
-            session
-                .declare_publisher(keys.obs(env))
-                .encoding(encoding_of::<Observation>())
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .await
-                .map_err(zerr)?,
-        );
-    }
     let mut episode_pubs = Vec::new();
     for env in 0..sim.num_envs() {
-        episode_pubs.push(
-            session
-                .declare_publisher(keys.episode_end(env))
-                .encoding(encoding_of::<EpisodeEnd>())
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .await
-                .map_err(zerr)?,
-        );
+        publishers.push(node.publisher::<Observation>(keys.obs(env)).await?);
+        episode_pubs.push(node.publisher::<EpisodeEnd>(keys.episode_end(env)).await?);
     }
-    let status_key = keys.status("sim");
+    let n = sim.num_envs() as usize;
+    let mut service = SimService {
+        sim,
+        node,
+        telemetry,
+        publishers,
+        episode_pubs,
+        last: vec![Vec::new(); n],
+        since: vec![Instant::now(); n],
+        stats: EpisodeStats::default(),
+        timeout: Duration::from_millis(cfg.sim.action_timeout_ms.max(1)),
+    };
+    service.start().await?;
+    tracing::info!("serving {} envs on {}", n, keys.obs_all());
 
-    // Last published observation of each env, kept for re-sending.
-    let mut last: Vec<Vec<u8>> = vec![Vec::new(); sim.num_envs() as usize];
-    let mut since: Vec<Instant> = vec![Instant::now(); sim.num_envs() as usize];
-    let mut counters: BTreeMap<String, u64> = BTreeMap::new();
-    let mut stats = EpisodeStats::default();
-
-    let first = tokio::task::block_in_place(|| sim.observe_all());
-    for obs in first {
-        log_observation(&telemetry, &sim, &obs);
-        send(&publishers, &mut last, &mut since, obs).await?;
-        *counters.entry("observations".into()).or_default() += 1;
-    }
-    tracing::info!("serving {} envs on {}", sim.num_envs(), keys.obs_all());
-
-    let timeout = Duration::from_millis(cfg.sim.action_timeout_ms.max(1));
-    let mut tick = tokio::time::interval(Duration::from_millis(cfg.sim.status_period_ms.max(50)));
-    let mut resend = tokio::time::interval(timeout.min(Duration::from_millis(250)));
-    let started = Instant::now();
+    let mut tick = service.node.heartbeat();
+    let mut resend = tokio::time::interval(service.timeout.min(Duration::from_millis(250)));
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
@@ -169,97 +155,190 @@ pub async fn run(
                 while let Ok(m) = rx.try_recv() {
                     batch.push(m);
                 }
-                let mut actions: Vec<(u32, mast_msgs::Action)> = Vec::new();
-                for m in batch {
-                    match m {
-                        Inbound::Query(q) => answer_query(&sim, &keys, q, &rejects).await,
-                        Inbound::Action(bytes, key) => {
-                            if let Some(a) = accept_action(&sim, &keys, &bytes, &key, &rejects) {
-                                if actions.iter().any(|(e, _)| *e == a.0) {
-                                    rejects.reject("action/duplicate", &format!("second action for env {} in one batch", a.0));
-                                } else {
-                                    actions.push(a);
-                                }
-                            }
-                        }
-                    }
-                }
-                if actions.is_empty() {
-                    continue;
-                }
-                *counters.entry("steps".into()).or_default() += actions.len() as u64;
-                let out = tokio::task::block_in_place(|| sim.step(&actions))?;
-                for obs in out {
-                    if let Some(m) = &obs.metrics {
-                        stats.add(m);
-                        *counters.entry("episodes".into()).or_default() += 1;
-                        let end = EpisodeEnd { header: obs.header.clone(), episode: obs.episode.clone(), metrics: *m };
-                        tracing::info!(
-                            "env {} episode {} ({}/house-{} #{}): success {} SPL {:.3} in {} steps",
-                            end.header.env_id, end.header.episode_id, end.episode.split, end.episode.house,
-                            end.episode.index, m.success, m.spl, m.steps
-                        );
-                        episode_pubs[end.header.env_id as usize].put(encode(&end)).await.map_err(zerr)?;
-                        if telemetry.wants_env(end.header.env_id) {
-                            telemetry.log(move |l| entities::log_episode_end(l, &end));
-                        }
-                    }
-                    log_observation(&telemetry, &sim, &obs);
-                    send(&publishers, &mut last, &mut since, obs).await?;
-                    *counters.entry("observations".into()).or_default() += 1;
-                }
+                service.on_inbound(batch).await?;
             }
-            _ = resend.tick() => {
-                for env in 0..sim.num_envs() as usize {
-                    let waited = since[env].elapsed();
-                    if waited >= timeout && !last[env].is_empty() {
-                        let (episode, step) = sim.pending(env as u32);
-                        tracing::warn!("env {env}: no action for episode {episode} step {step} after {:.1} s; publishing the observation again", waited.as_secs_f32());
-                        publishers[env].put(last[env].clone()).await.map_err(zerr)?;
-                        since[env] = Instant::now();
-                        *counters.entry("resent".into()).or_default() += 1;
-                        *counters.entry("observations".into()).or_default() += 1;
-                    }
-                }
-            }
-            _ = tick.tick() => {
-                let steps = counters.get("steps").copied().unwrap_or(0);
-                let mut all = counters.clone();
-                for (k, v) in rejects.snapshot() {
-                    all.insert(format!("dropped/{k}"), v);
-                }
-                if telemetry.enabled() {
-                    all.insert("telemetry/dropped".into(), telemetry.dropped());
-                }
-                let detail = format!(
-                    "{steps} steps ({:.1}/s), {} episodes, success {:.2}, SPL {:.2}",
-                    steps as f64 / started.elapsed().as_secs_f64().max(1e-9),
-                    stats.episodes, stats.success(), stats.spl()
-                );
-                let mut status = Status::new("sim", &run_id, ServiceState::Running, detail);
-                status.counters = all;
-                mast_bus::publish(&session, &status_key, &status).await?;
-            }
+            _ = resend.tick() => service.on_resend_tick().await?,
+            _ = tick.tick() => service.on_heartbeat().await?,
         }
     }
+    let stats = &service.stats;
     tracing::info!(
         "stopping: {} episodes, success {:.2}, SPL {:.2}",
         stats.episodes,
         stats.success(),
         stats.spl()
     );
-    let mut status = Status::new(
-        "sim",
-        &run_id,
-        ServiceState::Stopping,
-        "shutting down".into(),
-    );
-    status.counters = counters;
-    let _ = mast_bus::publish(&session, &status_key, &status).await;
-    telemetry.close();
+    let status = service
+        .node
+        .status(ServiceState::Stopping, "shutting down".into());
+    let _ = service.node.send_status(&status).await;
+    service.telemetry.close();
     drop((_actions, _scenes));
-    mast_bus::close(session).await;
+    let SimService {
+        node,
+        publishers,
+        episode_pubs,
+        ..
+    } = service;
+    drop((publishers, episode_pubs));
+    node.close().await;
     Ok(())
+}
+
+/// The sim's state between events: the simulator, its publishers, and
+/// what each env last published and when.
+struct SimService {
+    sim: Simulator,
+    node: Node,
+    telemetry: Telemetry,
+    publishers: Vec<zenoh::pubsub::Publisher<'static>>,
+    episode_pubs: Vec<zenoh::pubsub::Publisher<'static>>,
+    /// Last published observation of each env, kept for re-sending.
+    last: Vec<Vec<u8>>,
+    /// When each env's observation was last published.
+    since: Vec<Instant>,
+    stats: EpisodeStats,
+    /// How long an env waits for its action before its observation is
+    /// published again (`sim.action_timeout_ms`).
+    timeout: Duration,
+}
+
+impl SimService {
+    /// Publishes every env's first observation.
+    async fn start(&mut self) -> Result<(), ServiceError> {
+        let first = tokio::task::block_in_place(|| self.sim.observe_all());
+        for obs in first {
+            self.publish(obs).await?;
+        }
+        Ok(())
+    }
+
+    /// Answers the scene queries of a batch of arrivals and steps every env
+    /// whose action for its pending step is among them.
+    async fn on_inbound(&mut self, batch: Vec<Inbound>) -> Result<(), ServiceError> {
+        let keys = self.node.keys().clone();
+        let mut actions: Vec<(u32, mast_msgs::Action)> = Vec::new();
+        for m in batch {
+            match m {
+                Inbound::Query(q) => answer_query(&self.sim, &keys, q, self.node.rejects()).await,
+                Inbound::Action(bytes, key) => {
+                    let Some(a) =
+                        accept_action(&self.sim, &keys, &bytes, &key, self.node.rejects())
+                    else {
+                        continue;
+                    };
+                    if actions.iter().any(|(e, _)| *e == a.0) {
+                        self.node.reject(
+                            "action/duplicate",
+                            &format!("second action for env {} in one batch", a.0),
+                        );
+                    } else {
+                        actions.push(a);
+                    }
+                }
+            }
+        }
+        if actions.is_empty() {
+            return Ok(());
+        }
+        self.node.count("steps", actions.len() as u64);
+        let out = tokio::task::block_in_place(|| self.sim.step(&actions))?;
+        for obs in out {
+            if let Some(m) = &obs.metrics {
+                self.episode_ended(EpisodeEnd {
+                    header: obs.header.clone(),
+                    episode: obs.episode.clone(),
+                    metrics: *m,
+                })
+                .await?;
+            }
+            self.publish(obs).await?;
+        }
+        Ok(())
+    }
+
+    /// Counts, logs and publishes an episode's end.
+    async fn episode_ended(&mut self, end: EpisodeEnd) -> Result<(), ServiceError> {
+        let m = &end.metrics;
+        self.stats.add(m);
+        self.node.count("episodes", 1);
+        tracing::info!(
+            "env {} episode {} ({}/house-{} #{}): success {} SPL {:.3} in {} steps",
+            end.header.env_id,
+            end.header.episode_id,
+            end.episode.split,
+            end.episode.house,
+            end.episode.index,
+            m.success,
+            m.spl,
+            m.steps
+        );
+        self.episode_pubs[end.header.env_id as usize]
+            .put(encode(&end))
+            .await
+            .map_err(|e| BusError::Zenoh(e.to_string()))?;
+        if self.telemetry.wants_env(end.header.env_id) {
+            self.telemetry
+                .log(move |l| entities::log_episode_end(l, &end));
+        }
+        Ok(())
+    }
+
+    /// Publishes again the observation of every env that has waited
+    /// [`SimService::timeout`] for its action.
+    async fn on_resend_tick(&mut self) -> Result<(), ServiceError> {
+        for env in 0..self.sim.num_envs() as usize {
+            let waited = self.since[env].elapsed();
+            if waited >= self.timeout && !self.last[env].is_empty() {
+                let (episode, step) = self.sim.pending(env as u32);
+                tracing::warn!(
+                    "env {env}: no action for episode {episode} step {step} after {:.1} s; \
+                     publishing the observation again",
+                    waited.as_secs_f32()
+                );
+                self.publishers[env]
+                    .put(self.last[env].clone())
+                    .await
+                    .map_err(|e| BusError::Zenoh(e.to_string()))?;
+                self.since[env] = Instant::now();
+                self.node.count("resent", 1);
+                self.node.count("observations", 1);
+            }
+        }
+        Ok(())
+    }
+
+    /// The status heartbeat.
+    async fn on_heartbeat(&mut self) -> Result<(), ServiceError> {
+        let steps = self.node.counter("steps");
+        let stats = &self.stats;
+        let detail = format!(
+            "{steps} steps ({:.1}/s), {} episodes, success {:.2}, SPL {:.2}",
+            self.node.per_second(steps),
+            stats.episodes,
+            stats.success(),
+            stats.spl()
+        );
+        let mut status = self.node.status(ServiceState::Running, detail);
+        self.telemetry.count_into(&mut status.counters);
+        Ok(self.node.send_status(&status).await?)
+    }
+
+    /// Logs and publishes an observation and keeps it for re-sending.
+    async fn publish(&mut self, obs: Observation) -> Result<(), ServiceError> {
+        log_observation(&self.telemetry, &self.sim, &obs);
+        let env = obs.header.env_id as usize;
+        let bytes = encode(&obs);
+        self.publishers[env]
+            .put(bytes.clone())
+            .await
+            .map_err(|e| BusError::Zenoh(e.to_string()))?;
+        // A final observation expects no action: keep waiting on the next one.
+        self.last[env] = bytes;
+        self.since[env] = Instant::now();
+        self.node.count("observations", 1);
+        Ok(())
+    }
 }
 
 /// Logs an observation (and, at an episode's start, the house and goal)
@@ -277,24 +356,6 @@ fn log_observation(telemetry: &Telemetry, sim: &Simulator, obs: &Observation) {
     let images = telemetry.wants_images(&obs.header);
     let obs = obs.clone();
     telemetry.log(move |l| entities::log_observation(l, &obs, images));
-}
-
-async fn send(
-    publishers: &[zenoh::pubsub::Publisher<'static>],
-    last: &mut [Vec<u8>],
-    since: &mut [Instant],
-    obs: Observation,
-) -> Result<(), ServiceError> {
-    let env = obs.header.env_id as usize;
-    let bytes = encode(&obs);
-    publishers[env]
-        .put(bytes.clone())
-        .await
-        .map_err(|e| BusError::Zenoh(e.to_string()))?;
-    // A final observation expects no action: keep waiting on the next one.
-    last[env] = bytes;
-    since[env] = Instant::now();
-    Ok(())
 }
 
 /// Checks an action against what its env waits for; `Some((env, action))` if

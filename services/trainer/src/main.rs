@@ -1,11 +1,13 @@
 //! `mast-trainer`: the trainer service, its configuration and its benchmark.
 
 use clap::{Parser, Subcommand};
-use mast_bus::CommonArgs;
+use mast_bus::{main_support, CommonArgs};
 use mast_model::{Preset, Variant};
 use mast_trainer::service::{self, TrainerServiceConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+const NAME: &str = "mast-trainer";
 
 #[derive(Parser)]
 #[command(
@@ -48,19 +50,15 @@ enum Command {
 fn main() -> ExitCode {
     mast_bus::init_logging();
     let cli = Cli::parse();
-    let mut cfg: TrainerServiceConfig = match mast_bus::config::load(&cli.common) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("mast-trainer: {e}");
-            return ExitCode::from(2);
-        }
-    };
+    let mut cfg: TrainerServiceConfig =
+        match main_support::load_config(NAME, &cli.common, |c: &TrainerServiceConfig| {
+            c.ppo.validate(c.trainer.envs)
+        }) {
+            Ok(c) => c,
+            Err(code) => return code,
+        };
     if let Some(r) = cli.resume {
         cfg.trainer.resume = Some(r);
-    }
-    if let Err(e) = cfg.ppo.validate(cfg.trainer.envs) {
-        eprintln!("mast-trainer: invalid config: {e}");
-        return ExitCode::from(2);
     }
     let result = match cli.command.unwrap_or(Command::Serve) {
         Command::Serve => mast_bus::serve(|shutdown| service::run(cfg, shutdown)),
@@ -105,11 +103,5 @@ fn main() -> ExitCode {
             Ok(())
         }
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mast-trainer: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    main_support::exit(NAME, result)
 }

@@ -11,9 +11,10 @@
 
 use crate::checkpoint::{self, CheckpointState};
 use crate::collector::{Collector, EpisodeDone, RewardSpec};
+use crate::learner::{LearnerThread, Saving};
 use crate::network::PolicyNet;
-use crate::ppo::{Learner, PpoConfig, Rollout, UpdateStats};
-use mast_bus::{BusConfig, BusError, Rejects};
+use crate::ppo::{Learner, PpoConfig};
+use mast_bus::{BusConfig, BusError, Node};
 use mast_model::features::Interface;
 use mast_model::{ModelConfig, Preset, SeededInit, Variant};
 use mast_msgs::ServiceState;
@@ -23,7 +24,6 @@ use mast_msgs::{
 };
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -266,30 +266,6 @@ pub fn clear_earlier_run(out_dir: &std::path::Path) -> std::io::Result<usize> {
     Ok(removed)
 }
 
-/// Writes `dir/update-NNNNNN.onnx` (via a temporary file and a rename, so
-/// a crash never leaves half a model under the final name).
-pub fn save_model_snapshot(
-    dir: &std::path::Path,
-    update: u64,
-    onnx: &[u8],
-) -> Result<PathBuf, String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let path = dir.join(format!("update-{update:06}.onnx"));
-    let tmp = dir.join(format!(".update-{update:06}.onnx.tmp"));
-    std::fs::write(&tmp, onnx)
-        .and_then(|()| std::fs::rename(&tmp, &path))
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(path)
-}
-
-/// What the learner thread sends back after an update.
-struct Updated {
-    stats: UpdateStats,
-    model: Vec<u8>,
-    seconds: f64,
-    checkpoint: Option<PathBuf>,
-}
-
 /// Running episode statistics (since the last update line).
 #[derive(Default)]
 struct EpisodeStats {
@@ -322,8 +298,8 @@ pub async fn run(
     cfg: TrainerServiceConfig,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), BusError> {
-    let keys = Keys::new(&cfg.bus.namespace)
-        .map_err(|e| BusError::Service(format!("bus.namespace: {e}")))?;
+    // Checked before the learner is built, so a bad one fails at once.
+    Keys::new(&cfg.bus.namespace).map_err(|e| BusError::Service(format!("bus.namespace: {e}")))?;
     let t = cfg.trainer.clone();
     let model_cfg = ModelConfig::preset(t.variant, t.preset);
     let iface = Interface::of(&model_cfg);
@@ -378,78 +354,33 @@ pub async fn run(
         .map_err(|e| BusError::Service(format!("{}: {e}", metrics_path.display())))?;
 
     // The learner thread: rollouts in, updated models out.
-    let (job_tx, job_rx) = flume::bounded::<(Rollout, u64)>(1);
-    let (done_tx, done_rx) = flume::bounded::<Result<Updated, String>>(1);
     let first_model = learner
         .net
         .export_onnx()
         .map_err(|e| BusError::Service(e.to_string()))?
         .bytes;
-    let ckpt_root = t.out_dir.join("checkpoints");
-    let service_cfg = serde_json::to_value(&cfg).expect("config serialises");
-    let (every, keep) = (t.checkpoint_every.max(1), t.keep_checkpoints);
-    let (models_every, models_dir) = (t.keep_models_every, t.out_dir.join("models"));
-    let resumed_steps = env_steps;
-    let learner_thread = std::thread::Builder::new()
-        .name("learner".into())
-        .spawn(move || {
-            let mut learner = learner;
-            let mut env_steps_done = resumed_steps;
-            for (rollout, episodes_done) in job_rx.iter() {
-                let start = Instant::now();
-                env_steps_done += (rollout.steps * rollout.envs) as u64;
-                let stats = learner.update(&rollout);
-                let result = learner
-                    .net
-                    .export_onnx()
-                    .map_err(|e| e.to_string())
-                    .and_then(|m| {
-                        if models_every > 0 && learner.updates % models_every == 0 {
-                            save_model_snapshot(&models_dir, learner.updates, &m.bytes)?;
-                        }
-                        let checkpoint = if learner.updates % every == 0
-                            || learner.updates >= learner.total_updates
-                        {
-                            let state = CheckpointState {
-                                updates: learner.updates,
-                                total_updates: learner.total_updates,
-                                adam_step: learner.adam.step,
-                                seed: learner.seed,
-                                env_steps: env_steps_done,
-                                episodes: episodes_done,
-                                weights_version: learner.updates,
-                                model: learner.net.config().clone(),
-                                config: service_cfg.clone(),
-                            };
-                            let dir = checkpoint::save(&ckpt_root, &learner, &state, &m.bytes)
-                                .map_err(|e| e.to_string())?;
-                            checkpoint::prune(&ckpt_root, keep);
-                            Some(dir)
-                        } else {
-                            None
-                        };
-                        Ok(Updated {
-                            stats,
-                            model: m.bytes,
-                            seconds: start.elapsed().as_secs_f64(),
-                            checkpoint,
-                        })
-                    });
-                if done_tx.send(result).is_err() {
-                    break;
-                }
-            }
-        })
+    let saving = Saving {
+        checkpoints: t.out_dir.join("checkpoints"),
+        every: t.checkpoint_every.max(1),
+        keep: t.keep_checkpoints,
+        models_every: t.keep_models_every,
+        models: t.out_dir.join("models"),
+        config: serde_json::to_value(&cfg).expect("config serialises"),
+    };
+    let learner = LearnerThread::spawn(learner, saving, env_steps)
         .map_err(|e| BusError::Service(format!("learner thread: {e}")))?;
 
     let telemetry = Telemetry::start("trainer", &cfg.run_id, &cfg.telemetry)
         .map_err(|e| BusError::Service(e.to_string()))?;
-    let session = mast_bus::open_session(&cfg.bus).await?;
-    let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 8192).await?;
-    let map_sub = mast_bus::subscribe(&session, &keys.map_all(), 8192).await?;
-    let act_sub = mast_bus::subscribe(&session, &keys.action_all(), 8192).await?;
-    let status_sub = mast_bus::subscribe(&session, &keys.status("policy"), 64).await?;
-    let rejects = Rejects::new();
+    let node = Node::open("trainer", &cfg.run_id, &cfg.bus)
+        .await?
+        .with_heartbeat(Duration::from_millis(cfg.status_period_ms));
+    let keys = node.keys().clone();
+    let obs_sub = node.subscribe(&keys.obs_all(), 8192).await?;
+    let map_sub = node.subscribe(&keys.map_all(), 8192).await?;
+    let act_sub = node.subscribe(&keys.action_all(), 8192).await?;
+    let status_sub = node.subscribe(&keys.status("policy"), 64).await?;
+    let rejects = node.rejects().clone();
     let mut current = (updates, first_model);
     // Tells this trainer start's models from a restarted one's (sync mode):
     // any value that differs between starts will do; results never read it.
@@ -477,8 +408,7 @@ pub async fn run(
     // episode) and publishes at once.
     let mut first_published = !(t.sync && resumed.is_none());
     if first_published {
-        mast_bus::publish(
-            &session,
+        node.put(
             &keys.weights(),
             &publish(current.0, &current.1, publication),
         )
@@ -496,7 +426,7 @@ pub async fn run(
     let started = Instant::now();
     let mut steps_at_last = (env_steps, Instant::now());
     let mut busy = false;
-    let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
+    let mut tick = node.heartbeat();
     let mut last_wait_note = Instant::now();
     let mut last_republish = Instant::now() - Duration::from_secs(60);
     let mut starved_since: Option<Instant> = None;
@@ -506,7 +436,7 @@ pub async fn run(
         if !busy && updates < total_updates {
             if let Some(r) = collector.take_rollout(Device::Cpu) {
                 busy = true;
-                if job_tx.send_async((r, episodes.total)).await.is_err() {
+                if !learner.submit(r, episodes.total).await {
                     result = Err(BusError::Service("the learner thread stopped".into()));
                     break;
                 }
@@ -526,7 +456,7 @@ pub async fn run(
                 }
                 if !first_published && collector.every_env_at_a_start() {
                     tracing::info!("synchronous weights (trainer.sync): every env is at an episode start; publishing the first model");
-                    mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, publication)).await?;
+                    node.put(&keys.weights(), &publish(current.0, &current.1, publication)).await?;
                     first_published = true;
                 }
             }
@@ -568,7 +498,7 @@ pub async fn run(
                         if since.elapsed() > SYNC_STARVED {
                             publication = publication.wrapping_add(1);
                             tracing::warn!("the policy holds every env and no rollout is complete for {SYNC_STARVED:?} (a lost message, or a restarted trainer): publishing version {} for one more rollout", current.0);
-                            mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, publication)).await?;
+                            node.put(&keys.weights(), &publish(current.0, &current.1, publication)).await?;
                             starved_since = None;
                             last_republish = Instant::now();
                         }
@@ -576,22 +506,21 @@ pub async fn run(
                     let never_got = starved && schedules == 0;
                     if first_published && (serving < current.0 || never_got) && last_republish.elapsed() > Duration::from_secs(2) {
                         tracing::info!("the policy serves version {serving}; publishing version {} again", current.0);
-                        mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, publication)).await?;
+                        node.put(&keys.weights(), &publish(current.0, &current.1, publication)).await?;
                         last_republish = Instant::now();
                     }
                 }
             }
-            d = done_rx.recv_async() => {
+            d = learner.finished() => {
                 busy = false;
                 let u = match d {
-                    Ok(Ok(u)) => u,
-                    Ok(Err(e)) => { result = Err(BusError::Service(format!("update failed: {e}"))); break; }
-                    Err(_) => { result = Err(BusError::Service("the learner thread stopped".into())); break; }
+                    Ok(u) => u,
+                    Err(e) => { result = Err(BusError::Service(e)); break; }
                 };
                 updates = u.stats.update;
                 env_steps += steps as u64 * t.envs as u64;
                 current = (updates, u.model);
-                mast_bus::publish(&session, &keys.weights(), &publish(current.0, &current.1, publication)).await?;
+                node.put(&keys.weights(), &publish(current.0, &current.1, publication)).await?;
                 let (success, spl, reward) = episodes.means();
                 let rate = (env_steps - steps_at_last.0) as f64 / steps_at_last.1.elapsed().as_secs_f64().max(1e-9);
                 steps_at_last = (env_steps, Instant::now());
@@ -646,7 +575,10 @@ pub async fn run(
                     tracing::info!("waiting for data: no complete transition yet from {} (are the sim and a learning policy running?)", keys.obs_all());
                     last_wait_note = Instant::now();
                 }
-                let mut counters: BTreeMap<String, u64> = BTreeMap::new();
+                let (state, doing) = if busy { (ServiceState::Running, "updating") } else if have == 0 { (ServiceState::Waiting, "waiting for steps") } else { (ServiceState::Running, "collecting") };
+                let mut status = node.status(state, format!("{doing}: update {updates}/{total_updates}, rollout {have}/{need} steps"));
+                let counters = &mut status.counters;
+                telemetry.count_into(counters);
                 counters.insert("updates".into(), updates);
                 counters.insert("total_updates".into(), total_updates);
                 counters.insert("env_steps".into(), env_steps);
@@ -656,27 +588,23 @@ pub async fn run(
                 counters.insert("transitions".into(), collector.transitions);
                 // Steps of the rollout being collected (all envs), not yet learned from.
                 counters.insert("rollout_steps".into(), have as u64);
-                for (k, v) in rejects.snapshot() { counters.insert(format!("dropped/{k}"), v); }
                 // Why messages or steps went unused (gaps, restarted sims).
                 for (k, v) in &collector.skipped { counters.insert(format!("skipped/{k}"), *v); }
-                let (state, doing) = if busy { (ServiceState::Running, "updating") } else if have == 0 { (ServiceState::Waiting, "waiting for steps") } else { (ServiceState::Running, "collecting") };
-                let mut status = Status::new("trainer", &cfg.run_id, state, format!("{doing}: update {updates}/{total_updates}, rollout {have}/{need} steps"));
-                status.counters = counters;
-                mast_bus::publish(&session, &keys.status("trainer"), &status).await?;
+                node.send_status(&status).await?;
             }
         }
     }
-    drop(job_tx);
-    let _ = learner_thread.join();
+    learner.stop();
     telemetry.close();
     drop((obs_sub, map_sub, act_sub, status_sub));
-    mast_bus::close(session).await;
+    node.close().await;
     result
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learner::save_model_snapshot;
     use std::path::Path;
 
     /// A run of `updates` updates of 2 envs × 8 steps in `out`.
