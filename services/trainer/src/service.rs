@@ -3,15 +3,18 @@
 //! thread while collection goes on, then publishes the new ONNX model for
 //! the policy to hot-swap, writes a checkpoint and logs the update.
 //!
-//! The learner thread owns the network; the bus loop never waits for an
-//! update. Samples that arrive during an update were produced by the older
+//! The learner thread (`learner.rs`) owns the network; the bus loop never
+//! waits for an update. The loop's state is `TrainerService`, one method
+//! per event: collect (`on_observation`, `on_map`, `on_action`) → hand the
+//! rollout over (`hand_over_rollout`) → publish and log (`on_update`),
+//! with `on_policy_status` and `on_heartbeat` beside them. Samples that arrive during an update were produced by the older
 //! model and carry its version and log-probability, which the PPO ratio
 //! uses. The current model is published at start and again whenever the
 //! policy's status shows an older version (a late or restarted policy).
 
 use crate::checkpoint::{self, CheckpointState};
 use crate::collector::{Collector, EpisodeDone, RewardSpec};
-use crate::learner::{LearnerThread, Saving};
+use crate::learner::{LearnerThread, Saving, Updated};
 use crate::network::PolicyNet;
 use crate::ppo::{Learner, PpoConfig};
 use mast_bus::{BusConfig, BusError, Node};
@@ -293,6 +296,31 @@ impl EpisodeStats {
     }
 }
 
+/// Makes the run directory (`trainer.out_dir`) and opens its
+/// `metrics.jsonl` for appending. A fresh run first removes an earlier
+/// run's checkpoints and metrics there, and says so.
+fn open_run_dir(t: &TrainerConfig, fresh: bool) -> Result<std::fs::File, BusError> {
+    let dir_err = |e: std::io::Error| {
+        BusError::Service(format!("trainer.out_dir {}: {e}", t.out_dir.display()))
+    };
+    std::fs::create_dir_all(&t.out_dir).map_err(dir_err)?;
+    if fresh {
+        let removed = clear_earlier_run(&t.out_dir).map_err(dir_err)?;
+        if removed > 0 {
+            tracing::warn!(
+                "starting over in {}: removed {removed} checkpoints and the metrics of an earlier run there",
+                t.out_dir.display()
+            );
+        }
+    }
+    let metrics_path = t.out_dir.join("metrics.jsonl");
+    std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_path)
+        .map_err(|e| BusError::Service(format!("{}: {e}", metrics_path.display())))
+}
+
 /// Runs the trainer until its budget is spent or `shutdown` resolves.
 pub async fn run(
     cfg: TrainerServiceConfig,
@@ -306,10 +334,10 @@ pub async fn run(
     let (learner, resumed) =
         tokio::task::block_in_place(|| build_learner(&cfg)).map_err(BusError::Service)?;
     let total_updates = learner.total_updates;
-    let mut updates = learner.updates;
+    let updates = learner.updates;
     let parameters = learner.net.parameter_count();
-    let mut env_steps = resumed.as_ref().map_or(0, |s| s.env_steps);
-    let mut episodes = EpisodeStats {
+    let env_steps = resumed.as_ref().map_or(0, |s| s.env_steps);
+    let episodes = EpisodeStats {
         total: resumed.as_ref().map_or(0, |s| s.episodes),
         window: vec![],
     };
@@ -323,19 +351,6 @@ pub async fn run(
     if t.sync {
         collector = collector.one_model_per_sequence();
     }
-    std::fs::create_dir_all(&t.out_dir)
-        .map_err(|e| BusError::Service(format!("trainer.out_dir {}: {e}", t.out_dir.display())))?;
-    if resumed.is_none() {
-        let removed = clear_earlier_run(&t.out_dir).map_err(|e| {
-            BusError::Service(format!("trainer.out_dir {}: {e}", t.out_dir.display()))
-        })?;
-        if removed > 0 {
-            tracing::warn!(
-                "starting over in {}: removed {removed} checkpoints and the metrics of an earlier run there",
-                t.out_dir.display()
-            );
-        }
-    }
     if updates >= total_updates {
         // Only an auto-resumed run gets here (build_learner refuses the rest).
         tracing::info!(
@@ -346,12 +361,7 @@ pub async fn run(
             return Ok(());
         }
     }
-    let metrics_path = t.out_dir.join("metrics.jsonl");
-    let mut metrics = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&metrics_path)
-        .map_err(|e| BusError::Service(format!("{}: {e}", metrics_path.display())))?;
+    let metrics = open_run_dir(&t, resumed.is_none())?;
 
     // The learner thread: rollouts in, updated models out.
     let first_model = learner
@@ -380,40 +390,6 @@ pub async fn run(
     let map_sub = node.subscribe(&keys.map_all(), 8192).await?;
     let act_sub = node.subscribe(&keys.action_all(), 8192).await?;
     let status_sub = node.subscribe(&keys.status("policy"), 64).await?;
-    let rejects = node.rejects().clone();
-    let mut current = (updates, first_model);
-    // Tells this trainer start's models from a restarted one's (sync mode):
-    // any value that differs between starts will do; results never read it.
-    let mut publication = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-        ^ ((std::process::id() as u64) << 32);
-    // The weights message of a model; in sync mode with its schedule.
-    let publish = |version: u64, model: &[u8], publication: u64| WeightsMsg {
-        version: PROTOCOL_VERSION,
-        run_id: cfg.run_id.clone(),
-        weights_version: version,
-        variant: t.variant.name().to_string(),
-        model: model.to_vec(),
-        sha256: sha256_hex(model),
-        sync: t.sync.then_some(SyncSchedule {
-            steps: steps as u32,
-            publication,
-        }),
-    };
-    // Sync mode, a fresh run: the first model goes out once every env's
-    // first observation is here (the sim re-sends it while it waits), so
-    // the first rollout starts at every env's first step whenever this
-    // trainer came up. A resumed run cannot wait for that (the sim is mid
-    // episode) and publishes at once.
-    let mut first_published = !(t.sync && resumed.is_none());
-    if first_published {
-        node.put(
-            &keys.weights(),
-            &publish(current.0, &current.1, publication),
-        )
-        .await?;
-    }
     tracing::info!(
         "training {} ({} parameters) on {} envs × {steps} steps per update, {} updates for {} env steps; run directory {}",
         t.variant,
@@ -423,182 +399,353 @@ pub async fn run(
         t.total_steps,
         t.out_dir.display()
     );
-    let started = Instant::now();
-    let mut steps_at_last = (env_steps, Instant::now());
-    let mut busy = false;
     let mut tick = node.heartbeat();
-    let mut last_wait_note = Instant::now();
-    let mut last_republish = Instant::now() - Duration::from_secs(60);
-    let mut starved_since: Option<Instant> = None;
+    let mut trainer = TrainerService {
+        // Sync mode, a fresh run: the first model goes out once every env's
+        // first observation is here (the sim re-sends it while it waits), so
+        // the first rollout starts at every env's first step whenever this
+        // trainer came up. A resumed run cannot wait for that (the sim is
+        // mid episode) and publishes at once.
+        first_published: !(t.sync && resumed.is_none()),
+        t,
+        steps,
+        node,
+        telemetry,
+        collector,
+        episodes,
+        learner,
+        metrics,
+        updates,
+        total_updates,
+        env_steps,
+        current: (updates, first_model),
+        // Tells this trainer start's models from a restarted one's (sync
+        // mode): any value that differs between starts will do; results
+        // never read it.
+        publication: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64)
+            ^ ((std::process::id() as u64) << 32),
+        busy: false,
+        started: Instant::now(),
+        steps_at_last: (env_steps, Instant::now()),
+        last_wait_note: Instant::now(),
+        last_republish: Instant::now() - Duration::from_secs(60),
+        starved_since: None,
+    };
+    if trainer.first_published {
+        trainer.publish_current().await?;
+    }
     let mut result = Ok(());
     tokio::pin!(shutdown);
     loop {
-        if !busy && updates < total_updates {
-            if let Some(r) = collector.take_rollout(Device::Cpu) {
-                busy = true;
-                if !learner.submit(r, episodes.total).await {
-                    result = Err(BusError::Service("the learner thread stopped".into()));
-                    break;
-                }
-            }
+        if let Err(e) = trainer.hand_over_rollout().await {
+            result = Err(e);
+            break;
         }
-        tokio::select! {
+        let flow = tokio::select! {
             _ = &mut shutdown => break,
-            s = obs_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                match decode::<Observation>(&s.payload().to_bytes()) {
-                    Ok(o) => match collector.observation(&o) {
-                        Ok(Some(e)) => episodes.push(e),
-                        Ok(None) => {}
-                        Err(e) => { rejects.reject("obs/unusable", &e); }
-                    },
-                    Err(e) => { rejects.reject(&format!("obs/{}", e.kind()), &e); }
-                }
-                if !first_published && collector.every_env_at_a_start() {
-                    tracing::info!("synchronous weights (trainer.sync): every env is at an episode start; publishing the first model");
-                    node.put(&keys.weights(), &publish(current.0, &current.1, publication)).await?;
-                    first_published = true;
-                }
-            }
-            s = map_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                match decode::<MapMsg>(&s.payload().to_bytes()) {
-                    Ok(m) => { if let Err(e) = collector.map(&m) { rejects.reject("map/unusable", &e); } }
-                    Err(e) => { rejects.reject(&format!("map/{}", e.kind()), &e); }
-                }
-            }
-            s = act_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                match decode::<ActionMsg>(&s.payload().to_bytes()) {
-                    Ok(a) => { if let Err(e) = collector.action(&a) { rejects.reject("action/unusable", &e); } }
-                    Err(e) => { rejects.reject(&format!("action/{}", e.kind()), &e); }
-                }
-            }
-            s = status_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                if let Some(policy) = decode::<Status>(&s.payload().to_bytes()).ok().and_then(|st| st.serving) {
-                    let serving = policy.weights_version;
-                    let (awaiting, schedules) = policy.sync.map_or((false, 0), |s| (s.awaiting, s.schedules_accepted));
-                    // Sync mode: a policy that holds every env while this
-                    // trainer has no rollout to learn from is starved. If
-                    // it never got a model of this start (it came up after
-                    // the first publication), the same one again will do
-                    // (a republication is never served twice). If it has
-                    // served its rollout and the trainer still lacks steps
-                    // (a lost message, or this is a restarted trainer) for
-                    // 5 s, the model goes out again under a new publication
-                    // id, to serve one more rollout. (Between a policy's
-                    // last action of a rollout and the update the trainer
-                    // starts, it is starved for milliseconds only.)
-                    let starved = t.sync && first_published && !busy && awaiting && !collector.rollout_ready();
-                    if !starved {
-                        starved_since = None;
-                    } else if schedules > 0 {
-                        let since = *starved_since.get_or_insert_with(Instant::now);
-                        if since.elapsed() > SYNC_STARVED {
-                            publication = publication.wrapping_add(1);
-                            tracing::warn!("the policy holds every env and no rollout is complete for {SYNC_STARVED:?} (a lost message, or a restarted trainer): publishing version {} for one more rollout", current.0);
-                            node.put(&keys.weights(), &publish(current.0, &current.1, publication)).await?;
-                            starved_since = None;
-                            last_republish = Instant::now();
-                        }
-                    }
-                    let never_got = starved && schedules == 0;
-                    if first_published && (serving < current.0 || never_got) && last_republish.elapsed() > Duration::from_secs(2) {
-                        tracing::info!("the policy serves version {serving}; publishing version {} again", current.0);
-                        node.put(&keys.weights(), &publish(current.0, &current.1, publication)).await?;
-                        last_republish = Instant::now();
-                    }
-                }
-            }
-            d = learner.finished() => {
-                busy = false;
-                let u = match d {
-                    Ok(u) => u,
-                    Err(e) => { result = Err(BusError::Service(e)); break; }
-                };
-                updates = u.stats.update;
-                env_steps += steps as u64 * t.envs as u64;
-                current = (updates, u.model);
-                node.put(&keys.weights(), &publish(current.0, &current.1, publication)).await?;
-                let (success, spl, reward) = episodes.means();
-                let rate = (env_steps - steps_at_last.0) as f64 / steps_at_last.1.elapsed().as_secs_f64().max(1e-9);
-                steps_at_last = (env_steps, Instant::now());
-                let line = serde_json::json!({
-                    "update": updates,
-                    "env_steps": env_steps,
-                    "seconds": started.elapsed().as_secs_f64(),
-                    "steps_per_second": rate,
-                    "update_seconds": u.seconds,
-                    "episodes": episodes.total,
-                    "success": success,
-                    "spl": spl,
-                    "episode_reward": reward,
-                    "policy_loss": u.stats.policy_loss,
-                    "value_loss": u.stats.value_loss,
-                    "entropy": u.stats.entropy,
-                    "approx_kl": u.stats.approx_kl,
-                    "clip_fraction": u.stats.clip_fraction,
-                    "grad_norm": u.stats.grad_norm,
-                    "explained_variance": u.stats.explained_variance,
-                    "learning_rate": u.stats.learning_rate,
-                    "weights_version": updates,
-                });
-                let _ = writeln!(metrics, "{line}");
-                let _ = metrics.flush();
-                let scalars = [
-                    ("loss/policy", u.stats.policy_loss as f64),
-                    ("loss/value", u.stats.value_loss as f64),
-                    ("entropy", u.stats.entropy as f64),
-                    ("approx_kl", u.stats.approx_kl as f64),
-                    ("learning_rate", u.stats.learning_rate as f64),
-                    ("steps_per_s", rate),
-                    ("episode/success", success),
-                    ("episode/spl", spl),
-                    ("reward", reward),
-                ];
-                let (update, steps_now) = (updates, env_steps);
-                telemetry.log(move |l| entities::log_trainer(l, update, steps_now, &scalars));
-                tracing::info!(
-                    "update {updates}/{total_updates} | {env_steps} steps | {rate:.0} steps/s | episodes {} | success {success:.2} SPL {spl:.2} reward {reward:.2} | loss π {:.3} v {:.3} H {:.3} kl {:.4} | {:.1}s{}",
-                    episodes.total, u.stats.policy_loss, u.stats.value_loss, u.stats.entropy, u.stats.approx_kl, u.seconds,
-                    u.checkpoint.map(|c| format!(" | {}", c.display())).unwrap_or_default()
-                );
-                if updates >= total_updates && t.exit_when_done {
-                    tracing::info!("budget of {} env steps spent: done", t.total_steps);
-                    break;
-                }
-            }
-            _ = tick.tick() => {
-                let (have, need) = collector.progress();
-                if !busy && have == 0 && last_wait_note.elapsed() > Duration::from_secs(10) {
-                    tracing::info!("waiting for data: no complete transition yet from {} (are the sim and a learning policy running?)", keys.obs_all());
-                    last_wait_note = Instant::now();
-                }
-                let (state, doing) = if busy { (ServiceState::Running, "updating") } else if have == 0 { (ServiceState::Waiting, "waiting for steps") } else { (ServiceState::Running, "collecting") };
-                let mut status = node.status(state, format!("{doing}: update {updates}/{total_updates}, rollout {have}/{need} steps"));
-                let counters = &mut status.counters;
-                telemetry.count_into(counters);
-                counters.insert("updates".into(), updates);
-                counters.insert("total_updates".into(), total_updates);
-                counters.insert("env_steps".into(), env_steps);
-                counters.insert("total_steps".into(), t.total_steps);
-                counters.insert("episodes".into(), episodes.total);
-                counters.insert("weights_version".into(), current.0);
-                counters.insert("transitions".into(), collector.transitions);
-                // Steps of the rollout being collected (all envs), not yet learned from.
-                counters.insert("rollout_steps".into(), have as u64);
-                // Why messages or steps went unused (gaps, restarted sims).
-                for (k, v) in &collector.skipped { counters.insert(format!("skipped/{k}"), *v); }
-                node.send_status(&status).await?;
+            s = obs_sub.recv_async() => match s { Ok(s) => trainer.on_observation(&s).await, Err(_) => break },
+            s = map_sub.recv_async() => match s { Ok(s) => { trainer.on_map(&s); Ok(Flow::Go) } Err(_) => break },
+            s = act_sub.recv_async() => match s { Ok(s) => { trainer.on_action(&s); Ok(Flow::Go) } Err(_) => break },
+            s = status_sub.recv_async() => match s { Ok(s) => trainer.on_policy_status(&s).await, Err(_) => break },
+            d = trainer.learner.finished() => trainer.on_update(d).await,
+            _ = tick.tick() => trainer.on_heartbeat().await,
+        };
+        match flow {
+            Ok(Flow::Go) => {}
+            Ok(Flow::Stop) => break,
+            Err(e) => {
+                result = Err(e);
+                break;
             }
         }
     }
+    let TrainerService {
+        node,
+        telemetry,
+        learner,
+        ..
+    } = trainer;
     learner.stop();
     telemetry.close();
     drop((obs_sub, map_sub, act_sub, status_sub));
     node.close().await;
     result
+}
+
+/// Whether the trainer's loop goes on after an event.
+enum Flow {
+    Go,
+    Stop,
+}
+
+/// The trainer's state between events: the rollout being collected, the
+/// learner thread, the model the policy should serve, and the run's
+/// counts. Its methods are the loop's events; the PPO path reads
+/// collect (`on_observation`, `on_map`, `on_action`) → learn
+/// (`hand_over_rollout`; GAE and the update run on the learner thread,
+/// `learner.rs` and `ppo.rs`) → publish and log (`on_update`).
+struct TrainerService {
+    t: TrainerConfig,
+    /// Steps of each env in one rollout (`ppo.rollout_length`).
+    steps: usize,
+    node: Node,
+    telemetry: Telemetry,
+    collector: Collector,
+    episodes: EpisodeStats,
+    learner: LearnerThread,
+    /// `metrics.jsonl`, one line per update.
+    metrics: std::fs::File,
+    updates: u64,
+    total_updates: u64,
+    env_steps: u64,
+    /// The model the policy should serve: (weights version, ONNX).
+    current: (u64, Vec<u8>),
+    /// The sync schedule's publication id (see [`SyncSchedule`]).
+    publication: u64,
+    first_published: bool,
+    /// The learner thread has a rollout.
+    busy: bool,
+    started: Instant,
+    /// (env steps, when) at the last update, for the rate.
+    steps_at_last: (u64, Instant),
+    last_wait_note: Instant,
+    last_republish: Instant,
+    /// Sync mode: since when the policy holds every env with no rollout
+    /// complete.
+    starved_since: Option<Instant>,
+}
+
+impl TrainerService {
+    /// Publishes the current model; in sync mode with its schedule.
+    async fn publish_current(&self) -> Result<(), BusError> {
+        let (version, model) = (&self.current.0, &self.current.1);
+        let msg = WeightsMsg {
+            version: PROTOCOL_VERSION,
+            run_id: self.node.run_id().to_string(),
+            weights_version: *version,
+            variant: self.t.variant.name().to_string(),
+            model: model.clone(),
+            sha256: sha256_hex(model),
+            sync: self.t.sync.then_some(SyncSchedule {
+                steps: self.steps as u32,
+                publication: self.publication,
+            }),
+        };
+        self.node.put(&self.node.keys().weights(), &msg).await
+    }
+
+    /// Hands a complete rollout to the learner thread, when it is idle
+    /// and budget is left (before each event).
+    async fn hand_over_rollout(&mut self) -> Result<(), BusError> {
+        if self.busy || self.updates >= self.total_updates {
+            return Ok(());
+        }
+        let Some(r) = self.collector.take_rollout(Device::Cpu) else {
+            return Ok(());
+        };
+        self.busy = true;
+        if !self.learner.submit(r, self.episodes.total).await {
+            return Err(BusError::Service("the learner thread stopped".into()));
+        }
+        Ok(())
+    }
+
+    /// Files an observation; in sync mode the first model goes out once
+    /// every env is at an episode start.
+    async fn on_observation(&mut self, s: &zenoh::sample::Sample) -> Result<Flow, BusError> {
+        match decode::<Observation>(&s.payload().to_bytes()) {
+            Ok(o) => match self.collector.observation(&o) {
+                Ok(Some(e)) => self.episodes.push(e),
+                Ok(None) => {}
+                Err(e) => self.node.reject("obs/unusable", &e),
+            },
+            Err(e) => self.node.reject(&format!("obs/{}", e.kind()), &e),
+        }
+        if !self.first_published && self.collector.every_env_at_a_start() {
+            tracing::info!("synchronous weights (trainer.sync): every env is at an episode start; publishing the first model");
+            self.publish_current().await?;
+            self.first_published = true;
+        }
+        Ok(Flow::Go)
+    }
+
+    /// Files a map.
+    fn on_map(&mut self, s: &zenoh::sample::Sample) {
+        match decode::<MapMsg>(&s.payload().to_bytes()) {
+            Ok(m) => {
+                if let Err(e) = self.collector.map(&m) {
+                    self.node.reject("map/unusable", &e);
+                }
+            }
+            Err(e) => self.node.reject(&format!("map/{}", e.kind()), &e),
+        }
+    }
+
+    /// Files an action (with its log-probability and value).
+    fn on_action(&mut self, s: &zenoh::sample::Sample) {
+        match decode::<ActionMsg>(&s.payload().to_bytes()) {
+            Ok(a) => {
+                if let Err(e) = self.collector.action(&a) {
+                    self.node.reject("action/unusable", &e);
+                }
+            }
+            Err(e) => self.node.reject(&format!("action/{}", e.kind()), &e),
+        }
+    }
+
+    /// Publishes the model again when the policy's status shows it serves
+    /// an older one, or (sync mode) when the policy is starved.
+    async fn on_policy_status(&mut self, s: &zenoh::sample::Sample) -> Result<Flow, BusError> {
+        let Some(policy) = decode::<Status>(&s.payload().to_bytes())
+            .ok()
+            .and_then(|st| st.serving)
+        else {
+            return Ok(Flow::Go);
+        };
+        let serving = policy.weights_version;
+        let (awaiting, schedules) = policy
+            .sync
+            .map_or((false, 0), |s| (s.awaiting, s.schedules_accepted));
+        // Sync mode: a policy that holds every env while this trainer has
+        // no rollout to learn from is starved. If it never got a model of
+        // this start (it came up after the first publication), the same one
+        // again will do (a republication is never served twice). If it has
+        // served its rollout and the trainer still lacks steps (a lost
+        // message, or this is a restarted trainer) for 5 s, the model goes
+        // out again under a new publication id, to serve one more rollout.
+        // (Between a policy's last action of a rollout and the update the
+        // trainer starts, it is starved for milliseconds only.)
+        let starved = self.t.sync
+            && self.first_published
+            && !self.busy
+            && awaiting
+            && !self.collector.rollout_ready();
+        if !starved {
+            self.starved_since = None;
+        } else if schedules > 0 {
+            let since = *self.starved_since.get_or_insert_with(Instant::now);
+            if since.elapsed() > SYNC_STARVED {
+                self.publication = self.publication.wrapping_add(1);
+                tracing::warn!("the policy holds every env and no rollout is complete for {SYNC_STARVED:?} (a lost message, or a restarted trainer): publishing version {} for one more rollout", self.current.0);
+                self.publish_current().await?;
+                self.starved_since = None;
+                self.last_republish = Instant::now();
+            }
+        }
+        let never_got = starved && schedules == 0;
+        if self.first_published
+            && (serving < self.current.0 || never_got)
+            && self.last_republish.elapsed() > Duration::from_secs(2)
+        {
+            tracing::info!(
+                "the policy serves version {serving}; publishing version {} again",
+                self.current.0
+            );
+            self.publish_current().await?;
+            self.last_republish = Instant::now();
+        }
+        Ok(Flow::Go)
+    }
+
+    /// An update finished: publish the new model, log the update (metrics
+    /// file, Rerun, the log line), and stop when the budget is spent.
+    async fn on_update(&mut self, done: Result<Updated, String>) -> Result<Flow, BusError> {
+        self.busy = false;
+        let u = done.map_err(BusError::Service)?;
+        self.updates = u.stats.update;
+        self.env_steps += self.steps as u64 * self.t.envs as u64;
+        self.current = (self.updates, u.model);
+        self.publish_current().await?;
+        let (updates, env_steps) = (self.updates, self.env_steps);
+        let (success, spl, reward) = self.episodes.means();
+        let rate = (env_steps - self.steps_at_last.0) as f64
+            / self.steps_at_last.1.elapsed().as_secs_f64().max(1e-9);
+        self.steps_at_last = (env_steps, Instant::now());
+        let st = &u.stats;
+        let line = serde_json::json!({
+            "update": updates,
+            "env_steps": env_steps,
+            "seconds": self.started.elapsed().as_secs_f64(),
+            "steps_per_second": rate,
+            "update_seconds": u.seconds,
+            "episodes": self.episodes.total,
+            "success": success,
+            "spl": spl,
+            "episode_reward": reward,
+            "policy_loss": st.policy_loss,
+            "value_loss": st.value_loss,
+            "entropy": st.entropy,
+            "approx_kl": st.approx_kl,
+            "clip_fraction": st.clip_fraction,
+            "grad_norm": st.grad_norm,
+            "explained_variance": st.explained_variance,
+            "learning_rate": st.learning_rate,
+            "weights_version": updates,
+        });
+        let _ = writeln!(self.metrics, "{line}");
+        let _ = self.metrics.flush();
+        let scalars = [
+            ("loss/policy", st.policy_loss as f64),
+            ("loss/value", st.value_loss as f64),
+            ("entropy", st.entropy as f64),
+            ("approx_kl", st.approx_kl as f64),
+            ("learning_rate", st.learning_rate as f64),
+            ("steps_per_s", rate),
+            ("episode/success", success),
+            ("episode/spl", spl),
+            ("reward", reward),
+        ];
+        self.telemetry
+            .log(move |l| entities::log_trainer(l, updates, env_steps, &scalars));
+        tracing::info!(
+            "update {updates}/{} | {env_steps} steps | {rate:.0} steps/s | episodes {} | success {success:.2} SPL {spl:.2} reward {reward:.2} | loss π {:.3} v {:.3} H {:.3} kl {:.4} | {:.1}s{}",
+            self.total_updates, self.episodes.total, st.policy_loss, st.value_loss, st.entropy, st.approx_kl, u.seconds,
+            u.checkpoint.as_ref().map(|c| format!(" | {}", c.display())).unwrap_or_default()
+        );
+        if updates >= self.total_updates && self.t.exit_when_done {
+            tracing::info!("budget of {} env steps spent: done", self.t.total_steps);
+            return Ok(Flow::Stop);
+        }
+        Ok(Flow::Go)
+    }
+
+    /// The status heartbeat, with the run's counts.
+    async fn on_heartbeat(&mut self) -> Result<Flow, BusError> {
+        let (have, need) = self.collector.progress();
+        if !self.busy && have == 0 && self.last_wait_note.elapsed() > Duration::from_secs(10) {
+            tracing::info!("waiting for data: no complete transition yet from {} (are the sim and a learning policy running?)", self.node.keys().obs_all());
+            self.last_wait_note = Instant::now();
+        }
+        let (state, doing) = if self.busy {
+            (ServiceState::Running, "updating")
+        } else if have == 0 {
+            (ServiceState::Waiting, "waiting for steps")
+        } else {
+            (ServiceState::Running, "collecting")
+        };
+        let (updates, total) = (self.updates, self.total_updates);
+        let detail = format!("{doing}: update {updates}/{total}, rollout {have}/{need} steps");
+        let mut status = self.node.status(state, detail);
+        let counters = &mut status.counters;
+        self.telemetry.count_into(counters);
+        counters.insert("updates".into(), updates);
+        counters.insert("total_updates".into(), total);
+        counters.insert("env_steps".into(), self.env_steps);
+        counters.insert("total_steps".into(), self.t.total_steps);
+        counters.insert("episodes".into(), self.episodes.total);
+        counters.insert("weights_version".into(), self.current.0);
+        counters.insert("transitions".into(), self.collector.transitions);
+        // Steps of the rollout being collected (all envs), not yet learned from.
+        counters.insert("rollout_steps".into(), have as u64);
+        // Why messages or steps went unused (gaps, restarted sims).
+        for (k, v) in &self.collector.skipped {
+            counters.insert(format!("skipped/{k}"), *v);
+        }
+        self.node.send_status(&status).await?;
+        Ok(Flow::Go)
+    }
 }
 
 #[cfg(test)]
