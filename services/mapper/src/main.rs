@@ -53,7 +53,7 @@ fn main() -> ExitCode {
         Command::Bench { sizes, frames } => {
             println!("| size | frames | ms/frame | frames/s |");
             println!("| --- | --- | --- | --- |");
-            for r in mast_mapper::map::bench(&sizes, frames) {
+            for r in mast_mapper::synthetic::bench(&sizes, frames) {
                 println!(
                     "| {}² | {} | {:.3} | {:.0} |",
                     r.size, r.frames, r.ms_per_frame, r.frames_per_s
