@@ -157,15 +157,9 @@ async fn every_receiver_rejects_counts_and_survives_bad_messages() {
     let port = free_port();
     let session = router(port).await;
     let keys = Keys::new(NS).unwrap();
-    let obs_sub = mast_bus::subscribe(&session, &keys.obs(0), 256)
-        .await
-        .unwrap();
-    let map_sub = mast_bus::subscribe(&session, &keys.map(0), 256)
-        .await
-        .unwrap();
-    let status_sub = mast_bus::subscribe(&session, &keys.status_all(), 1024)
-        .await
-        .unwrap();
+    let obs_sub = common::subscribe(&session, &keys.obs(0), 256).await;
+    let map_sub = common::subscribe(&session, &keys.map(0), 256).await;
+    let status_sub = common::subscribe(&session, &keys.status_all(), 1024).await;
 
     let dir = tempfile::tempdir().unwrap();
     let connect = format!("tcp/127.0.0.1:{port}");

@@ -87,12 +87,8 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
     let port = free_port();
     let session = router(port).await;
     let keys = Keys::new(NS).unwrap();
-    let obs_sub = mast_bus::subscribe(&session, &keys.obs_all(), 8192)
-        .await
-        .unwrap();
-    let act_sub = mast_bus::subscribe(&session, &keys.action_all(), 8192)
-        .await
-        .unwrap();
+    let obs_sub = common::subscribe(&session, &keys.obs_all(), 8192).await;
+    let act_sub = common::subscribe(&session, &keys.action_all(), 8192).await;
     let seen = Arc::new(Mutex::new(Seen::default()));
     {
         let seen = seen.clone();
@@ -137,9 +133,7 @@ async fn killed_services_are_waited_for_and_the_run_goes_on() {
 
     // The recorder first; it reports once it is subscribed.
     let recording = logs.path().join("session.mcap");
-    let recorder_status = mast_bus::subscribe(&session, &keys.status("recorder"), 16)
-        .await
-        .unwrap();
+    let recorder_status = common::subscribe(&session, &keys.status("recorder"), 16).await;
     let mut record_args = vec!["record".to_string(), "--out".into()];
     record_args.push(recording.display().to_string());
     record_args.extend(base.iter().cloned());
@@ -306,9 +300,7 @@ async fn killed_trainer_resumes(ns: &str, sync: bool) {
     let port = free_port();
     let session = router(port).await;
     let keys = Keys::new(ns).unwrap();
-    let status = mast_bus::subscribe(&session, &keys.status("trainer"), 256)
-        .await
-        .unwrap();
+    let status = common::subscribe(&session, &keys.status("trainer"), 256).await;
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     let log = |name: &str| dir.path().join(name);

@@ -18,31 +18,21 @@ async fn maps_follow_observations_and_coverage_grows_then_resets() {
     let port = free_port();
     let session = router(port).await;
     let keys = Keys::new(NS).unwrap();
-    let obs_sub = mast_bus::subscribe(&session, &keys.obs(0), 256)
-        .await
-        .unwrap();
-    let map_sub = mast_bus::subscribe(&session, &keys.map(0), 256)
-        .await
-        .unwrap();
-    let status_sub = mast_bus::subscribe(&session, &keys.status("mapper"), 64)
-        .await
-        .unwrap();
-    let connect = format!("tcp/127.0.0.1:{port}");
-    let common: Vec<String> = ["--connect", &connect, "--namespace", NS]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    let mut sim_args = common.clone();
-    for s in [
-        "sim.num_envs=1",
-        "sim.split=\"val\"",
-        "sim.camera.width=64",
-        "sim.camera.height=64",
-        "sim.action_timeout_ms=300",
-    ] {
-        sim_args.extend(["--set".to_string(), s.to_string()]);
-    }
-    let _mapper = Service::spawn("mast-mapper", &common);
+    let obs_sub = common::subscribe(&session, &keys.obs(0), 256).await;
+    let map_sub = common::subscribe(&session, &keys.map(0), 256).await;
+    let status_sub = common::subscribe(&session, &keys.status("mapper"), 64).await;
+    let sim_args = common::bus_args(
+        port,
+        NS,
+        &[
+            "sim.num_envs=1",
+            "sim.split=\"val\"",
+            "sim.camera.width=64",
+            "sim.camera.height=64",
+            "sim.action_timeout_ms=300",
+        ],
+    );
+    let _mapper = Service::spawn("mast-mapper", &common::bus_args(port, NS, &[]));
     let _sim = Service::spawn("mast-sim", &sim_args);
 
     // A scripted episode: look around, walk, stop; then two steps of the next.

@@ -35,28 +35,21 @@ async fn episodes_run_and_weights_swap_without_losing_a_step() {
     let port = free_port();
     let session = router(port).await;
     let keys = Keys::new(NS).unwrap();
-    let actions = mast_bus::subscribe(&session, &keys.action(0), 4096)
-        .await
-        .unwrap();
-    let status = mast_bus::subscribe(&session, &keys.status("policy"), 64)
-        .await
-        .unwrap();
-    let connect = format!("tcp/127.0.0.1:{port}");
-    let base: Vec<String> = ["--connect", &connect, "--namespace", NS]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    let mut sim = base.clone();
-    for s in [
-        "sim.num_envs=1",
-        "sim.split=\"val\"",
-        "sim.camera.width=64",
-        "sim.camera.height=64",
-        "sim.task.max_steps=25",
-        "sim.action_timeout_ms=500",
-    ] {
-        sim.extend(["--set".to_string(), s.to_string()]);
-    }
+    let actions = common::subscribe(&session, &keys.action(0), 4096).await;
+    let status = common::subscribe(&session, &keys.status("policy"), 64).await;
+    let base = common::bus_args(port, NS, &[]);
+    let sim = common::bus_args(
+        port,
+        NS,
+        &[
+            "sim.num_envs=1",
+            "sim.split=\"val\"",
+            "sim.camera.width=64",
+            "sim.camera.height=64",
+            "sim.task.max_steps=25",
+            "sim.action_timeout_ms=500",
+        ],
+    );
     let _mapper = Service::spawn("mast-mapper", &base);
     let mut policy_args = base.clone();
     policy_args.extend(["--set".into(), "policy.init_seed=1".into()]);

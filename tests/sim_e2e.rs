@@ -30,36 +30,21 @@ async fn sim_drives_an_episode_to_success_over_zenoh() {
     let port = free_port();
     let session = router(port).await;
     let keys = Keys::new(NS).unwrap();
-    let obs_sub = mast_bus::subscribe(&session, &keys.obs(0), 256)
-        .await
-        .unwrap();
-    let end_sub = mast_bus::subscribe(&session, &keys.episode_end(0), 16)
-        .await
-        .unwrap();
-    let status_sub = mast_bus::subscribe(&session, &keys.status("sim"), 64)
-        .await
-        .unwrap();
-    let args: Vec<String> = [
-        "--connect",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--namespace",
+    let obs_sub = common::subscribe(&session, &keys.obs(0), 256).await;
+    let end_sub = common::subscribe(&session, &keys.episode_end(0), 16).await;
+    let status_sub = common::subscribe(&session, &keys.status("sim"), 64).await;
+    let mut args = common::bus_args(
+        port,
         NS,
-        "--run-id",
-        RUN,
-        "--set",
-        "sim.num_envs=1",
-        "--set",
-        "sim.split=\"val\"",
-        "--set",
-        "sim.camera.width=64",
-        "--set",
-        "sim.camera.height=48",
-        "--set",
-        "sim.action_timeout_ms=500",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+        &[
+            "sim.num_envs=1",
+            "sim.split=\"val\"",
+            "sim.camera.width=64",
+            "sim.camera.height=48",
+            "sim.action_timeout_ms=500",
+        ],
+    );
+    args.extend(["--run-id".into(), RUN.into()]);
     let mut sim = Service::spawn("mast-sim", &args);
 
     // Step 0 of episode 0 (re-sent until we answer: a late subscriber still gets it).

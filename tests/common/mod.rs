@@ -54,6 +54,22 @@ pub fn tiny_task_args(connect: &str, namespace: &str, settings: &[String]) -> Ve
     args
 }
 
+/// Service flags joining the router on loopback `port` under
+/// `namespace`, with `--set` for each of `settings`.
+#[allow(dead_code)]
+pub fn bus_args(port: u16, namespace: &str, settings: &[&str]) -> Vec<String> {
+    let mut args: Vec<String> = vec![
+        "--connect".into(),
+        format!("tcp/127.0.0.1:{port}"),
+        "--namespace".into(),
+        namespace.into(),
+    ];
+    for s in settings {
+        args.extend(["--set".to_string(), s.to_string()]);
+    }
+    args
+}
+
 /// The ERROR lines of a run's output (a service's log line, or Zenoh's):
 /// a normal run and its shutdown must print none.
 #[allow(dead_code)]
@@ -78,6 +94,14 @@ pub async fn router(port: u16) -> zenoh::Session {
 
 /// A subscriber that queues samples.
 pub type Sub = mast_bus::QueuedSubscriber;
+
+/// Subscribes `session` to `key` with a queue of `capacity` samples.
+#[allow(dead_code)]
+pub async fn subscribe(session: &zenoh::Session, key: &str, capacity: usize) -> Sub {
+    mast_bus::subscribe(session, key, capacity)
+        .await
+        .unwrap_or_else(|e| panic!("subscribe {key}: {e}"))
+}
 
 /// The next message on `sub` (within 60 s), checked to carry `M`'s encoding
 /// and decoded.
