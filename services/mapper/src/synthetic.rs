@@ -4,7 +4,9 @@
 
 use crate::map::{EnvMapper, MapperConfig};
 use mast_msgs::mpcat40::{self as c, ClassId};
-use mast_msgs::{CameraInfo, EpisodeRef, Header, Observation, PolarGoal, Pose, RewardTerms, Tensor};
+use mast_msgs::{
+    CameraInfo, EpisodeRef, Header, Observation, PolarGoal, Pose, RewardTerms, Tensor,
+};
 use serde::Serialize;
 
 /// The analytic room of [`synthetic_observation`]: interior
