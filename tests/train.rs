@@ -390,10 +390,10 @@ fn the_trained_agent_beats_the_random_baseline_on_the_tiny_task() {
         "training failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    let model = dir.join("checkpoints/update-000094/model.onnx");
+    let model = dir.join("checkpoints/update-000188/model.onnx");
     assert!(
         model.is_file(),
-        "24000 / 256 → 94 updates (the last one rounds up)"
+        "24000 / (4 envs × configs/tiny.toml's 32 steps) → 188 updates (the last one rounds up)"
     );
     // Scored by the command `mast train` printed, run as printed (plus the
     // rows, episodes and output file of this check) in a shell.
