@@ -216,14 +216,13 @@ impl SimService {
     /// Answers the scene queries of a batch of arrivals and steps every env
     /// whose action for its pending step is among them.
     async fn on_inbound(&mut self, batch: Vec<Inbound>) -> Result<(), ServiceError> {
-        let keys = self.node.keys().clone();
+        let keys = self.node.keys();
         let mut actions: Vec<(u32, mast_msgs::Action)> = Vec::new();
         for m in batch {
             match m {
-                Inbound::Query(q) => answer_query(&self.sim, &keys, q, self.node.rejects()).await,
+                Inbound::Query(q) => answer_query(&self.sim, keys, q, self.node.rejects()).await,
                 Inbound::Action(bytes, key) => {
-                    let Some(a) =
-                        accept_action(&self.sim, &keys, &bytes, &key, self.node.rejects())
+                    let Some(a) = accept_action(&self.sim, keys, &bytes, &key, self.node.rejects())
                     else {
                         continue;
                     };
