@@ -40,16 +40,25 @@ pub fn python() -> PathBuf {
 /// the router at `connect` under `namespace`, with `--set` for each of
 /// `settings`.
 pub fn tiny_task_args(connect: &str, namespace: &str, settings: &[String]) -> Vec<String> {
+    let mut args = connect_args(connect, namespace, settings);
+    args.extend([
+        "--config".into(),
+        format!("{}/configs/tiny.toml", env!("CARGO_MANIFEST_DIR")),
+    ]);
+    args
+}
+
+/// `--connect connect --namespace namespace`, then `--set` for each of
+/// `settings`.
+fn connect_args(connect: &str, namespace: &str, settings: &[impl AsRef<str>]) -> Vec<String> {
     let mut args: Vec<String> = vec![
         "--connect".into(),
         connect.into(),
         "--namespace".into(),
         namespace.into(),
-        "--config".into(),
-        format!("{}/configs/tiny.toml", env!("CARGO_MANIFEST_DIR")),
     ];
     for s in settings {
-        args.extend(["--set".to_string(), s.clone()]);
+        args.extend(["--set".to_string(), s.as_ref().to_string()]);
     }
     args
 }
@@ -58,16 +67,7 @@ pub fn tiny_task_args(connect: &str, namespace: &str, settings: &[String]) -> Ve
 /// `namespace`, with `--set` for each of `settings`.
 #[allow(dead_code)]
 pub fn bus_args(port: u16, namespace: &str, settings: &[&str]) -> Vec<String> {
-    let mut args: Vec<String> = vec![
-        "--connect".into(),
-        format!("tcp/127.0.0.1:{port}"),
-        "--namespace".into(),
-        namespace.into(),
-    ];
-    for s in settings {
-        args.extend(["--set".to_string(), s.to_string()]);
-    }
-    args
+    connect_args(&format!("tcp/127.0.0.1:{port}"), namespace, settings)
 }
 
 /// The ERROR lines of a run's output (a service's log line, or Zenoh's):
