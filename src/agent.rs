@@ -6,7 +6,7 @@
 //! oracle` waits for) and says when the observations stop and come back.
 
 use crate::oracle::{OracleGuide, OracleParams};
-use mast_bus::{BusConfig, BusError, Node};
+use mast_bus::{BusConfig, BusError, IdleWatch, Node};
 use mast_msgs::{decode, ActionMsg, Header, Keys, Observation, SceneInfo, ServiceState};
 use std::collections::{BTreeMap, HashSet};
 use std::time::Duration;
@@ -30,78 +30,145 @@ pub async fn run(
     // Present from the first heartbeat on, at 0.
     node.count("actions", 0);
     node.count("episodes", 0);
-    let keys = node.keys().clone();
-    let obs_sub = node.subscribe(&keys.obs_all(), 4096).await?;
-    let mut guides: BTreeMap<u32, OracleGuide> = BTreeMap::new();
-    let mut answered: HashSet<(u32, u64, u32)> = HashSet::new();
-    let mut input = mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all()));
+    let obs_sub = node.subscribe(&node.keys().obs_all(), 4096).await?;
     let mut tick = node.heartbeat();
-    tracing::info!("oracle waiting for observations on {}", keys.obs_all());
+    tracing::info!(
+        "oracle waiting for observations on {}",
+        node.keys().obs_all()
+    );
+    let mut oracle = OracleService {
+        input: IdleWatch::new(format!("observations on {}", node.keys().obs_all())),
+        node,
+        params,
+        max_episodes,
+        guides: BTreeMap::new(),
+        answered: HashSet::new(),
+    };
     tokio::pin!(shutdown);
     loop {
-        let sample = tokio::select! {
+        let flow = tokio::select! {
             _ = &mut shutdown => break,
-            s = obs_sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
-            _ = tick.tick() => {
-                let waiting = input.check();
-                let state = if waiting { ServiceState::Waiting } else { ServiceState::Running };
-                let detail = format!("{} actions, {} episodes", node.counter("actions"), node.counter("episodes"));
-                node.send_status(&node.status(state, detail)).await?;
-                continue;
-            }
+            s = obs_sub.recv_async() => match s {
+                Ok(s) => oracle.on_observation(&s).await?,
+                Err(_) => break,
+            },
+            _ = tick.tick() => oracle.on_tick().await?,
         };
-        input.seen();
+        if flow == Flow::Stop {
+            break;
+        }
+    }
+    drop(obs_sub);
+    oracle.node.close().await;
+    Ok(())
+}
+
+/// Whether the loop goes on after an event.
+#[derive(Debug, PartialEq, Eq)]
+enum Flow {
+    Go,
+    Stop,
+}
+
+/// The oracle's state between events.
+struct OracleService {
+    node: Node,
+    params: OracleParams,
+    /// Stop once this many episodes have finished.
+    max_episodes: Option<u64>,
+    /// Each env's guide for its current episode.
+    guides: BTreeMap<u32, OracleGuide>,
+    /// (env, episode, step) already answered: a re-sent observation gets
+    /// no second action.
+    answered: HashSet<(u32, u64, u32)>,
+    input: IdleWatch,
+}
+
+impl OracleService {
+    /// Answers an observation with the guide's action (fetching the guide
+    /// for a new episode first); a finished episode is counted.
+    async fn on_observation(&mut self, sample: &zenoh::sample::Sample) -> Result<Flow, BusError> {
+        self.input.seen();
         let obs: Observation = match decode(&sample.payload().to_bytes()) {
             Ok(o) => o,
             Err(e) => {
-                node.reject(&format!("obs/{}", e.kind()), &e);
-                continue;
+                self.node.reject(&format!("obs/{}", e.kind()), &e);
+                return Ok(Flow::Go);
             }
         };
-        let h = obs.header.clone();
+        let h = obs.header;
         if obs.done {
-            node.count("episodes", 1);
-            let finished = node.counter("episodes");
-            if max_episodes.is_some_and(|n| finished >= n) {
+            self.node.count("episodes", 1);
+            let finished = self.node.counter("episodes");
+            if self.max_episodes.is_some_and(|n| finished >= n) {
                 tracing::info!("oracle: {finished} episodes done");
-                break;
+                return Ok(Flow::Stop);
             }
-            continue;
+            return Ok(Flow::Go);
         }
-        // Re-sent observations are answered once.
-        if !answered.insert((h.env_id, h.episode_id, h.step)) {
-            continue;
+        if !self.answered.insert((h.env_id, h.episode_id, h.step)) {
+            return Ok(Flow::Go);
         }
-        if guides
+        if self
+            .guides
             .get(&h.env_id)
             .is_none_or(|g| g.episode_id != h.episode_id)
         {
-            match fetch_guide(node.session(), &keys, h.env_id, h.episode_id, &params).await {
+            let keys = self.node.keys();
+            match fetch_guide(
+                self.node.session(),
+                keys,
+                h.env_id,
+                h.episode_id,
+                &self.params,
+            )
+            .await
+            {
                 Ok(g) => {
-                    guides.insert(h.env_id, g);
+                    self.guides.insert(h.env_id, g);
                 }
                 Err(e) => {
-                    node.reject("scene/unavailable", &e);
-                    answered.remove(&(h.env_id, h.episode_id, h.step));
-                    continue;
+                    self.node.reject("scene/unavailable", &e);
+                    // Answered once the scene is there, when it comes again.
+                    self.answered.remove(&(h.env_id, h.episode_id, h.step));
+                    return Ok(Flow::Go);
                 }
             }
         }
-        let guide = &guides[&h.env_id];
-        let action = guide.act(obs.pose.position[0], obs.pose.position[2], obs.pose.yaw);
+        let action =
+            self.guides[&h.env_id].act(obs.pose.position[0], obs.pose.position[2], obs.pose.yaw);
         let msg = ActionMsg {
             header: Header::new(&h.run_id, h.env_id, h.episode_id, h.step),
             action: action as u8,
             behaviour: None,
         };
-        node.put(&keys.action(h.env_id), &msg).await?;
-        node.count("actions", 1);
+        self.node
+            .put(&self.node.keys().action(h.env_id), &msg)
+            .await?;
+        self.node.count("actions", 1);
         // Forget answered steps of old episodes.
-        answered.retain(|&(e, ep, _)| e != h.env_id || ep == h.episode_id);
+        self.answered
+            .retain(|&(e, ep, _)| e != h.env_id || ep == h.episode_id);
+        Ok(Flow::Go)
     }
-    drop(obs_sub);
-    node.close().await;
-    Ok(())
+
+    /// The status heartbeat.
+    async fn on_tick(&mut self) -> Result<Flow, BusError> {
+        let state = if self.input.check() {
+            ServiceState::Waiting
+        } else {
+            ServiceState::Running
+        };
+        let detail = format!(
+            "{} actions, {} episodes",
+            self.node.counter("actions"),
+            self.node.counter("episodes")
+        );
+        self.node
+            .send_status(&self.node.status(state, detail))
+            .await?;
+        Ok(Flow::Go)
+    }
 }
 
 async fn fetch_guide(
