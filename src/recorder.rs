@@ -62,7 +62,9 @@ pub async fn record(args: &RecordArgs) -> anyhow::Result<()> {
         cfg.recorder.topics = args.topics.clone();
     }
     cfg.recorder.validate()?;
-    let node = Node::open("recorder", &cfg.run_id, &cfg.bus).await?;
+    let node = Node::open("recorder", &cfg.run_id, &cfg.bus)
+        .await?
+        .with_heartbeat(Duration::from_millis(cfg.recorder.status_period_ms));
     let summary = mast_recording::record(&node, &cfg.recorder, mast_bus::shutdown_signal()).await?;
     // record() has undeclared its subscribers.
     node.close().await;

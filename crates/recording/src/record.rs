@@ -104,148 +104,194 @@ pub fn unused_path(path: &Path) -> PathBuf {
 }
 
 /// Records what `node`'s bus carries until `shutdown` resolves, then
-/// finishes the file. The node's heartbeat says how much was received;
-/// its run id and namespace go into the file's metadata.
+/// finishes the file. The node's heartbeat (its period is
+/// `recorder.status_period_ms` when `mast record` opens it) says how much
+/// was received; its run id and namespace go into the file's metadata.
 pub async fn record(
     node: &Node,
     cfg: &RecorderConfig,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<RecordSummary, RecordingError> {
-    cfg.validate()?;
-    let (session, keys, run_id) = (node.session(), node.keys(), node.run_id());
-    let topics = if cfg.topics.is_empty() {
-        vec![format!("{}/**", keys.namespace())]
-    } else {
-        cfg.topics.clone()
-    };
-    let patterns = without_overlaps(parse_patterns(&topics)?);
-    let mut metadata = BTreeMap::new();
-    metadata.insert("namespace".into(), keys.namespace().to_string());
-    metadata.insert("run_id".into(), run_id.to_string());
-    metadata.insert(
-        "topics".into(),
-        patterns
-            .iter()
-            .map(|p| p.to_string())
-            .collect::<Vec<_>>()
-            .join(" "),
-    );
-    metadata.insert("started_unix_ns".into(), now_ns().to_string());
-    metadata.insert("mast_version".into(), env!("CARGO_PKG_VERSION").into());
-    let out = if cfg.overwrite {
-        cfg.out.clone()
-    } else {
-        unused_path(&cfg.out)
-    };
-    if out != cfg.out {
-        tracing::warn!(
-            "{} exists (an earlier recording; recorder.overwrite = true replaces it): recording into {}",
-            cfg.out.display(),
-            out.display()
-        );
-    }
-    let mut sink = McapSink::create(
-        &out,
-        SinkOptions {
-            chunk_size: cfg.chunk_kib * 1024,
-            flush_every: Duration::from_millis(cfg.flush_ms),
-            zstd_level: cfg.zstd_level,
-            metadata,
-        },
-    )?;
-
-    // Zenoh's callbacks only queue; this thread does the disk work.
-    let (tx, rx) = flume::unbounded::<Incoming>();
-    let flush_every = Duration::from_millis(cfg.flush_ms.max(1));
-    let writer = std::thread::Builder::new()
-        .name("mcap-writer".into())
-        .spawn(move || -> Result<McapSink, RecordingError> {
-            loop {
-                match rx.recv_timeout(flush_every) {
-                    Ok(m) => sink.write(&m)?,
-                    // Nothing arrived for a while: close the open chunk so a
-                    // kill now loses nothing already received.
-                    Err(flume::RecvTimeoutError::Timeout) => sink.flush()?,
-                    Err(flume::RecvTimeoutError::Disconnected) => return Ok(sink),
-                }
-            }
-        })
-        .map_err(|e| RecordingError::Invalid(format!("cannot start the writer thread: {e}")))?;
-
-    let received = Arc::new(AtomicU64::new(0));
-    let mut subscribers = Vec::new();
-    for p in &patterns {
-        let tx = tx.clone();
-        let received = received.clone();
-        let sub = session
-            .declare_subscriber(p.clone())
-            .callback(move |sample| {
-                let log_time = now_ns();
-                let publish_time = sample
-                    .timestamp()
-                    .map(|t| t.get_time().to_duration().as_nanos() as u64);
-                received.fetch_add(1, Ordering::Relaxed);
-                let _ = tx.send(Incoming {
-                    topic: sample.key_expr().to_string(),
-                    encoding: sample.encoding().to_string(),
-                    payload: sample.payload().to_bytes().into_owned(),
-                    log_time,
-                    publish_time,
-                });
-            })
-            .await
-            .map_err(|e| mast_bus::BusError::Zenoh(format!("subscribe {p}: {e}")))?;
-        subscribers.push(sub);
-    }
-    drop(tx);
-    tracing::info!(
-        "recording {} into {}",
-        patterns
-            .iter()
-            .map(|p| p.as_str())
-            .collect::<Vec<_>>()
-            .join(" "),
-        out.display()
-    );
-
-    let started = Instant::now();
-    let mut tick = tokio::time::interval(Duration::from_millis(cfg.status_period_ms.max(50)));
+    let recorder = Recorder::start(node, cfg).await?;
+    let mut tick = node.heartbeat();
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
             _ = &mut shutdown => break,
             _ = tick.tick() => {
-                if writer.is_finished() {
-                    // The writer only stops early on an error: joined below.
+                if !recorder.on_tick(node).await? {
                     break;
                 }
-                let n = received.load(Ordering::Relaxed);
-                let mut status = node.status(
-                    ServiceState::Running,
-                    format!("recording: {n} messages into {}", out.display()),
-                );
-                status.counters.insert("received".to_string(), n);
-                node.send_status(&status).await?;
             }
         }
     }
-    // Stop the callbacks (they hold the senders), then let the writer drain.
-    for s in subscribers {
-        let _ = s.undeclare().await;
+    recorder.finish().await
+}
+
+/// A recording under way: Zenoh's callbacks queue each sample, the
+/// `mcap-writer` thread writes them.
+struct Recorder {
+    out: PathBuf,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    writer: std::thread::JoinHandle<Result<McapSink, RecordingError>>,
+    /// Samples received, counted in the callbacks.
+    received: Arc<AtomicU64>,
+    started: Instant,
+}
+
+impl Recorder {
+    /// Creates the file (beside an existing one unless `cfg.overwrite`),
+    /// starts the writer thread and subscribes to `cfg.topics`.
+    async fn start(node: &Node, cfg: &RecorderConfig) -> Result<Recorder, RecordingError> {
+        cfg.validate()?;
+        let keys = node.keys();
+        let topics = if cfg.topics.is_empty() {
+            vec![format!("{}/**", keys.namespace())]
+        } else {
+            cfg.topics.clone()
+        };
+        let patterns = without_overlaps(parse_patterns(&topics)?);
+        let out = if cfg.overwrite {
+            cfg.out.clone()
+        } else {
+            unused_path(&cfg.out)
+        };
+        if out != cfg.out {
+            tracing::warn!(
+                "{} exists (an earlier recording; recorder.overwrite = true replaces it): recording into {}",
+                cfg.out.display(),
+                out.display()
+            );
+        }
+        let sink = McapSink::create(
+            &out,
+            SinkOptions {
+                chunk_size: cfg.chunk_kib * 1024,
+                flush_every: Duration::from_millis(cfg.flush_ms),
+                zstd_level: cfg.zstd_level,
+                metadata: file_metadata(node, &patterns),
+            },
+        )?;
+        let (tx, rx) = flume::unbounded::<Incoming>();
+        let writer = spawn_writer(sink, rx, Duration::from_millis(cfg.flush_ms.max(1)))?;
+        let received = Arc::new(AtomicU64::new(0));
+        let mut subscribers = Vec::new();
+        for p in &patterns {
+            let (tx, received) = (tx.clone(), received.clone());
+            let sub = node
+                .session()
+                .declare_subscriber(p.clone())
+                .callback(move |sample| {
+                    received.fetch_add(1, Ordering::Relaxed);
+                    let _ = tx.send(incoming(&sample));
+                })
+                .await
+                .map_err(|e| mast_bus::BusError::Zenoh(format!("subscribe {p}: {e}")))?;
+            subscribers.push(sub);
+        }
+        tracing::info!(
+            "recording {} into {}",
+            patterns
+                .iter()
+                .map(|p| p.as_str())
+                .collect::<Vec<_>>()
+                .join(" "),
+            out.display()
+        );
+        Ok(Recorder {
+            out,
+            subscribers,
+            writer,
+            received,
+            started: Instant::now(),
+        })
     }
-    let sink = writer
-        .join()
-        .map_err(|_| RecordingError::Invalid("the MCAP writer thread panicked".into()))??;
-    let (messages, payload_bytes) = (sink.messages(), sink.payload_bytes());
-    sink.finish()?;
-    let file_bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
-    Ok(RecordSummary {
-        path: out.clone(),
-        messages,
-        payload_bytes,
-        file_bytes,
-        elapsed: started.elapsed(),
-    })
+
+    /// The status heartbeat; false once the writer has stopped (only an
+    /// error stops it early: [`Recorder::finish`] returns it).
+    async fn on_tick(&self, node: &Node) -> Result<bool, RecordingError> {
+        if self.writer.is_finished() {
+            return Ok(false);
+        }
+        let n = self.received.load(Ordering::Relaxed);
+        let mut status = node.status(
+            ServiceState::Running,
+            format!("recording: {n} messages into {}", self.out.display()),
+        );
+        status.counters.insert("received".to_string(), n);
+        node.send_status(&status).await?;
+        Ok(true)
+    }
+
+    /// Stops the callbacks (they hold the queue's senders), lets the writer
+    /// drain the queue and finishes the file.
+    async fn finish(self) -> Result<RecordSummary, RecordingError> {
+        for s in self.subscribers {
+            let _ = s.undeclare().await;
+        }
+        let sink = self
+            .writer
+            .join()
+            .map_err(|_| RecordingError::Invalid("the MCAP writer thread panicked".into()))??;
+        let (messages, payload_bytes) = (sink.messages(), sink.payload_bytes());
+        sink.finish()?;
+        let file_bytes = std::fs::metadata(&self.out).map(|m| m.len()).unwrap_or(0);
+        Ok(RecordSummary {
+            path: self.out,
+            messages,
+            payload_bytes,
+            file_bytes,
+            elapsed: self.started.elapsed(),
+        })
+    }
+}
+
+/// A received sample as the writer takes it, stamped with the time now.
+fn incoming(sample: &zenoh::sample::Sample) -> Incoming {
+    Incoming {
+        topic: sample.key_expr().to_string(),
+        encoding: sample.encoding().to_string(),
+        payload: sample.payload().to_bytes().into_owned(),
+        log_time: now_ns(),
+        publish_time: sample
+            .timestamp()
+            .map(|t| t.get_time().to_duration().as_nanos() as u64),
+    }
+}
+
+/// What the file says about where it came from.
+fn file_metadata(
+    node: &Node,
+    patterns: &[zenoh::key_expr::OwnedKeyExpr],
+) -> BTreeMap<String, String> {
+    let topics: Vec<String> = patterns.iter().map(|p| p.to_string()).collect();
+    BTreeMap::from([
+        ("namespace".into(), node.keys().namespace().to_string()),
+        ("run_id".into(), node.run_id().to_string()),
+        ("topics".into(), topics.join(" ")),
+        ("started_unix_ns".into(), now_ns().to_string()),
+        ("mast_version".into(), env!("CARGO_PKG_VERSION").into()),
+    ])
+}
+
+/// The disk side: writes what the callbacks queue until they are gone.
+fn spawn_writer(
+    mut sink: McapSink,
+    rx: flume::Receiver<Incoming>,
+    flush_every: Duration,
+) -> Result<std::thread::JoinHandle<Result<McapSink, RecordingError>>, RecordingError> {
+    std::thread::Builder::new()
+        .name("mcap-writer".into())
+        .spawn(move || loop {
+            match rx.recv_timeout(flush_every) {
+                Ok(m) => sink.write(&m)?,
+                // Nothing arrived for a while: close the open chunk so a
+                // kill now loses nothing already received.
+                Err(flume::RecvTimeoutError::Timeout) => sink.flush()?,
+                Err(flume::RecvTimeoutError::Disconnected) => return Ok(sink),
+            }
+        })
+        .map_err(|e| RecordingError::Invalid(format!("cannot start the writer thread: {e}")))
 }
 
 /// Drops patterns that another pattern includes, so no sample is recorded twice.
