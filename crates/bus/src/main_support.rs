@@ -39,13 +39,7 @@ where
         ExitCode::from(BAD_CONFIG)
     })?;
     check(&cfg).map_err(|e| {
-        let e = e.to_string();
-        // Some checks already say so (`SimError::Config`).
-        if e.starts_with("invalid config") {
-            eprintln!("{binary}: {e}");
-        } else {
-            eprintln!("{binary}: invalid config: {e}");
-        }
+        eprintln!("{binary}: invalid config: {e}");
         ExitCode::from(BAD_CONFIG)
     })?;
     Ok(cfg)

@@ -91,9 +91,10 @@ pub enum SimError {
 }
 
 impl SimConfig {
-    /// Checks values that serde's types cannot; messages name the key.
-    pub fn validate(&self) -> Result<(), SimError> {
-        let bad = |m: String| Err(SimError::Config(m));
+    /// Checks values that serde's types cannot; messages name the key
+    /// (`Simulator::new` gives them as [`SimError::Config`]).
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |m: String| Err(m);
         if self.num_envs == 0 || self.num_envs > 1024 {
             return bad(format!(
                 "sim.num_envs must be in 1..=1024, got {}",
@@ -103,7 +104,7 @@ impl SimConfig {
         if self.houses == 0 {
             return bad("sim.houses must be at least 1".into());
         }
-        self.camera.validate().map_err(SimError::Config)?;
+        self.camera.validate()?;
         let t = &self.task;
         if !(t.forward_step > 0.0 && t.forward_step < 5.0) {
             return bad(format!(
@@ -225,7 +226,7 @@ pub struct Simulator {
 impl Simulator {
     /// Builds the envs and their first episodes.
     pub fn new(cfg: SimConfig, run_id: &str) -> Result<Simulator, SimError> {
-        cfg.validate()?;
+        cfg.validate().map_err(SimError::Config)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.threads)
             .thread_name(|i| format!("sim-render-{i}"))
