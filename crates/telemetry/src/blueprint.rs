@@ -1,17 +1,22 @@
-//! The viewer's default layout for the `mast` application: env `e`'s house
-//! and agent in 3D beside its camera (with the attention overlay), its maps,
+//! The viewer's default layout for the `mast` application: env `e`'s floor
+//! plan (the agent, its path and the goal from above) and house in 3D
+//! beside its camera (with the attention overlay), its maps,
 //! the policy's decision, episode metrics, and the trainer's curves.
 //! Every service sends it with its stream (the viewer keeps one); a user's
 //! own layout in the viewer wins over it.
 
+use rerun::blueprint::components::PanelState;
 use rerun::blueprint::{
-    BarChartView, Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, Tabs,
-    TextLogView, TimeSeriesView, Vertical,
+    BarChartView, Blueprint, ContainerLike, Horizontal, SelectionPanel, Spatial2DView,
+    Spatial3DView, Tabs, TextLogView, TimeSeriesView, Vertical,
 };
 
 /// The layout, showing env `env`.
 pub fn default_blueprint(env: u32) -> Blueprint {
     let e = format!("env/{env}");
+    let plan: ContainerLike = Spatial2DView::new("floor plan")
+        .with_origin(format!("{e}/plan"))
+        .into();
     let world: ContainerLike = Spatial3DView::new("house")
         .with_origin(format!("{e}/world"))
         .into();
@@ -57,9 +62,14 @@ pub fn default_blueprint(env: u32) -> Blueprint {
         TimeSeriesView::new("trainer").with_origin("trainer").into(),
     ])
     .into();
-    Blueprint::new(Vertical::new([
-        Horizontal::new([world, camera]).into(),
-        Horizontal::new([maps, policy]).into(),
-        curves,
-    ]))
+    // The house views get the most room; the selection panel opens on a click.
+    Blueprint::new(
+        Vertical::new([
+            Horizontal::new([plan, world, camera]).into(),
+            Horizontal::new([maps, policy]).into(),
+            curves,
+        ])
+        .with_row_shares([2.5, 1.5, 1.0]),
+    )
+    .with_selection_panel(SelectionPanel::from_state(PanelState::Collapsed))
 }

@@ -105,7 +105,7 @@ pub fn log_observation(logger: &mut super::Logger, obs: &Observation, images: bo
         format!("{base}/world/agent"),
         &rerun::Points3D::new([[p[0], p[1] + 0.1, p[2]]])
             .with_radii([0.1])
-            .with_colors([rerun::Color::from_rgb(30, 120, 255)]),
+            .with_colors([AGENT_COLOR]),
     );
     state.check("world/agent", r);
     // Yaw 0 faces −Z, positive turns left (docs/protocol.md).
@@ -113,7 +113,7 @@ pub fn log_observation(logger: &mut super::Logger, obs: &Observation, images: bo
         format!("{base}/world/agent/heading"),
         &rerun::Arrows3D::from_vectors([[-s * 0.4, 0.0, -c * 0.4]])
             .with_origins([[p[0], p[1] + 0.1, p[2]]])
-            .with_colors([rerun::Color::from_rgb(30, 120, 255)]),
+            .with_colors([AGENT_COLOR]),
     );
     state.check("world/agent/heading", r);
     let path = state.paths.entry(h.env_id).or_default();
@@ -122,11 +122,42 @@ pub fn log_observation(logger: &mut super::Logger, obs: &Observation, images: bo
     }
     path.1.push([p[0], p[1] + 0.05, p[2]]);
     let strip = path.1.clone();
+    let plan_strip: Vec<[f32; 2]> = strip.iter().map(|&q| plan_point(q)).collect();
     let r = rec.log(
         format!("{base}/world/path"),
-        &rerun::LineStrips3D::new([strip]).with_colors([rerun::Color::from_rgb(30, 120, 255)]),
+        &rerun::LineStrips3D::new([strip]).with_colors([AGENT_COLOR]),
     );
     state.check("world/path", r);
+    // The same on the floor plan, above the house's outlines.
+    let at = plan_point(p);
+    let r = rec
+        .log(
+            format!("{base}/plan/path"),
+            &rerun::LineStrips2D::new([plan_strip])
+                .with_colors([AGENT_COLOR])
+                .with_radii([0.04])
+                .with_draw_order(PLAN_PATH_ORDER),
+        )
+        .and_then(|_| {
+            rec.log(
+                format!("{base}/plan/agent"),
+                &rerun::Points2D::new([at])
+                    .with_radii([0.15])
+                    .with_colors([AGENT_COLOR])
+                    .with_draw_order(PLAN_AGENT_ORDER),
+            )
+        })
+        .and_then(|_| {
+            let ahead = plan_point([-s * 0.5, 0.0, -c * 0.5]);
+            rec.log(
+                format!("{base}/plan/agent/heading"),
+                &rerun::Arrows2D::from_vectors([ahead])
+                    .with_origins([at])
+                    .with_colors([AGENT_COLOR])
+                    .with_draw_order(PLAN_AGENT_ORDER),
+            )
+        });
+    state.check("plan/agent", r);
 }
 
 /// A finished episode's metrics, on the sim side.
@@ -147,6 +178,24 @@ pub fn log_episode_end(logger: &mut super::Logger, end: &EpisodeEnd) {
             )
         });
     logger.state.check("episode", r);
+}
+
+/// The agent and its path, in both house views.
+const AGENT_COLOR: rerun::Color = rerun::Color(rerun::Rgba32::from_rgb(30, 120, 255));
+/// The goal, in both house views.
+const GOAL_COLOR: rerun::Color = rerun::Color(rerun::Rgba32::from_rgb(255, 200, 0));
+/// Floor-plan layers, bottom to top: the house's outlines, the path, the
+/// goal and the agent.
+const PLAN_HOUSE_ORDER: f32 = 10.0;
+const PLAN_PATH_ORDER: f32 = 20.0;
+const PLAN_GOAL_ORDER: f32 = 30.0;
+const PLAN_AGENT_ORDER: f32 = 40.0;
+
+/// Where a world point lands on the floor plan (`env/{e}/plan`): the house
+/// seen from above, world x to the right and world z down the image, so
+/// that up (+y) points at the viewer and the plan is not mirrored.
+pub fn plan_point(p: [f32; 3]) -> [f32; 2] {
+    [p[0], p[2]]
 }
 
 /// The objects the 3D view draws: all but the ceiling, so that the view,
@@ -191,14 +240,42 @@ pub fn log_scene(logger: &mut super::Logger, scene: &SceneInfo, header: &Header)
                 .with_fill_mode(rerun::components::FillMode::Solid),
         );
         logger.state.check("world/house", r);
+        // The floor plan: each object's footprint as an outline; the
+        // floors' outlines are the rooms.
+        let (mins, sizes): (Vec<[f32; 2]>, Vec<[f32; 2]>) = shown
+            .iter()
+            .map(|o| {
+                let (a, b) = (plan_point(o.min), plan_point(o.max));
+                (a, [b[0] - a[0], b[1] - a[1]])
+            })
+            .unzip();
+        let ids: Vec<u16> = shown.iter().map(|o| o.class as u16).collect();
+        let r = rec.log(
+            format!("{base}/plan/house"),
+            &rerun::Boxes2D::from_mins_and_sizes(mins, sizes)
+                .with_class_ids(ids)
+                .with_radii([0.02])
+                .with_draw_order(PLAN_HOUSE_ORDER),
+        );
+        logger.state.check("plan/house", r);
     }
     let g = scene.episode.goal;
-    let r = rec.log(
-        format!("{base}/world/goal"),
-        &rerun::Points3D::new([[g[0], g[1] + 0.1, g[2]]])
-            .with_radii([0.15])
-            .with_colors([rerun::Color::from_rgb(255, 200, 0)]),
-    );
+    let r = rec
+        .log(
+            format!("{base}/world/goal"),
+            &rerun::Points3D::new([[g[0], g[1] + 0.1, g[2]]])
+                .with_radii([0.15])
+                .with_colors([GOAL_COLOR]),
+        )
+        .and_then(|_| {
+            rec.log(
+                format!("{base}/plan/goal"),
+                &rerun::Points2D::new([plan_point(g)])
+                    .with_radii([0.2])
+                    .with_colors([GOAL_COLOR])
+                    .with_draw_order(PLAN_GOAL_ORDER),
+            )
+        });
     logger.state.check("world/goal", r);
 }
 
@@ -453,6 +530,21 @@ mod tests {
         ];
         let shown: Vec<u8> = house_objects(&objects).iter().map(|o| o.class).collect();
         assert_eq!(shown, vec![mpcat40::FLOOR, mpcat40::WALL, mpcat40::CHAIR]);
+    }
+
+    #[test]
+    fn the_floor_plan_is_the_house_seen_from_above() {
+        // Seen from above (+y at the viewer) with x to the right, +z points
+        // down the image: a point ahead of the agent at yaw 0 (−z) is
+        // higher up the plan, one to its right (+x) further right.
+        assert_eq!(plan_point([1.0, 5.0, -2.0]), [1.0, -2.0]);
+        let ahead = plan_point([0.0, 0.0, -1.0]);
+        let right = plan_point([1.0, 0.0, 0.0]);
+        assert!(ahead[1] < 0.0 && ahead[0] == 0.0);
+        // Clockwise from "ahead" to "right" on screen (y down): a right
+        // turn, as it is in the world seen from above.
+        let cross = ahead[0] * right[1] - ahead[1] * right[0];
+        assert!(cross > 0.0, "{cross}");
     }
 
     #[test]

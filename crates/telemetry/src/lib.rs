@@ -79,6 +79,14 @@ pub struct TelemetryConfig {
     pub image_every: u32,
     /// Jobs waiting for the logging thread before new ones are dropped. Default 64.
     pub queue: usize,
+    /// Make the default layout ([`blueprint`]) the active one when a
+    /// service starts. Default true. The viewer (web and native, Rerun
+    /// 0.36) does not switch a recording it already shows to a layout
+    /// that is only a default, and every stream announces its recording
+    /// before its layout, so without this the views come in the viewer's
+    /// automatic grid. `false` keeps a layout of your own across service
+    /// restarts; the default one is then a "reset to default" away.
+    pub activate_layout: bool,
 }
 
 impl Default for TelemetryConfig {
@@ -91,6 +99,7 @@ impl Default for TelemetryConfig {
             envs: 1,
             image_every: 1,
             queue: 64,
+            activate_layout: true,
         }
     }
 }
@@ -179,10 +188,15 @@ impl Telemetry {
             &cfg.recording_id,
             run_id,
         );
-        // Every service sends the same default blueprint; the viewer keeps one.
-        let builder = rerun::RecordingStreamBuilder::new(APPLICATION_ID)
-            .recording_id(recording_id.clone())
-            .with_default_blueprint(blueprint::default_blueprint(0));
+        // Every service sends the same layout; the viewer keeps one.
+        let layout = blueprint::default_blueprint(0);
+        let builder =
+            rerun::RecordingStreamBuilder::new(APPLICATION_ID).recording_id(recording_id.clone());
+        let builder = if cfg.activate_layout {
+            builder.with_blueprint(layout)
+        } else {
+            builder.with_default_blueprint(layout)
+        };
         let sink_err = |e: rerun::RecordingStreamError| TelemetryError::Sink {
             sink: cfg.sink,
             reason: e.to_string(),
