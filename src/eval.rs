@@ -742,6 +742,7 @@ async fn run_job(plan: &Plan, job: &Job) -> anyhow::Result<SeedRun> {
         record_topics: Vec::new(),
         telemetry: None,
         certs: None,
+        workers: 1,
     };
     eprintln!(
         "eval: {} {} seed {}: starting (episodes {}..{} of {}, run {})",

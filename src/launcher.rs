@@ -19,6 +19,9 @@ use tokio::process::{Child, Command};
 /// `mast-<name>` next to the `mast` executable.
 pub const SERVICES: [&str; 4] = ["sim", "mapper", "policy", "trainer"];
 
+/// The services [`UpOptions::workers`] replicates.
+const REPLICATED: [&str; 3] = ["sim", "mapper", "policy"];
+
 /// How long children get to exit after SIGTERM before they are killed.
 const GRACE: Duration = Duration::from_secs(5);
 
@@ -50,6 +53,10 @@ pub struct UpOptions {
     /// its own identity's certificate: the oracle the policy's, the
     /// recorder its own.
     pub certs: Option<PathBuf>,
+    /// Replicas of the sim, the mapper and the policy to start (`mast train
+    /// --workers`); they share the work by themselves (docs/protocol.md,
+    /// "Replicas"). 1 for one of each.
+    pub workers: u32,
 }
 
 impl UpOptions {
@@ -140,10 +147,21 @@ pub async fn open_router_with(
     listen: &str,
     zenoh_config: Option<PathBuf>,
 ) -> Result<zenoh::Session, BusError> {
+    open_linked_router(listen, &[], zenoh_config).await
+}
+
+/// A router on `listen` that also links to the routers at `connect`
+/// (one bus across hosts: each host's services join their own router,
+/// and the routers route between each other).
+pub async fn open_linked_router(
+    listen: &str,
+    connect: &[String],
+    zenoh_config: Option<PathBuf>,
+) -> Result<zenoh::Session, BusError> {
     let bus = BusConfig {
         mode: Mode::Router,
         listen: vec![listen.to_string()],
-        connect: vec![],
+        connect: connect.to_vec(),
         zenoh_config,
         ..BusConfig::default()
     };
@@ -385,7 +403,15 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
             .arg(&opts.router)
             .args(&opts.child_args)
             .args(opts.tls_args(name));
-        running.push(spawn(name, spec, &[], &mute)?);
+        // Replicas share one name: their CPU adds up under it.
+        let copies = if REPLICATED.contains(&name) {
+            opts.workers.max(1)
+        } else {
+            1
+        };
+        for _ in 0..copies {
+            running.push(spawn(name, spec.clone(), &[], &mute)?);
+        }
     }
     if opts.agent.is_some() {
         let spec = ChildSpec::new(&exe)
@@ -625,6 +651,7 @@ async fn stop_group(group: &mut [&mut Running]) {
 pub async fn router_only(
     listen: Option<String>,
     zenoh_config: Option<PathBuf>,
+    connect: &[String],
     certs: Option<PathBuf>,
     namespace: &str,
 ) -> anyhow::Result<()> {
@@ -640,8 +667,15 @@ pub async fn router_only(
             s
         }
         None => {
-            let s = open_router_with(&listen, zenoh_config).await?;
-            tracing::info!("router listening on {listen}; Ctrl-C to stop");
+            let s = open_linked_router(&listen, connect, zenoh_config).await?;
+            if connect.is_empty() {
+                tracing::info!("router listening on {listen}; Ctrl-C to stop");
+            } else {
+                tracing::info!(
+                    "router listening on {listen}, linked to {}; Ctrl-C to stop",
+                    connect.join(", ")
+                );
+            }
             s
         }
     };

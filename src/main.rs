@@ -79,6 +79,10 @@ enum Command {
         /// and router mode are applied on top (see docker/zenoh-acl.json5).
         #[arg(long, value_name = "FILE.json5", conflicts_with = "certs")]
         zenoh_config: Option<std::path::PathBuf>,
+        /// Another router to link to (repeatable): routers linked so form
+        /// one bus across hosts (docs/scaling.md).
+        #[arg(long, value_name = "ENDPOINT", conflicts_with = "certs")]
+        connect: Vec<String>,
         /// Secure mode: mutual TLS over QUIC with the `router` identity of this `mast
         /// certs` directory, and access control by certificate (who may
         /// publish what: docs/security.md).
@@ -241,6 +245,7 @@ fn main() -> ExitCode {
                     record,
                     record_topics,
                     telemetry: mast::train::telemetry_target(viewer, rrd.as_ref()),
+                    workers: 1,
                 })
                 .await
             }
@@ -249,9 +254,10 @@ fn main() -> ExitCode {
             Command::Router {
                 listen,
                 zenoh_config,
+                connect,
                 certs,
                 namespace,
-            } => launcher::router_only(listen, zenoh_config, certs, &namespace).await,
+            } => launcher::router_only(listen, zenoh_config, &connect, certs, &namespace).await,
             Command::Certs(args) => mast::certs::main(&args),
             Command::BenchBus(args) => mast::bench_bus::main(&args).await,
             Command::Oracle { common, episodes } => {

@@ -29,9 +29,15 @@ pub struct TrainArgs {
     /// Network sizes: `cpu` (trains on 2 cores) or `paper`.
     #[arg(long = "preset", default_value = "cpu")]
     pub preset: Preset,
-    /// Environments the sim runs in parallel.
+    /// Environments each sim runs in parallel.
     #[arg(long, default_value_t = 4)]
     pub envs: u32,
+    /// Worker groups to run: K sims of `--envs` envs each, K mappers and K
+    /// policies, all started alike. The sims claim disjoint env ids and
+    /// each observation is mapped and answered once (docs/protocol.md,
+    /// "Replicas"); the trainer learns from all K × `--envs` envs.
+    #[arg(long, default_value_t = 1)]
+    pub workers: u32,
     /// Run directory (checkpoints, metrics.jsonl, the final model).
     #[arg(long, default_value = "runs/train")]
     pub out: PathBuf,
@@ -129,7 +135,7 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
         format!("policy.seed={}", a.seed),
         format!("trainer.variant=\"{}\"", a.variant),
         format!("trainer.preset=\"{}\"", preset_name(a.preset)),
-        format!("trainer.envs={}", a.envs),
+        format!("trainer.envs={}", a.envs * a.workers.max(1)),
         format!("trainer.total_steps={}", a.steps),
         format!("trainer.init_seed={}", a.seed),
         format!("trainer.seed={}", a.seed),
@@ -225,6 +231,11 @@ pub fn needs_mapper(v: Variant) -> bool {
 pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.steps > 0, "--steps must be positive");
     anyhow::ensure!(a.envs > 0, "--envs must be positive");
+    anyhow::ensure!(a.workers > 0, "--workers must be positive");
+    anyhow::ensure!(
+        !(a.sync && a.workers > 1),
+        "--sync takes one worker group: the synchronous handshake is with one policy (docs/trainer.md); drop --workers or --sync"
+    );
     if let Some(c) = &a.config {
         anyhow::ensure!(c.is_file(), "--config {}: no such file", c.display());
     }
@@ -280,13 +291,19 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         record_topics: Vec::new(),
         telemetry: telemetry_target(a.viewer, a.rrd.as_ref()),
         certs: a.certs.clone(),
+        workers: a.workers,
     };
     eprintln!(
-        "mast train: {} ({:?} preset), {} env steps on {} envs; run directory {}",
+        "mast train: {} ({:?} preset), {} env steps on {} envs{}; run directory {}",
         a.variant,
         a.preset,
         a.steps,
-        a.envs,
+        a.envs * a.workers,
+        if a.workers > 1 {
+            format!(" ({} worker groups of {})", a.workers, a.envs)
+        } else {
+            String::new()
+        },
         a.out.display()
     );
     let keys = Keys::new(&a.namespace)?;

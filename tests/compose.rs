@@ -626,9 +626,17 @@ fn compose_kill_and_restart_each_service() {
             t.elapsed().as_secs_f32()
         );
     }
+    // The sim saw the policy's replica go and its restart come, and sent
+    // the pending observations to the new one at once (docs/protocol.md,
+    // "Replicas"), instead of waiting for its re-send timeout.
+    let sim_log = logs("sim");
     assert!(
-        logs("sim").contains("no action for episode"),
-        "the sim said it waited for the policy"
+        sim_log.contains("policy replica") && sim_log.contains("left"),
+        "the sim said the policy left"
+    );
+    assert!(
+        sim_log.matches("policy replica").count() >= 3,
+        "the sim said the policy left and its restart joined"
     );
     // A crashed sim is back within a second or two; one that stays away
     // longer (stopped here for 5 s) is waited for, and said so.

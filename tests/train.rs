@@ -336,6 +336,50 @@ fn bad_train_arguments_stop_before_anything_starts() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--resume /nonexistent/run"));
     let o = mast(&["train", "--steps", "0", "--router", &router()]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--steps must be positive"));
+    let o = mast(&["train", "--sync", "--workers", "2", "--router", &router()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--sync takes one worker group"));
+}
+
+/// `mast train --workers 2`: two sims of 2 envs claim disjoint ids, two
+/// policies share them, and the trainer learns from all 4 envs per update.
+#[test]
+fn worker_groups_share_the_envs_and_the_trainer_learns_from_all() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().join("run");
+    let d = dir.to_str().unwrap();
+    let r = router();
+    let o = mast(&[
+        "train",
+        "--variant",
+        "rgbd",
+        "--envs",
+        "2",
+        "--workers",
+        "2",
+        "--steps",
+        "640",
+        "--config",
+        "configs/tiny.toml",
+        "--namespace",
+        "e2e/train-workers",
+        "--out",
+        d,
+        "--router",
+        &r,
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("on 4 envs (2 worker groups of 2)"), "{err}");
+    let m = metrics(&dir);
+    let steps: Vec<u64> = m.iter().map(|l| l["env_steps"].as_u64().unwrap()).collect();
+    // T = 32 (configs/tiny.toml): an update of all 4 envs learns 128 steps.
+    let last = steps.len() - 1;
+    assert!(last >= 1, "{steps:?}");
+    assert_eq!(steps[last] - steps[last - 1], 128, "{steps:?}");
+    assert!(steps[last] >= 640, "{steps:?}");
+    // Two sims and two policies ran: the CPU line counts them under one name.
+    assert!(err.contains("CPU-ms per env step: sim"), "{err}");
 }
 
 /// `mast train` bounds the policy's lead by the rollout length without

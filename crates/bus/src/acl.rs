@@ -64,6 +64,10 @@ pub struct Rights {
     pub put: Vec<String>,
     /// Key expressions it may declare queryables on and reply from.
     pub answer: Vec<String>,
+    /// Key expressions it may declare liveliness tokens on: a replica's
+    /// token makes sims route envs to it (docs/protocol.md, "Replicas"),
+    /// so a stranger's token could take envs it cannot serve.
+    pub announce: Vec<String>,
 }
 
 /// The rights of `identity` in namespace `keys`; `None` for a name that is
@@ -76,14 +80,17 @@ pub fn rights(identity: &str, keys: &Keys) -> Option<Rights> {
         "router" => Rights {
             put: vec![format!("{ns}/**")],
             answer: vec![format!("{ns}/**")],
+            announce: vec![format!("{ns}/**")],
         },
         "sim" => Rights {
             put: vec![keys.obs_all(), keys.episode_end_all(), keys.status("sim")],
             answer: vec![keys.scene_all()],
+            announce: vec![keys.live_all("sim")],
         },
         "mapper" => Rights {
             put: vec![keys.map_all(), keys.status("mapper")],
             answer: vec![],
+            announce: vec![keys.live_all("mapper")],
         },
         "policy" => Rights {
             put: vec![
@@ -92,14 +99,17 @@ pub fn rights(identity: &str, keys: &Keys) -> Option<Rights> {
                 keys.status("oracle"),
             ],
             answer: vec![],
+            announce: vec![keys.live_all("policy")],
         },
         "trainer" => Rights {
             put: vec![keys.weights(), keys.status("trainer")],
             answer: vec![],
+            announce: vec![],
         },
         "recorder" => Rights {
             put: vec![keys.status("recorder")],
             answer: vec![],
+            announce: vec![],
         },
         "observer" => Rights::default(),
         _ => return None,
@@ -122,10 +132,12 @@ pub fn access_control(keys: &Keys) -> Value {
     // What some identity other than the router owns.
     let mut protected_put: Vec<String> = Vec::new();
     let mut protected_answer: Vec<String> = Vec::new();
+    let mut protected_announce: Vec<String> = Vec::new();
     for identity in IDENTITIES.iter().filter(|i| i.name != "router") {
         let r = rights(identity.name, keys).expect("every identity has rights");
         protected_put.extend(r.put);
         protected_answer.extend(r.answer);
+        protected_announce.extend(r.announce);
     }
     // The rules a holder of `identity` is subject to: every protected key
     // it does not own. (Within one subject a matching deny wins; across the
@@ -142,6 +154,10 @@ pub fn access_control(keys: &Keys) -> Value {
         let answer: Vec<&String> = protected_answer
             .iter()
             .filter(|k| !own.answer.contains(k))
+            .collect();
+        let announce: Vec<&String> = protected_announce
+            .iter()
+            .filter(|k| !own.announce.contains(k))
             .collect();
         let name = identity.unwrap_or("others");
         let mut ids = Vec::new();
@@ -164,6 +180,16 @@ pub fn access_control(keys: &Keys) -> Value {
                 "key_exprs": answer,
             }));
             ids.push(format!("{name}-may-not-answer"));
+        }
+        if !announce.is_empty() {
+            rules.push(json!({
+                "id": format!("{name}-may-not-announce"),
+                "permission": "deny",
+                "flows": ["ingress"],
+                "messages": ["liveliness_token"],
+                "key_exprs": announce,
+            }));
+            ids.push(format!("{name}-may-not-announce"));
         }
         ids
     };
@@ -262,6 +288,25 @@ mod tests {
             assert_eq!(holders, owners, "{key}");
         }
         assert_eq!(rights("intruder", &keys), None);
+        // Replica tokens: each service announces its own kind only.
+        for (key, owners) in [
+            ("mast/live/sim/h/r/0/4", &["router", "sim"][..]),
+            ("mast/live/policy/h/r", &["router", "policy"]),
+            ("mast/live/mapper/h/r", &["router", "mapper"]),
+        ] {
+            let holders: Vec<&str> = IDENTITIES
+                .iter()
+                .map(|i| i.name)
+                .filter(|n| {
+                    rights(n, &keys).unwrap().announce.iter().any(|ke| {
+                        zenoh::key_expr::KeyExpr::new(ke.as_str())
+                            .unwrap()
+                            .includes(&zenoh::key_expr::KeyExpr::new(key).unwrap())
+                    })
+                })
+                .collect();
+            assert_eq!(holders, owners, "{key}");
+        }
     }
 
     #[test]

@@ -81,6 +81,12 @@ pub struct BusConfig {
     /// CA that signs every identity on the bus. Default off (plain TCP).
     /// See docs/security.md.
     pub tls: TlsConfig,
+    /// The host this service says it runs on, as replicas tell each other
+    /// (a sim gives its envs to mappers and policies of its own host
+    /// first, docs/protocol.md "Replicas"). Default: the machine's host
+    /// name. Set it where several emulated hosts share one (network
+    /// namespaces) or one host has many names (containers).
+    pub host: Option<String>,
 }
 
 /// The `[bus.tls]` table: files made by `mast certs`, all three or none.
@@ -181,6 +187,7 @@ impl Default for BusConfig {
             zenoh_config: None,
             connect_timeout_ms: -1,
             tls: TlsConfig::default(),
+            host: None,
         }
     }
 }

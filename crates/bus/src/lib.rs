@@ -5,7 +5,8 @@
 //! session from it ([`session`]), who may publish what on a secured bus
 //! ([`acl`]), typed publishing with the right encoding ([`publish`]),
 //! counting and logging bad input once per kind ([`Rejects`]), saying when
-//! an input went silent ([`IdleWatch`]), and log set-up ([`init_logging`]).
+//! an input went silent ([`IdleWatch`]), replicas sharing the work
+//! ([`replica`]), and log set-up ([`init_logging`]).
 
 pub mod acl;
 pub mod config;
@@ -13,12 +14,14 @@ pub mod idle;
 pub mod main_support;
 pub mod node;
 pub mod rejects;
+pub mod replica;
 pub mod session;
 
 pub use config::{BusConfig, CommonArgs, ConfigError, Mode, TlsConfig};
 pub use idle::IdleWatch;
 pub use node::Node;
 pub use rejects::Rejects;
+pub use replica::{EnvBlock, ReplicaId, Routed};
 pub use session::{
     close, encoding_of, open_session, publish, subscribe, BusError, QueuedSubscriber, CLOSE_GRACE,
 };

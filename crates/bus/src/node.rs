@@ -10,6 +10,9 @@
 //! - the heartbeat itself: its period ([`Node::heartbeat`]), a [`Status`]
 //!   filled with the counters ([`Node::status`]) and its key
 //!   ([`Node::send_status`]);
+//! - its replica identity: a random [`ReplicaId`], the host it runs on,
+//!   and the liveliness token that tells other services it lives
+//!   ([`Node::announce`], [`crate::replica`]);
 //! - a clean close ([`Node::close`]).
 //!
 //! It is one place to learn, not a framework: a service still writes its
@@ -21,6 +24,7 @@
 
 use crate::config::BusConfig;
 use crate::rejects::Rejects;
+use crate::replica::{host_name, ReplicaId};
 use crate::session::{close, encoding_of, open_session, subscribe, BusError, QueuedSubscriber};
 use mast_msgs::{encode, Keys, Message, ServiceState, Status};
 use std::collections::BTreeMap;
@@ -40,6 +44,10 @@ pub struct Node {
     counters: BTreeMap<String, u64>,
     started: Instant,
     heartbeat: Duration,
+    replica: ReplicaId,
+    host: String,
+    /// The liveliness token this replica holds, once announced.
+    token: Option<zenoh::liveliness::LivelinessToken>,
 }
 
 impl Node {
@@ -64,6 +72,9 @@ impl Node {
             counters: BTreeMap::new(),
             started: Instant::now(),
             heartbeat: Duration::from_secs(1),
+            replica: ReplicaId::random(),
+            host: host_name(bus.host.as_deref()),
+            token: None,
         })
     }
 
@@ -82,6 +93,37 @@ impl Node {
     /// The run this service serves (stamped on its status).
     pub fn run_id(&self) -> &str {
         &self.run_id
+    }
+
+    /// This replica's random id (docs/protocol.md, "Replicas").
+    pub fn replica(&self) -> &ReplicaId {
+        &self.replica
+    }
+
+    /// The host this replica says it runs on (`bus.host`).
+    pub fn host(&self) -> &str {
+        &self.host
+    }
+
+    /// Declares this replica's liveliness token,
+    /// `{ns}/live/{service}/{host}/{replica}`: sims then route envs to it.
+    /// It lives until [`Node::close`] (or the process dies).
+    pub async fn announce(&mut self) -> Result<(), BusError> {
+        let key = self.keys.live(self.service, &self.host, &self.replica.0);
+        let token = self
+            .session
+            .liveliness()
+            .declare_token(key)
+            .await
+            .map_err(|e| BusError::Zenoh(e.to_string()))?;
+        self.hold_token(token);
+        Ok(())
+    }
+
+    /// Keeps `token` (a sim's claim, [`crate::replica::claim_envs`]) until
+    /// [`Node::close`].
+    pub fn hold_token(&mut self, token: zenoh::liveliness::LivelinessToken) {
+        self.token = Some(token);
     }
 
     /// The key expressions of this bus's namespace.
@@ -198,6 +240,10 @@ impl Node {
     /// Closes the session cleanly ([`crate::close`]). Drop the node's
     /// subscribers and queryables first.
     pub async fn close(self) {
+        // Gone from every view at once, rather than when the session ends.
+        if let Some(token) = self.token {
+            let _ = token.undeclare().await;
+        }
         close(self.session).await;
     }
 }

@@ -13,6 +13,8 @@
 //! | `{ns}/policy/{env}/action` | policy | [`ActionMsg`](crate::ActionMsg) |
 //! | `{ns}/trainer/weights` | trainer | [`WeightsMsg`](crate::WeightsMsg) |
 //! | `{ns}/{service}/status` | every service | [`Status`](crate::Status) |
+//! | `{ns}/live/{service}/{host}/{replica}` | mapper, policy | liveliness token |
+//! | `{ns}/live/sim/{host}/{replica}/{first}/{count}` | sim | liveliness token: env ids `first..first+count` |
 
 /// Default namespace prefix.
 pub const DEFAULT_NAMESPACE: &str = "mast";
@@ -141,6 +143,47 @@ impl Keys {
         format!("{}/*/status", self.ns)
     }
 
+    /// `{ns}/live/{service}/{host}/{replica}`: the liveliness token a mapper
+    /// or policy replica holds while it lives (docs/protocol.md, "Replicas").
+    pub fn live(&self, service: &str, host: &str, replica: &str) -> String {
+        format!("{}/live/{service}/{host}/{replica}", self.ns)
+    }
+
+    /// `{ns}/live/sim/{host}/{replica}/{first}/{count}`: the token of a sim
+    /// replica that holds env ids `first..first + count`.
+    pub fn live_sim(&self, host: &str, replica: &str, first: u32, count: u32) -> String {
+        format!("{}/live/sim/{host}/{replica}/{first}/{count}", self.ns)
+    }
+
+    /// `{ns}/live/{service}/**`: every live replica of `service`.
+    pub fn live_all(&self, service: &str) -> String {
+        format!("{}/live/{service}/**", self.ns)
+    }
+
+    /// The replica a liveliness key names, if `key` is one of [`Keys::live`]
+    /// or [`Keys::live_sim`] in this namespace.
+    pub fn replica_of(&self, key: &str) -> Option<LiveReplica> {
+        let rest = key.strip_prefix(&self.ns)?.strip_prefix("/live/")?;
+        let chunks: Vec<&str> = rest.split('/').collect();
+        let (service, host, replica) = match chunks[..] {
+            [s, h, r] | [s, h, r, _, _] => (s, h, r),
+            _ => return None,
+        };
+        let block = match chunks[..] {
+            [_, _, _, first, count] => Some((first.parse().ok()?, count.parse().ok()?)),
+            _ => None,
+        };
+        if (service == "sim") != block.is_some() {
+            return None;
+        }
+        Some(LiveReplica {
+            service: service.to_string(),
+            host: host.to_string(),
+            replica: replica.to_string(),
+            block,
+        })
+    }
+
     /// The env index in a key of the form `{ns}/{service}/{env}/...`, if the
     /// key has that form.
     pub fn env_of(&self, key: &str) -> Option<u32> {
@@ -149,6 +192,16 @@ impl Keys {
         chunks.next()?;
         chunks.next()?.parse().ok()
     }
+}
+
+/// A replica as its liveliness key names it ([`Keys::replica_of`]).
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct LiveReplica {
+    pub service: String,
+    pub host: String,
+    pub replica: String,
+    /// A sim's env ids: `(first, count)`.
+    pub block: Option<(u32, u32)>,
 }
 
 #[cfg(test)]
@@ -162,6 +215,29 @@ mod tests {
         assert_eq!(k.action(0), "lab/a/policy/0/action");
         assert_eq!(k.status("sim"), "lab/a/sim/status");
         assert_eq!(Keys::default().weights(), "mast/trainer/weights");
+    }
+
+    #[test]
+    fn liveliness_keys_are_parsed_back() {
+        let k = Keys::new("lab/a").unwrap();
+        let p = k.replica_of(&k.live("policy", "host-1", "00ff")).unwrap();
+        assert_eq!(
+            (
+                p.service.as_str(),
+                p.host.as_str(),
+                p.replica.as_str(),
+                p.block
+            ),
+            ("policy", "host-1", "00ff", None)
+        );
+        let s = k.replica_of(&k.live_sim("h", "ab", 8, 4)).unwrap();
+        assert_eq!((s.service.as_str(), s.block), ("sim", Some((8, 4))));
+        // A sim token without its block, a policy token with one, another
+        // namespace, bad numbers: none is a replica.
+        assert_eq!(k.replica_of(&k.live("sim", "h", "ab")), None);
+        assert_eq!(k.replica_of("lab/a/live/policy/h/r/1/2"), None);
+        assert_eq!(k.replica_of("mast/live/policy/h/r"), None);
+        assert_eq!(k.replica_of("lab/a/live/sim/h/r/x/2"), None);
     }
 
     #[test]

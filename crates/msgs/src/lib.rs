@@ -16,7 +16,7 @@ pub mod mpcat40;
 pub mod seed;
 pub mod tensor;
 
-pub use keys::{KeyError, Keys};
+pub use keys::{KeyError, Keys, LiveReplica};
 pub use messages::*;
 pub use tensor::{DType, Tensor, TensorError};
 

@@ -547,6 +547,32 @@ impl Message for Status {
     }
 }
 
+/// Which mapper and policy replica a sim gave an env to: the attachment of
+/// every observation sample of a sim that routes (docs/protocol.md,
+/// "Replicas"). A replica maps or answers an observation only when the
+/// attachment names it, or when there is no attachment (a sim, replay or
+/// tool that does not route: every receiver serves it, as with one replica
+/// of each). A field is `None` while the sim knows no live replica of that
+/// service; the observation is published again when it gets one.
+///
+/// It travels beside the payload, not in it, so that observations stay
+/// bit-identical whichever replicas serve them.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Route {
+    pub version: u16,
+    /// The mapper replica that maps this env's observations.
+    pub mapper: Option<String>,
+    /// The policy replica that answers them.
+    pub policy: Option<String>,
+}
+
+impl Message for Route {
+    const NAME: &'static str = "mast.Route";
+    fn version(&self) -> u16 {
+        self.version
+    }
+}
+
 /// The navigation grid of a scene: which floor cells the agent's centre may
 /// occupy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]

@@ -9,7 +9,8 @@
 //! service that subscribed late still gets it.
 
 use crate::map::{EnvMapper, MapperConfig};
-use mast_bus::{BusConfig, BusError, Node};
+use mast_bus::replica::routed_to;
+use mast_bus::{BusConfig, BusError, Node, Routed};
 use mast_msgs::{decode, encode, MapMsg, Observation, ServiceState};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
@@ -53,10 +54,12 @@ pub async fn run(
     cfg.mapper.validate().map_err(BusError::Service)?;
     let telemetry = Telemetry::start("mapper", &cfg.run_id, &cfg.telemetry)
         .map_err(|e| BusError::Service(e.to_string()))?;
-    let node = Node::open("mapper", &cfg.run_id, &cfg.bus)
+    let mut node = Node::open("mapper", &cfg.run_id, &cfg.bus)
         .await?
         .with_heartbeat(Duration::from_millis(cfg.status_period_ms));
     let obs_sub = node.subscribe(&node.keys().obs_all(), INBOX).await?;
+    // Subscribed first, then announced: sims route envs here from now on.
+    node.announce().await?;
     let mut tick = node.heartbeat();
     tracing::info!(
         "mapping {} into {}x{} maps of {} m cells",
@@ -108,6 +111,18 @@ impl Mapper {
     async fn on_observation(&mut self, sample: zenoh::sample::Sample) -> Result<(), BusError> {
         let node = &mut self.node;
         let key = sample.key_expr().to_string();
+        match routed_to(sample.attachment(), Routed::Mapper, node.replica()) {
+            Ok(true) => {}
+            Ok(false) => {
+                // Another mapper replica maps this env (or none yet).
+                node.count("routed-elsewhere", 1);
+                return Ok(());
+            }
+            Err(e) => {
+                node.reject("obs/route-malformed", &format!("{key}: {e}"));
+                return Ok(());
+            }
+        }
         let obs: Observation = match decode(&sample.payload().to_bytes()) {
             Ok(o) => o,
             Err(e) => {

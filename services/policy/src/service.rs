@@ -16,13 +16,14 @@
 
 use crate::agent::{AgentKind, Loaded, Policy};
 use crate::runtime::PolicySession;
-use mast_bus::{BusConfig, BusError, Node, Rejects};
+use mast_bus::replica::routed_to;
+use mast_bus::{BusConfig, BusError, Node, Rejects, Routed};
 use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
 use mast_msgs::{decode, ActionMsg, MapMsg, Observation, SyncSchedule, WeightsMsg};
 use mast_msgs::{ServiceState, Serving, SyncServing};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -345,13 +346,15 @@ pub async fn run(
     let telemetry = Telemetry::start("policy", &cfg.run_id, &cfg.telemetry)
         .map_err(|e| BusError::Service(e.to_string()))?;
     policy.diagnose_envs(telemetry.envs());
-    let node = Node::open("policy", &cfg.run_id, &cfg.bus)
+    let mut node = Node::open("policy", &cfg.run_id, &cfg.bus)
         .await?
         .with_heartbeat(Duration::from_millis(cfg.status_period_ms));
     let keys = node.keys().clone();
     let obs_sub = node.subscribe(&keys.obs_all(), 4096).await?;
     let map_sub = node.subscribe(&keys.map_all(), 4096).await?;
     let weights_sub = node.subscribe(&keys.weights(), 8).await?;
+    // Subscribed first, then announced: sims route envs here from now on.
+    node.announce().await?;
     let (loaded_tx, loaded_rx) = flume::bounded(4);
     let sync = p.swap == SwapMode::Sync && p.agent == AgentKind::Learned;
     if sync {
@@ -368,6 +371,7 @@ pub async fn run(
     );
     let mut service = PolicyService {
         input: mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all())),
+        elsewhere: BTreeSet::new(),
         policy,
         node,
         telemetry,
@@ -445,6 +449,9 @@ struct PolicyService {
     maps: BTreeMap<Key, MapMsg>,
     /// Each env's last answered (episode, step).
     answered: BTreeMap<u32, (u64, u32)>,
+    /// Envs whose sim routes them to another policy replica now
+    /// (docs/protocol.md, "Replicas"): their maps are not kept.
+    elsewhere: BTreeSet<u32>,
     input: mast_bus::IdleWatch,
     /// `policy.swap = sync` with a learned model.
     sync: bool,
@@ -463,6 +470,30 @@ impl PolicyService {
     /// Files an observation to be answered.
     fn on_observation(&mut self, s: &zenoh::sample::Sample) {
         self.input.seen();
+        let Some(env) = self.node.keys().env_of(s.key_expr().as_str()) else {
+            self.node.reject("obs/bad-key", &s.key_expr());
+            return;
+        };
+        match routed_to(s.attachment(), Routed::Policy, self.node.replica()) {
+            Ok(true) => {
+                self.elsewhere.remove(&env);
+            }
+            Ok(false) => {
+                // Another replica answers this env (or none yet): forget
+                // what waits for it here.
+                if self.elsewhere.insert(env) {
+                    self.observations.retain(|k, _| k.0 != env);
+                    self.maps.retain(|k, _| k.0 != env);
+                }
+                self.node.count("routed-elsewhere", 1);
+                return;
+            }
+            Err(e) => {
+                self.node
+                    .reject("obs/route-malformed", &format!("{}: {e}", s.key_expr()));
+                return;
+            }
+        }
         take_observation(
             s,
             &mut self.observations,
@@ -474,6 +505,10 @@ impl PolicyService {
 
     /// Files a map.
     fn on_map(&mut self, s: &zenoh::sample::Sample) {
+        let env = self.node.keys().env_of(s.key_expr().as_str());
+        if env.is_some_and(|e| self.elsewhere.contains(&e)) {
+            return;
+        }
         take_map(s, &mut self.maps, self.node.rejects());
     }
 

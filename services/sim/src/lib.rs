@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod navgrid;
+pub mod routes;
 pub mod service;
 pub mod simulator;
 pub mod task;

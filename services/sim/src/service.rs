@@ -8,8 +8,10 @@
 //! publication. Actions for another run, env, episode or step are dropped
 //! and counted, as are malformed ones; nothing a peer sends stops the loop.
 
+use crate::routes::Pool;
 use crate::simulator::{SimConfig, SimError, Simulator};
-use mast_bus::{encoding_of, BusConfig, BusError, Node, Rejects};
+use mast_bus::replica::{claim_envs, live_replicas, route_attachment};
+use mast_bus::{encoding_of, BusConfig, BusError, EnvBlock, Node, Rejects};
 use mast_msgs::{
     decode, encode, ActionMsg, EpisodeEnd, Keys, Observation, SceneInfo, ServiceState,
 };
@@ -51,11 +53,18 @@ pub enum ServiceError {
     Bus(#[from] BusError),
     #[error("invalid config: {0}")]
     Config(String),
+    /// Another sim holds some of this one's env ids (after a network
+    /// partition healed, or `sim.first_env` set on both); the one with the
+    /// larger replica id stops, so that a restart claims free ids.
+    #[error("{0}")]
+    Displaced(String),
 }
 
 enum Inbound {
     Action(Vec<u8>, String),
     Query(zenoh::query::Query),
+    /// A replica's liveliness token appeared (`true`) or went (`false`).
+    Live(bool, String),
 }
 
 /// Incoming messages wait here; a flood beyond this is dropped and counted.
@@ -66,69 +75,108 @@ pub async fn run(
     cfg: SimServiceConfig,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), ServiceError> {
-    // Checked before the (slow) house build, so a bad one fails at once.
+    // Checked before the claim and the (slow) house build, so a bad one
+    // fails at once.
     Keys::new(&cfg.bus.namespace)
         .map_err(|e| ServiceError::Config(format!("bus.namespace: {e}")))?;
+    cfg.sim.validate().map_err(ServiceError::Config)?;
     let run_id = cfg.run_id.clone();
+    let mut node = Node::open("sim", &run_id, &cfg.bus)
+        .await?
+        .with_heartbeat(Duration::from_millis(cfg.sim.status_period_ms));
+    let keys = node.keys().clone();
+    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
+    let mut sim_cfg = cfg.sim.clone();
+    let block = claim(&mut node, &mut sim_cfg).await?;
     tracing::info!(
-        "building {} envs ({} split, {} houses, {}x{} camera) ...",
+        "building {} envs (ids {}..{}; {} split, {} houses, {}x{} camera) ...",
         cfg.sim.num_envs,
+        block.first,
+        block.end(),
         cfg.sim.split,
         cfg.sim.houses,
         cfg.sim.camera.width,
         cfg.sim.camera.height
     );
-    let sim_cfg = cfg.sim.clone();
     let rid = run_id.clone();
     let sim = tokio::task::spawn_blocking(move || Simulator::new(sim_cfg, &rid))
         .await
         .expect("simulator construction panicked")?;
     let telemetry = Telemetry::start("sim", &run_id, &cfg.telemetry)
         .map_err(|e| ServiceError::Config(e.to_string()))?;
-    let node = Node::open("sim", &run_id, &cfg.bus)
-        .await?
-        .with_heartbeat(Duration::from_millis(cfg.sim.status_period_ms));
-    let keys = node.keys().clone();
-    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
 
     let (tx, mut rx) = mpsc::channel::<Inbound>(INBOX);
-    let action_tx = tx.clone();
-    let rj = node.rejects().clone();
-    let _actions = node
-        .session()
-        .declare_subscriber(keys.action_all())
-        .callback(move |sample| {
-            let bytes = sample.payload().to_bytes().into_owned();
-            if action_tx
-                .try_send(Inbound::Action(bytes, sample.key_expr().to_string()))
-                .is_err()
-            {
-                rj.reject("action/overflow", &"inbox full");
-            }
-        })
-        .await
-        .map_err(zerr)?;
-    let query_tx = tx.clone();
-    let rj = node.rejects().clone();
-    let _scenes = node
-        .session()
-        .declare_queryable(keys.scene_all())
-        .callback(move |query| {
-            if query_tx.try_send(Inbound::Query(query)).is_err() {
-                rj.reject("query/overflow", &"inbox full");
-            }
-        })
-        .await
-        .map_err(zerr)?;
+    // One subscriber and one queryable per env, so that actions and scene
+    // queries for another sim's envs never reach this one.
+    let mut actions = Vec::new();
+    let mut scenes = Vec::new();
+    for env in sim.env_ids() {
+        let action_tx = tx.clone();
+        let rj = node.rejects().clone();
+        actions.push(
+            node.session()
+                .declare_subscriber(keys.action(env))
+                .callback(move |sample| {
+                    let bytes = sample.payload().to_bytes().into_owned();
+                    if action_tx
+                        .try_send(Inbound::Action(bytes, sample.key_expr().to_string()))
+                        .is_err()
+                    {
+                        rj.reject("action/overflow", &"inbox full");
+                    }
+                })
+                .await
+                .map_err(zerr)?,
+        );
+        let query_tx = tx.clone();
+        let rj = node.rejects().clone();
+        scenes.push(
+            node.session()
+                .declare_queryable(keys.scene(env))
+                .callback(move |query| {
+                    if query_tx.try_send(Inbound::Query(query)).is_err() {
+                        rj.reject("query/overflow", &"inbox full");
+                    }
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    // Replicas that live now (history) and every change after.
+    let mut live = Vec::new();
+    for service in ["mapper", "policy", "sim"] {
+        let live_tx = tx.clone();
+        let rj = node.rejects().clone();
+        live.push(
+            node.session()
+                .liveliness()
+                .declare_subscriber(keys.live_all(service))
+                .history(true)
+                .callback(move |sample| {
+                    let alive = sample.kind() == zenoh::sample::SampleKind::Put;
+                    if live_tx
+                        .try_send(Inbound::Live(alive, sample.key_expr().to_string()))
+                        .is_err()
+                    {
+                        rj.reject("live/overflow", &"inbox full");
+                    }
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
     drop(tx);
     let mut publishers = Vec::new();
     let mut episode_pubs = Vec::new();
-    for env in 0..sim.num_envs() {
+    for env in sim.env_ids() {
         publishers.push(node.publisher::<Observation>(keys.obs(env)).await?);
         episode_pubs.push(node.publisher::<EpisodeEnd>(keys.episode_end(env)).await?);
     }
     let n = sim.num_envs() as usize;
     let mut service = SimService {
+        mappers: Pool::new(sim.env_ids()),
+        policies: Pool::new(sim.env_ids()),
+        block,
         sim,
         node,
         telemetry,
@@ -140,10 +188,18 @@ pub async fn run(
         timeout: Duration::from_millis(cfg.sim.action_timeout_ms.max(1)),
     };
     service.start().await?;
-    tracing::info!("serving {} envs on {}", n, keys.obs_all());
+    tracing::info!(
+        "serving envs {}..{} on {} (replica {} on host {})",
+        block.first,
+        block.end(),
+        keys.obs_all(),
+        service.node.replica(),
+        service.node.host()
+    );
 
     let mut tick = service.node.heartbeat();
     let mut resend = tokio::time::interval(service.timeout.min(Duration::from_millis(250)));
+    let mut result = Ok(());
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
@@ -155,7 +211,10 @@ pub async fn run(
                 while let Ok(m) = rx.try_recv() {
                     batch.push(m);
                 }
-                service.on_inbound(batch).await?;
+                if let Err(e) = service.on_inbound(batch).await {
+                    result = Err(e);
+                    break;
+                }
             }
             _ = resend.tick() => service.on_resend_tick().await?,
             _ = tick.tick() => service.on_heartbeat().await?,
@@ -173,7 +232,7 @@ pub async fn run(
         .status(ServiceState::Stopping, "shutting down".into());
     let _ = service.node.send_status(&status).await;
     service.telemetry.close();
-    drop((_actions, _scenes));
+    drop((actions, scenes, live));
     let SimService {
         node,
         publishers,
@@ -182,18 +241,58 @@ pub async fn run(
     } = service;
     drop((publishers, episode_pubs));
     node.close().await;
-    Ok(())
+    result
+}
+
+/// Takes this sim's env ids: `sim.first_env` if set (announced, not
+/// checked), else the lowest free block on the bus ([`claim_envs`]).
+async fn claim(node: &mut Node, sim: &mut SimConfig) -> Result<EnvBlock, ServiceError> {
+    let count = sim.num_envs;
+    let (block, token) = match sim.first_env {
+        Some(first) => {
+            let key = node
+                .keys()
+                .live_sim(node.host(), &node.replica().0, first, count);
+            let token = node
+                .session()
+                .liveliness()
+                .declare_token(key)
+                .await
+                .map_err(|e| BusError::Zenoh(e.to_string()))?;
+            (EnvBlock { first, count }, token)
+        }
+        None => {
+            claim_envs(
+                node.session(),
+                node.keys(),
+                node.host(),
+                node.replica(),
+                count,
+                Duration::from_millis(sim.claim_settle_ms),
+            )
+            .await?
+        }
+    };
+    node.hold_token(token);
+    sim.first_env = Some(block.first);
+    Ok(block)
 }
 
 /// The sim's state between events: the simulator, its publishers, and
 /// what each env last published and when.
 struct SimService {
     sim: Simulator,
+    /// This sim's env ids.
+    block: EnvBlock,
+    /// Which mapper and policy replica serves each env (`routes.rs`).
+    mappers: Pool,
+    policies: Pool,
     node: Node,
     telemetry: Telemetry,
     publishers: Vec<zenoh::pubsub::Publisher<'static>>,
     episode_pubs: Vec<zenoh::pubsub::Publisher<'static>>,
-    /// Last published observation of each env, kept for re-sending.
+    /// Last published observation of each env (by index in the block),
+    /// kept for re-sending.
     last: Vec<Vec<u8>>,
     /// When each env's observation was last published.
     since: Vec<Instant>,
@@ -204,8 +303,22 @@ struct SimService {
 }
 
 impl SimService {
-    /// Publishes every env's first observation.
+    /// Publishes every env's first observation, routed to the replicas
+    /// that live now (so that replicas started together split the envs
+    /// from the first step; the liveliness subscriber reports the same
+    /// ones again, which changes nothing).
     async fn start(&mut self) -> Result<(), ServiceError> {
+        let host = self.node.host().to_string();
+        for service in ["mapper", "policy"] {
+            for r in live_replicas(self.node.session(), self.node.keys(), service).await? {
+                let pool = if service == "mapper" {
+                    &mut self.mappers
+                } else {
+                    &mut self.policies
+                };
+                pool.join(mast_bus::ReplicaId(r.replica), r.host, &host);
+            }
+        }
         let first = tokio::task::block_in_place(|| self.sim.observe_all());
         for obs in first {
             self.publish(obs).await?;
@@ -216,13 +329,16 @@ impl SimService {
     /// Answers the scene queries of a batch of arrivals and steps every env
     /// whose action for its pending step is among them.
     async fn on_inbound(&mut self, batch: Vec<Inbound>) -> Result<(), ServiceError> {
-        let keys = self.node.keys();
+        let keys = self.node.keys().clone();
         let mut actions: Vec<(u32, mast_msgs::Action)> = Vec::new();
+        let mut live = Vec::new();
         for m in batch {
             match m {
-                Inbound::Query(q) => answer_query(&self.sim, keys, q, self.node.rejects()).await,
+                Inbound::Live(alive, key) => live.push((alive, key)),
+                Inbound::Query(q) => answer_query(&self.sim, &keys, q, self.node.rejects()).await,
                 Inbound::Action(bytes, key) => {
-                    let Some(a) = accept_action(&self.sim, keys, &bytes, &key, self.node.rejects())
+                    let Some(a) =
+                        accept_action(&self.sim, &keys, &bytes, &key, self.node.rejects())
                     else {
                         continue;
                     };
@@ -237,9 +353,21 @@ impl SimService {
                 }
             }
         }
-        if actions.is_empty() {
-            return Ok(());
+        // Replicas joining or leaving are taken after this batch's actions:
+        // an action that arrived before its policy's token went is the
+        // answer to the pending observation, which must not then be routed
+        // to another policy too.
+        if !actions.is_empty() {
+            self.step(actions).await?;
         }
+        for (alive, key) in live {
+            self.on_live(alive, &key).await?;
+        }
+        Ok(())
+    }
+
+    /// Steps every env of `actions` and publishes what follows.
+    async fn step(&mut self, actions: Vec<(u32, mast_msgs::Action)>) -> Result<(), ServiceError> {
         self.node.count("steps", actions.len() as u64);
         let out = tokio::task::block_in_place(|| self.sim.step(&actions))?;
         for obs in out {
@@ -254,6 +382,96 @@ impl SimService {
             self.publish(obs).await?;
         }
         Ok(())
+    }
+
+    /// A replica's token appeared or went: mapper and policy replicas join
+    /// or leave the pools (the envs whose replica changed are published
+    /// again with their new route); a sim whose ids overlap this one's is
+    /// a conflict that the larger replica id loses.
+    async fn on_live(&mut self, alive: bool, key: &str) -> Result<(), ServiceError> {
+        let Some(r) = self.node.keys().replica_of(key) else {
+            self.node.reject("live/malformed", &key);
+            return Ok(());
+        };
+        let id = mast_bus::ReplicaId(r.replica.clone());
+        let host = self.node.host().to_string();
+        let moved = match r.service.as_str() {
+            "mapper" | "policy" => {
+                let pool = if r.service == "mapper" {
+                    &mut self.mappers
+                } else {
+                    &mut self.policies
+                };
+                let moved = if alive {
+                    tracing::info!("{} replica {id} on {} joined", r.service, r.host);
+                    pool.join(id, r.host.clone(), &host)
+                } else {
+                    tracing::info!("{} replica {id} on {} left", r.service, r.host);
+                    pool.leave(&id, &host)
+                };
+                // An env that now has no replica of this service is not
+                // published again: nobody would serve it, and the sim's
+                // usual re-send says that it waits.
+                moved
+                    .into_iter()
+                    .filter(|&e| pool.of(e).is_some())
+                    .collect()
+            }
+            "sim" => {
+                let Some((first, count)) = r.block else {
+                    return Ok(());
+                };
+                let theirs = EnvBlock { first, count };
+                if alive && id != *self.node.replica() && theirs.overlaps(&self.block) {
+                    let msg = format!(
+                        "env ids {}..{} of this sim (replica {}) overlap ids {}..{} of sim replica {id} on {}",
+                        self.block.first,
+                        self.block.end(),
+                        self.node.replica(),
+                        theirs.first,
+                        theirs.end(),
+                        r.host
+                    );
+                    if id < *self.node.replica() {
+                        return Err(ServiceError::Displaced(format!(
+                            "{msg}; that one has the smaller id and keeps them: stopping, so that a restart claims free ids"
+                        )));
+                    }
+                    tracing::warn!(
+                        "{msg}; this one has the smaller id and keeps them (the other stops)"
+                    );
+                }
+                Vec::new()
+            }
+            _ => Vec::new(),
+        };
+        for env in moved {
+            self.reroute(env).await?;
+        }
+        Ok(())
+    }
+
+    /// Publishes env `env`'s pending observation again, with its route as
+    /// it is now (its replica changed).
+    async fn reroute(&mut self, env: u32) -> Result<(), ServiceError> {
+        let slot = (env - self.block.first) as usize;
+        if self.last[slot].is_empty() {
+            return Ok(());
+        }
+        self.publishers[slot]
+            .put(self.last[slot].clone())
+            .attachment(self.route(env))
+            .await
+            .map_err(|e| BusError::Zenoh(e.to_string()))?;
+        self.since[slot] = Instant::now();
+        self.node.count("rerouted", 1);
+        self.node.count("observations", 1);
+        Ok(())
+    }
+
+    /// Env `env`'s route, encoded for the observation's attachment.
+    fn route(&self, env: u32) -> Vec<u8> {
+        route_attachment(self.mappers.of(env), self.policies.of(env))
     }
 
     /// Counts, logs and publishes an episode's end.
@@ -272,7 +490,7 @@ impl SimService {
             m.spl,
             m.steps
         );
-        self.episode_pubs[end.header.env_id as usize]
+        self.episode_pubs[(end.header.env_id - self.block.first) as usize]
             .put(encode(&end))
             .await
             .map_err(|e| BusError::Zenoh(e.to_string()))?;
@@ -286,20 +504,22 @@ impl SimService {
     /// Publishes again the observation of every env that has waited
     /// [`SimService::timeout`] for its action.
     async fn on_resend_tick(&mut self) -> Result<(), ServiceError> {
-        for env in 0..self.sim.num_envs() as usize {
-            let waited = self.since[env].elapsed();
-            if waited >= self.timeout && !self.last[env].is_empty() {
-                let (episode, step) = self.sim.pending(env as u32);
+        for env in self.sim.env_ids() {
+            let slot = (env - self.block.first) as usize;
+            let waited = self.since[slot].elapsed();
+            if waited >= self.timeout && !self.last[slot].is_empty() {
+                let (episode, step) = self.sim.pending(env);
                 tracing::warn!(
                     "env {env}: no action for episode {episode} step {step} after {:.1} s; \
                      publishing the observation again",
                     waited.as_secs_f32()
                 );
-                self.publishers[env]
-                    .put(self.last[env].clone())
+                self.publishers[slot]
+                    .put(self.last[slot].clone())
+                    .attachment(self.route(env))
                     .await
                     .map_err(|e| BusError::Zenoh(e.to_string()))?;
-                self.since[env] = Instant::now();
+                self.since[slot] = Instant::now();
                 self.node.count("resent", 1);
                 self.node.count("observations", 1);
             }
@@ -326,15 +546,23 @@ impl SimService {
     /// Logs and publishes an observation and keeps it for re-sending.
     async fn publish(&mut self, obs: Observation) -> Result<(), ServiceError> {
         log_observation(&self.telemetry, &self.sim, &obs);
-        let env = obs.header.env_id as usize;
+        let env = obs.header.env_id;
+        if obs.header.step == 0 {
+            // An episode starts: the env may move to a less loaded replica.
+            let host = self.node.host().to_string();
+            self.mappers.rebalance(env, &host);
+            self.policies.rebalance(env, &host);
+        }
+        let slot = (env - self.block.first) as usize;
         let bytes = encode(&obs);
-        self.publishers[env]
+        self.publishers[slot]
             .put(bytes.clone())
+            .attachment(self.route(env))
             .await
             .map_err(|e| BusError::Zenoh(e.to_string()))?;
         // A final observation expects no action: keep waiting on the next one.
-        self.last[env] = bytes;
-        self.since[env] = Instant::now();
+        self.last[slot] = bytes;
+        self.since[slot] = Instant::now();
         self.node.count("observations", 1);
         Ok(())
     }
@@ -388,10 +616,10 @@ fn accept_action(
         );
         return None;
     }
-    if h.env_id >= sim.num_envs() {
+    if !sim.holds(h.env_id) {
         rejects.reject(
             "action/unknown-env",
-            &format!("env {} of {}", h.env_id, sim.num_envs()),
+            &format!("env {}, this sim holds {:?}", h.env_id, sim.env_ids()),
         );
         return None;
     }
@@ -411,7 +639,7 @@ fn accept_action(
 
 async fn answer_query(sim: &Simulator, keys: &Keys, query: zenoh::query::Query, rejects: &Rejects) {
     let key = query.key_expr().to_string();
-    let Some(env) = keys.env_of(&key).filter(|&e| e < sim.num_envs()) else {
+    let Some(env) = keys.env_of(&key).filter(|&e| sim.holds(e)) else {
         rejects.reject("query/unknown-env", &key);
         let _ = query.reply_err(format!("no env at {key}")).await;
         return;

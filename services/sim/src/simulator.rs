@@ -3,15 +3,21 @@
 //! [`Observation`]s. The service ([`crate::service`]) moves these over Zenoh;
 //! tests and tools drive it directly.
 //!
-//! Episode schedule: env `e`'s `k`-th episode is dataset episode
-//! `g = episode_offset + k·num_envs + e`, played in house
+//! Env ids: a simulator holds `num_envs` consecutive ids from `first_env`
+//! (0 unless a block was claimed on the bus; docs/protocol.md, "Replicas").
+//!
+//! Episode schedule: env `first_env + e`'s `k`-th episode is dataset episode
+//! `g = episode_offset + first_env·2^17 + k·num_envs + e`, played in house
 //! `first_house + g mod houses` as that house's episode number
-//! `g div houses`. An episode is a pure function of (split, house, index).
+//! `g div houses`. An episode is a pure function of (split, house, index),
+//! and sims holding different blocks play different episodes (a block
+//! would reach the next one's after 2^17 episodes per env).
 
 use crate::camera::{self, CameraSpec};
 use crate::navgrid::{NavGrid, NavParams};
 use crate::task::{sample_episode, Episode, EpisodeSpec, NoEpisode, StepOutcome, TaskParams};
 use crate::world::World;
+use mast_bus::replica::MAX_ENV_ID;
 use mast_msgs::seed::splitmix64;
 use mast_msgs::{
     Action, EpisodeInfo, EpisodeRef, Header, NavGridInfo, ObjectInfo, Observation, SceneInfo,
@@ -40,6 +46,14 @@ pub struct SimConfig {
     pub first_house: u32,
     /// Shifts the dataset episodes the envs play (see the schedule). Default 0.
     pub episode_offset: u64,
+    /// First env id of this sim's block. Default none: `mast-sim` claims
+    /// the lowest free block of `num_envs` ids on the bus, so replicas
+    /// started alike hold disjoint ids (docs/protocol.md, "Replicas"); the
+    /// simulator alone starts at 0.
+    pub first_env: Option<u32>,
+    /// How long a claimed block is held before the sim looks for a rival
+    /// claim made at the same moment, ms (docs/sim.md). Default 300.
+    pub claim_settle_ms: u64,
     /// Play every episode in this glTF/OBJ scene instead of generated houses.
     pub scene_file: Option<PathBuf>,
     /// Worker threads for rendering; 0 = one per core. Default 0.
@@ -63,6 +77,8 @@ impl Default for SimConfig {
             houses: 100,
             first_house: 0,
             episode_offset: 0,
+            first_env: None,
+            claim_settle_ms: 300,
             scene_file: None,
             threads: 0,
             action_timeout_ms: 2000,
@@ -103,6 +119,13 @@ impl SimConfig {
         }
         if self.houses == 0 {
             return bad("sim.houses must be at least 1".into());
+        }
+        if self.first_env.unwrap_or(0) as u64 + self.num_envs as u64 > MAX_ENV_ID as u64 {
+            return bad(format!(
+                "sim.first_env + sim.num_envs must be at most {MAX_ENV_ID}, got {} + {}",
+                self.first_env.unwrap_or(0),
+                self.num_envs
+            ));
         }
         self.camera.validate()?;
         let t = &self.task;
@@ -247,9 +270,9 @@ impl Simulator {
             envs: Vec::new(),
             pool,
         };
+        let ids = sim.env_ids();
         let envs: Result<Vec<Env>, SimError> = sim.pool.install(|| {
-            (0..sim.cfg.num_envs)
-                .into_par_iter()
+            ids.into_par_iter()
                 .map(|id| sim.start_episode(id, 0))
                 .collect()
         });
@@ -265,6 +288,31 @@ impl Simulator {
     /// Number of envs.
     pub fn num_envs(&self) -> u32 {
         self.envs.len() as u32
+    }
+
+    /// The first env id this simulator holds.
+    pub fn first_env(&self) -> u32 {
+        self.cfg.first_env.unwrap_or(0)
+    }
+
+    /// The env ids this simulator holds, `first_env..first_env + num_envs`.
+    pub fn env_ids(&self) -> std::ops::Range<u32> {
+        self.first_env()..self.first_env() + self.cfg.num_envs
+    }
+
+    /// Whether env id `env` is one of this simulator's.
+    pub fn holds(&self, env: u32) -> bool {
+        self.env_ids().contains(&env)
+    }
+
+    /// The index of env id `env` among this simulator's envs.
+    fn slot(&self, env: u32) -> usize {
+        assert!(
+            self.holds(env),
+            "env {env} is not one of {:?}",
+            self.env_ids()
+        );
+        (env - self.first_env()) as usize
     }
 
     /// The run id stamped on observations.
@@ -297,7 +345,11 @@ impl Simulator {
 
     /// The dataset (house, index) of env `env`'s episode `k`.
     pub fn schedule(&self, env: u32, k: u64) -> (u32, u32) {
-        let g = self.cfg.episode_offset + k * self.cfg.num_envs as u64 + env as u64;
+        let first = self.first_env() as u64;
+        let g = self.cfg.episode_offset
+            + (first << 17)
+            + k * self.cfg.num_envs as u64
+            + (env as u64 - first);
         let houses = if self.file_house.is_some() {
             1
         } else {
@@ -329,12 +381,13 @@ impl Simulator {
 
     /// The current observation of env `env`.
     pub fn observe_env(&self, env: u32) -> Observation {
-        self.pool.install(|| self.observe(&self.envs[env as usize]))
+        self.pool
+            .install(|| self.observe(&self.envs[self.slot(env)]))
     }
 
     /// The step env `env` is waiting an action for: `(episode_id, step)`.
     pub fn pending(&self, env: u32) -> (u64, u32) {
-        let e = &self.envs[env as usize];
+        let e = &self.envs[self.slot(env)];
         (e.episode_id, e.episode.steps)
     }
 
@@ -367,7 +420,7 @@ impl Simulator {
     pub fn step(&mut self, actions: &[(u32, Action)]) -> Result<Vec<Observation>, SimError> {
         let mut wanted: Vec<Option<Action>> = vec![None; self.envs.len()];
         for &(env, a) in actions {
-            wanted[env as usize] = Some(a);
+            wanted[self.slot(env)] = Some(a);
         }
         let task = self.cfg.task.clone();
         let mut envs = std::mem::take(&mut self.envs);
@@ -393,7 +446,7 @@ impl Simulator {
 
     /// The scene and current episode of env `env`.
     pub fn scene_info(&self, env: u32) -> SceneInfo {
-        let e = &self.envs[env as usize];
+        let e = &self.envs[self.slot(env)];
         let grid = &e.house.grid;
         let spec = &e.episode.spec;
         let (d, w) = (grid.depth as u32, grid.width as u32);
@@ -562,6 +615,42 @@ mod tests {
             },
             ..SimConfig::default()
         }
+    }
+
+    #[test]
+    fn a_block_of_env_ids_plays_its_own_episodes() {
+        let lone = Simulator::new(small(2, 1), "b").unwrap();
+        let mut cfg = small(2, 1);
+        cfg.first_env = Some(4);
+        let mut block = Simulator::new(cfg, "b").unwrap();
+        assert_eq!(lone.env_ids(), 0..2);
+        assert_eq!(block.env_ids(), 4..6);
+        assert!(block.holds(5) && !block.holds(0) && !block.holds(6));
+        let ids = |o: &[Observation]| o.iter().map(|o| o.header.env_id).collect::<Vec<_>>();
+        assert_eq!(ids(&block.observe_all()), vec![4, 5]);
+        let out = block.step(&[(5, Action::TurnLeft)]).unwrap();
+        assert_eq!(ids(&out), vec![5]);
+        assert_eq!(block.pending(5), (0, 1));
+        assert_eq!(block.scene_info(4).env_id, 4);
+        // The first block's schedule is a lone sim's as it always was,
+        // g = k·n + e over 3 houses: env 1's episode 3 is g = 7.
+        assert_eq!(lone.schedule(1, 3), (1, 2));
+        // A block at 4 starts at g = 4·2^17, and shares no episode with
+        // the first block within 1000 episodes per env.
+        let g = 4u64 << 17;
+        assert_eq!(block.schedule(4, 0), ((g % 3) as u32, (g / 3) as u32));
+        let of = |sim: &Simulator| -> std::collections::HashSet<(u32, u32)> {
+            sim.env_ids()
+                .flat_map(|e| (0..1000).map(move |k| (e, k)))
+                .map(|(e, k)| sim.schedule(e, k))
+                .collect()
+        };
+        assert!(of(&lone).is_disjoint(&of(&block)));
+        // Ids past the limit are refused by name.
+        let mut cfg = small(2, 1);
+        cfg.first_env = Some(MAX_ENV_ID - 1);
+        let err = Simulator::new(cfg, "b").err().unwrap().to_string();
+        assert!(err.contains("sim.first_env + sim.num_envs"), "{err}");
     }
 
     fn rollout(cfg: SimConfig, steps: usize) -> Vec<Vec<u8>> {

@@ -10,6 +10,13 @@
 //! revealed share of map `t+1`. Messages may arrive in any order; a
 //! transition is taken once all its parts are here, in step order.
 //!
+//! Which envs: in the synchronous mode exactly `0..envs`, one sequence of
+//! each per rollout. Otherwise ([`Collector::learn_from_any_envs`]) every
+//! env id that publishes is collected, a rollout takes one sequence of
+//! each env collected, however many there are now, and an env that has
+//! been silent for a while (its sim died) is retired, its unfinished
+//! sequence dropped and counted ([`Collector::retire_silent`]).
+//!
 //! A sequence starts at an episode's first step, or mid-episode where the
 //! previous action is known (after the trainer starts late), so the GRU's
 //! input is always right. Actions without behaviour info (baseline agents)
@@ -21,6 +28,7 @@ use mast_model::features::{self, Interface};
 use mast_model::NO_ACTION;
 use mast_msgs::{ActionMsg, EpisodeMetrics, MapMsg, Observation, RewardTerms};
 use std::collections::{BTreeMap, VecDeque};
+use std::time::{Duration, Instant};
 use tch::{Device, Tensor};
 
 /// How a variant's reward is made from the published terms.
@@ -137,7 +145,12 @@ struct EnvQueue {
     steps: Vec<Step>,
     h0: Option<Vec<f32>>,
     ready: VecDeque<Sequence>,
+    /// When the env's last observation arrived.
+    last_seen: Option<Instant>,
 }
+
+/// The largest env id collected from (sims claim ids below it).
+const MAX_ENV_ID: u32 = 16_384;
 
 /// A finished episode, for progress and logs.
 #[derive(Debug, Clone, PartialEq)]
@@ -163,6 +176,8 @@ pub struct Collector {
     pub transitions: u64,
     /// Sync mode: a sequence holds one model's actions only.
     one_model: bool,
+    /// Collect every env that publishes, not `0..envs`.
+    any_envs: bool,
 }
 
 /// A message the collector cannot use.
@@ -182,6 +197,54 @@ impl Collector {
             skipped: BTreeMap::new(),
             transitions: 0,
             one_model: false,
+            any_envs: false,
+        }
+    }
+
+    /// Collects from every env id that publishes (below 16 384), not just
+    /// `0..envs`; a rollout holds one sequence of each env collected (see
+    /// the module doc). What the asynchronous trainer does: sim replicas
+    /// may come and go.
+    pub fn learn_from_any_envs(mut self) -> Collector {
+        self.any_envs = true;
+        self
+    }
+
+    /// Retires every env whose last observation is older than `silence` at
+    /// `now` (its sim died or was cut off): its unfinished steps and
+    /// finished sequences are dropped, counted as `retired-steps-dropped`.
+    /// Returns the envs retired. Only in [`Collector::learn_from_any_envs`]
+    /// mode; an env that publishes again is collected afresh.
+    pub fn retire_silent(&mut self, now: Instant, silence: Duration) -> Vec<u32> {
+        if !self.any_envs {
+            return Vec::new();
+        }
+        let gone: Vec<u32> = self
+            .queues
+            .iter()
+            .filter(|(_, q)| q.last_seen.is_some_and(|t| now.duration_since(t) > silence))
+            .map(|(&e, _)| e)
+            .collect();
+        for e in &gone {
+            let q = self.queues.remove(e).expect("listed");
+            let dropped = q.steps.len() + q.ready.iter().map(|s| s.steps.len()).sum::<usize>();
+            *self.skipped.entry("retired-envs").or_default() += 1;
+            *self.skipped.entry("retired-steps-dropped").or_default() += dropped as u64;
+            self.returns.remove(e);
+            tracing::info!(
+                "env {e}: silent for {:.1} s, retired ({dropped} steps dropped)",
+                silence.as_secs_f32()
+            );
+        }
+        gone
+    }
+
+    /// The env ids a rollout takes a sequence of now.
+    fn rollout_envs(&self) -> Vec<u32> {
+        if self.any_envs {
+            self.queues.keys().copied().collect()
+        } else {
+            (0..self.envs as u32).collect()
         }
     }
 
@@ -202,6 +265,17 @@ impl Collector {
     }
 
     fn env(&mut self, env: u32) -> Result<&mut EnvQueue, Unusable> {
+        if self.any_envs {
+            if env >= MAX_ENV_ID {
+                *self.skipped.entry("env-out-of-range").or_default() += 1;
+                return Err(Unusable(format!("env {env} is not below {MAX_ENV_ID}")));
+            }
+            // A queue a map or an action opens is retired too if no
+            // observation ever follows (a late message of a retired env).
+            let q = self.queues.entry(env).or_default();
+            q.last_seen.get_or_insert_with(Instant::now);
+            return Ok(q);
+        }
         if env as usize >= self.envs {
             *self.skipped.entry("env-out-of-range").or_default() += 1;
             return Err(Unusable(format!(
@@ -251,6 +325,7 @@ impl Collector {
         }
         let q = self.queues.get_mut(&h.env_id).expect("env queue");
         q.latest = q.latest.max(Some(key));
+        q.last_seen = Some(Instant::now());
         q.obs.insert(
             (h.episode_id, h.step),
             ObsPart {
@@ -487,14 +562,21 @@ impl Collector {
 
     /// Whether every env has a sequence ready.
     pub fn rollout_ready(&self) -> bool {
-        (0..self.envs as u32).all(|e| self.queues.get(&e).is_some_and(|q| !q.ready.is_empty()))
+        let envs = self.rollout_envs();
+        !envs.is_empty()
+            && envs
+                .iter()
+                .all(|e| self.queues.get(e).is_some_and(|q| !q.ready.is_empty()))
     }
 
-    /// Steps each env still needs before the next rollout (for "waiting" messages).
+    /// Steps collected for the next rollout, and the steps it needs (for
+    /// "waiting" messages).
     pub fn progress(&self) -> (usize, usize) {
-        let have: usize = (0..self.envs as u32)
+        let envs = self.rollout_envs();
+        let have: usize = envs
+            .iter()
             .map(|e| {
-                self.queues.get(&e).map_or(0, |q| {
+                self.queues.get(e).map_or(0, |q| {
                     if q.ready.is_empty() {
                         q.steps.len()
                     } else {
@@ -503,7 +585,7 @@ impl Collector {
                 })
             })
             .sum();
-        (have, self.envs * self.steps)
+        (have, envs.len().max(1) * self.steps)
     }
 
     /// The next rollout (one sequence from each env), if every env has one.
@@ -511,7 +593,9 @@ impl Collector {
         if !self.rollout_ready() {
             return None;
         }
-        let seqs: Vec<Sequence> = (0..self.envs as u32)
+        let seqs: Vec<Sequence> = self
+            .rollout_envs()
+            .into_iter()
             .map(|e| {
                 self.queues
                     .get_mut(&e)

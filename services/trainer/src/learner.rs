@@ -34,6 +34,9 @@ pub struct Saving {
     pub models: PathBuf,
     /// The trainer's configuration, stored in each checkpoint.
     pub config: serde_json::Value,
+    /// The run's budget (`trainer.total_steps`): a checkpoint is written
+    /// after the update that reaches it.
+    pub total_steps: u64,
 }
 
 /// The running learner thread (see the module doc).
@@ -107,8 +110,9 @@ fn update(
     if saving.models_every > 0 && learner.updates % saving.models_every == 0 {
         save_model_snapshot(&saving.models, learner.updates, &model.bytes)?;
     }
-    let due =
-        learner.updates % saving.every.max(1) == 0 || learner.updates >= learner.total_updates;
+    let due = learner.updates % saving.every.max(1) == 0
+        || learner.updates >= learner.total_updates
+        || env_steps >= saving.total_steps;
     let checkpoint = if due {
         let state = CheckpointState {
             updates: learner.updates,

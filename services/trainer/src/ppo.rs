@@ -445,7 +445,10 @@ impl Learner {
             .map(|(_, p)| p.shallow_clone())
             .collect();
         let refs: Vec<&Tensor> = params.iter().collect();
-        let per_mb = b / cfg.minibatches as usize;
+        // Sequences per minibatch. `b` is a multiple of `minibatches` for a
+        // fixed env set (ppo.validate); a rollout of however many envs are
+        // live now gets minibatches of this size and one smaller remainder.
+        let per_mb = b.div_ceil(cfg.minibatches as usize).max(1);
         let mut stats = UpdateStats {
             update: self.updates + 1,
             learning_rate: lr,

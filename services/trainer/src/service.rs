@@ -44,9 +44,18 @@ pub struct TrainerConfig {
     pub variant: Variant,
     /// Network sizes. Default `cpu`.
     pub preset: Preset,
-    /// Envs the sim runs (ids `0..envs`); one rollout takes `T` steps of each.
-    /// Default 4.
+    /// Envs the sims run. In the synchronous mode exactly ids `0..envs`,
+    /// `T` steps of each per rollout; otherwise the size the budget's
+    /// updates and the learning-rate schedule are counted in, while a
+    /// rollout takes `T` steps of every env that publishes (replicas may
+    /// come and go). Default 4.
     pub envs: u32,
+    /// An env silent this long (ms) is retired: its sim died or was cut
+    /// off, so its unfinished steps are dropped (counted,
+    /// `skipped/retired-steps-dropped`) and the next rollout goes on
+    /// without it. Default 5000: a live sim publishes at least every
+    /// `sim.action_timeout_ms` (2000).
+    pub env_silence_ms: u64,
     /// Stop after learning from this many env steps. Default 100 000.
     pub total_steps: u64,
     /// Seed of the initial weights; the policy's `init_seed` with the same
@@ -101,6 +110,7 @@ impl Default for TrainerConfig {
             variant: Variant::Mast,
             preset: Preset::Cpu,
             envs: 4,
+            env_silence_ms: 5000,
             total_steps: 100_000,
             init_seed: 0,
             seed: 0,
@@ -350,6 +360,8 @@ pub async fn run(
     );
     if t.sync {
         collector = collector.one_model_per_sequence();
+    } else {
+        collector = collector.learn_from_any_envs();
     }
     if updates >= total_updates {
         // Only an auto-resumed run gets here (build_learner refuses the rest).
@@ -376,6 +388,7 @@ pub async fn run(
         models_every: t.keep_models_every,
         models: t.out_dir.join("models"),
         config: serde_json::to_value(&cfg).expect("config serialises"),
+        total_steps: t.total_steps,
     };
     let learner = LearnerThread::spawn(learner, saving, env_steps)
         .map_err(|e| BusError::Service(format!("learner thread: {e}")))?;
@@ -427,6 +440,7 @@ pub async fn run(
             .map_or(0, |d| d.as_nanos() as u64)
             ^ ((std::process::id() as u64) << 32),
         busy: false,
+        in_flight_steps: 0,
         started: Instant::now(),
         steps_at_last: (env_steps, Instant::now()),
         last_wait_note: Instant::now(),
@@ -507,6 +521,8 @@ struct TrainerService {
     first_published: bool,
     /// The learner thread has a rollout.
     busy: bool,
+    /// Env steps of the rollout the learner has.
+    in_flight_steps: u64,
     started: Instant,
     /// (env steps, when) at the last update, for the rate.
     steps_at_last: (u64, Instant),
@@ -539,13 +555,14 @@ impl TrainerService {
     /// Hands a complete rollout to the learner thread, when it is idle
     /// and budget is left (before each event).
     async fn hand_over_rollout(&mut self) -> Result<(), BusError> {
-        if self.busy || self.updates >= self.total_updates {
+        if self.busy || self.budget_spent() {
             return Ok(());
         }
         let Some(r) = self.collector.take_rollout(Device::Cpu) else {
             return Ok(());
         };
         self.busy = true;
+        self.in_flight_steps = (r.steps * r.envs) as u64;
         if !self.learner.submit(r, self.episodes.total).await {
             return Err(BusError::Service("the learner thread stopped".into()));
         }
@@ -655,7 +672,7 @@ impl TrainerService {
         self.busy = false;
         let u = done.map_err(BusError::Service)?;
         self.updates = u.stats.update;
-        self.env_steps += self.steps as u64 * self.t.envs as u64;
+        self.env_steps += self.in_flight_steps;
         self.current = (self.updates, u.model);
         self.publish_current().await?;
         let (updates, env_steps) = (self.updates, self.env_steps);
@@ -704,15 +721,24 @@ impl TrainerService {
             self.total_updates, self.episodes.total, st.policy_loss, st.value_loss, st.entropy, st.approx_kl, u.seconds,
             u.checkpoint.as_ref().map(|c| format!(" | {}", c.display())).unwrap_or_default()
         );
-        if updates >= self.total_updates && self.t.exit_when_done {
+        if self.budget_spent() && self.t.exit_when_done {
             tracing::info!("budget of {} env steps spent: done", self.t.total_steps);
             return Ok(Flow::Stop);
         }
         Ok(Flow::Go)
     }
 
+    /// Whether the run has learned from `trainer.total_steps` env steps
+    /// (or done its updates: with envs coming and going a rollout may hold
+    /// more or fewer steps than `trainer.envs` of them).
+    fn budget_spent(&self) -> bool {
+        self.env_steps >= self.t.total_steps
+    }
+
     /// The status heartbeat, with the run's counts.
     async fn on_heartbeat(&mut self) -> Result<Flow, BusError> {
+        self.collector
+            .retire_silent(Instant::now(), Duration::from_millis(self.t.env_silence_ms));
         let (have, need) = self.collector.progress();
         if !self.busy && have == 0 && self.last_wait_note.elapsed() > Duration::from_secs(10) {
             tracing::info!("waiting for data: no complete transition yet from {} (are the sim and a learning policy running?)", self.node.keys().obs_all());
