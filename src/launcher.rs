@@ -147,20 +147,20 @@ pub async fn open_router_with(
     listen: &str,
     zenoh_config: Option<PathBuf>,
 ) -> Result<zenoh::Session, BusError> {
-    open_linked_router(listen, &[], zenoh_config).await
+    open_linked_router(&[listen.to_string()], &[], zenoh_config).await
 }
 
 /// A router on `listen` that also links to the routers at `connect`
 /// (one bus across hosts: each host's services join their own router,
 /// and the routers route between each other).
 pub async fn open_linked_router(
-    listen: &str,
+    listen: &[String],
     connect: &[String],
     zenoh_config: Option<PathBuf>,
 ) -> Result<zenoh::Session, BusError> {
     let bus = BusConfig {
         mode: Mode::Router,
-        listen: vec![listen.to_string()],
+        listen: listen.to_vec(),
         connect: connect.to_vec(),
         zenoh_config,
         ..BusConfig::default()
@@ -649,13 +649,23 @@ async fn stop_group(group: &mut [&mut Running]) {
 
 /// `mast router`: only the router, for running single services by hand.
 pub async fn router_only(
-    listen: Option<String>,
+    listen: Vec<String>,
     zenoh_config: Option<PathBuf>,
     connect: &[String],
     certs: Option<PathBuf>,
     namespace: &str,
 ) -> anyhow::Result<()> {
-    let listen = router_endpoint(listen.as_deref(), certs.is_some());
+    let all = if listen.is_empty() {
+        vec![router_endpoint(None, certs.is_some())]
+    } else {
+        listen
+    };
+    anyhow::ensure!(
+        certs.is_none() || all.len() == 1,
+        "a secure router (--certs) listens on one endpoint; got --listen {}",
+        all.join(" --listen ")
+    );
+    let listen = all[0].clone();
     let session = match &certs {
         Some(dir) => {
             let s = open_secure_router(&listen, dir, &Keys::new(namespace)?).await?;
@@ -667,12 +677,13 @@ pub async fn router_only(
             s
         }
         None => {
-            let s = open_linked_router(&listen, connect, zenoh_config).await?;
+            let s = open_linked_router(&all, connect, zenoh_config).await?;
+            let on = all.join(", ");
             if connect.is_empty() {
-                tracing::info!("router listening on {listen}; Ctrl-C to stop");
+                tracing::info!("router listening on {on}; Ctrl-C to stop");
             } else {
                 tracing::info!(
-                    "router listening on {listen}, linked to {}; Ctrl-C to stop",
+                    "router listening on {on}, linked to {}; Ctrl-C to stop",
                     connect.join(", ")
                 );
             }

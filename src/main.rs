@@ -72,9 +72,11 @@ enum Command {
     /// Run only the Zenoh router (to start services one by one).
     Router {
         /// Endpoint to listen on [default: tcp/127.0.0.1:7447, or
-        /// quic/127.0.0.1:7447 with --certs].
+        /// quic/127.0.0.1:7447 with --certs]; repeatable (a host's router
+        /// on loopback for its services and on its address for the other
+        /// routers).
         #[arg(long)]
-        listen: Option<String>,
+        listen: Vec<String>,
         /// A Zenoh JSON5 file to start from (access control, …); `--listen`
         /// and router mode are applied on top (see docker/zenoh-acl.json5).
         #[arg(long, value_name = "FILE.json5", conflicts_with = "certs")]

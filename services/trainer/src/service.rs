@@ -441,6 +441,7 @@ pub async fn run(
             ^ ((std::process::id() as u64) << 32),
         busy: false,
         in_flight_steps: 0,
+        in_flight_envs: 0,
         started: Instant::now(),
         steps_at_last: (env_steps, Instant::now()),
         last_wait_note: Instant::now(),
@@ -521,8 +522,9 @@ struct TrainerService {
     first_published: bool,
     /// The learner thread has a rollout.
     busy: bool,
-    /// Env steps of the rollout the learner has.
+    /// Env steps of the rollout the learner has, and its envs.
     in_flight_steps: u64,
+    in_flight_envs: usize,
     started: Instant,
     /// (env steps, when) at the last update, for the rate.
     steps_at_last: (u64, Instant),
@@ -563,6 +565,7 @@ impl TrainerService {
         };
         self.busy = true;
         self.in_flight_steps = (r.steps * r.envs) as u64;
+        self.in_flight_envs = r.envs;
         if !self.learner.submit(r, self.episodes.total).await {
             return Err(BusError::Service("the learner thread stopped".into()));
         }
@@ -684,6 +687,8 @@ impl TrainerService {
         let line = serde_json::json!({
             "update": updates,
             "env_steps": env_steps,
+            // The envs this update learned from (replicas come and go).
+            "rollout_envs": self.in_flight_envs,
             "seconds": self.started.elapsed().as_secs_f64(),
             "steps_per_second": rate,
             "update_seconds": u.seconds,
