@@ -85,7 +85,6 @@ pub async fn run(
         .await?
         .with_heartbeat(Duration::from_millis(cfg.sim.status_period_ms));
     let keys = node.keys().clone();
-    let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
     let mut sim_cfg = cfg.sim.clone();
     let block = claim(&mut node, &mut sim_cfg).await?;
     tracing::info!(
@@ -106,66 +105,7 @@ pub async fn run(
         .map_err(|e| ServiceError::Config(e.to_string()))?;
 
     let (tx, mut rx) = mpsc::channel::<Inbound>(INBOX);
-    // One subscriber and one queryable per env, so that actions and scene
-    // queries for another sim's envs never reach this one.
-    let mut actions = Vec::new();
-    let mut scenes = Vec::new();
-    for env in sim.env_ids() {
-        let action_tx = tx.clone();
-        let rj = node.rejects().clone();
-        actions.push(
-            node.session()
-                .declare_subscriber(keys.action(env))
-                .callback(move |sample| {
-                    let bytes = sample.payload().to_bytes().into_owned();
-                    if action_tx
-                        .try_send(Inbound::Action(bytes, sample.key_expr().to_string()))
-                        .is_err()
-                    {
-                        rj.reject("action/overflow", &"inbox full");
-                    }
-                })
-                .await
-                .map_err(zerr)?,
-        );
-        let query_tx = tx.clone();
-        let rj = node.rejects().clone();
-        scenes.push(
-            node.session()
-                .declare_queryable(keys.scene(env))
-                .callback(move |query| {
-                    if query_tx.try_send(Inbound::Query(query)).is_err() {
-                        rj.reject("query/overflow", &"inbox full");
-                    }
-                })
-                .await
-                .map_err(zerr)?,
-        );
-    }
-    // Replicas that live now (history) and every change after.
-    let mut live = Vec::new();
-    for service in ["mapper", "policy", "sim"] {
-        let live_tx = tx.clone();
-        let rj = node.rejects().clone();
-        live.push(
-            node.session()
-                .liveliness()
-                .declare_subscriber(keys.live_all(service))
-                .history(true)
-                .callback(move |sample| {
-                    let alive = sample.kind() == zenoh::sample::SampleKind::Put;
-                    if live_tx
-                        .try_send(Inbound::Live(alive, sample.key_expr().to_string()))
-                        .is_err()
-                    {
-                        rj.reject("live/overflow", &"inbox full");
-                    }
-                })
-                .await
-                .map_err(zerr)?,
-        );
-    }
-    drop(tx);
+    let inputs = Inputs::declare(&node, sim.env_ids(), tx).await?;
     let mut publishers = Vec::new();
     let mut episode_pubs = Vec::new();
     for env in sim.env_ids() {
@@ -232,7 +172,7 @@ pub async fn run(
         .status(ServiceState::Stopping, "shutting down".into());
     let _ = service.node.send_status(&status).await;
     service.telemetry.close();
-    drop((actions, scenes, live));
+    drop(inputs);
     let SimService {
         node,
         publishers,
@@ -242,6 +182,78 @@ pub async fn run(
     drop((publishers, episode_pubs));
     node.close().await;
     result
+}
+
+/// What feeds the sim's inbox: per env an action subscriber and a scene
+/// queryable (so that actions and queries for another sim's envs never
+/// reach this one), and the liveliness subscribers that follow the
+/// replicas (with history: those that live now, then every change).
+struct Inputs {
+    _actions: Vec<zenoh::pubsub::Subscriber<()>>,
+    _scenes: Vec<zenoh::query::Queryable<()>>,
+    _live: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl Inputs {
+    async fn declare(
+        node: &Node,
+        envs: std::ops::Range<u32>,
+        tx: mpsc::Sender<Inbound>,
+    ) -> Result<Inputs, BusError> {
+        let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
+        let keys = node.keys();
+        // Each callback forwards into the inbox; a full inbox drops and
+        // counts (`dropped/{kind}/overflow`), never blocks Zenoh.
+        let forward = |kind: &'static str| {
+            let (tx, rj) = (tx.clone(), node.rejects().clone());
+            move |m: Inbound| {
+                if tx.try_send(m).is_err() {
+                    rj.reject(&format!("{kind}/overflow"), &"inbox full");
+                }
+            }
+        };
+        let (mut actions, mut scenes, mut live) = (Vec::new(), Vec::new(), Vec::new());
+        for env in envs {
+            let send = forward("action");
+            let sub = node.session().declare_subscriber(keys.action(env));
+            actions.push(
+                sub.callback(move |s| {
+                    let bytes = s.payload().to_bytes().into_owned();
+                    send(Inbound::Action(bytes, s.key_expr().to_string()))
+                })
+                .await
+                .map_err(zerr)?,
+            );
+            let send = forward("query");
+            let q = node.session().declare_queryable(keys.scene(env));
+            scenes.push(
+                q.callback(move |q| send(Inbound::Query(q)))
+                    .await
+                    .map_err(zerr)?,
+            );
+        }
+        for service in ["mapper", "policy", "sim"] {
+            let send = forward("live");
+            let sub = node
+                .session()
+                .liveliness()
+                .declare_subscriber(keys.live_all(service));
+            live.push(
+                sub.history(true)
+                    .callback(move |s| {
+                        let alive = s.kind() == zenoh::sample::SampleKind::Put;
+                        send(Inbound::Live(alive, s.key_expr().to_string()))
+                    })
+                    .await
+                    .map_err(zerr)?,
+            );
+        }
+        Ok(Inputs {
+            _actions: actions,
+            _scenes: scenes,
+            _live: live,
+        })
+    }
 }
 
 /// Takes this sim's env ids: `sim.first_env` if set (announced, not
