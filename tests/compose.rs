@@ -584,6 +584,13 @@ fn compose_kill_and_restart_each_service() {
     let trainer_status = rt
         .block_on(mast_bus::subscribe(&session, &keys.status("trainer"), 1024))
         .unwrap();
+    let recorder_status = rt
+        .block_on(mast_bus::subscribe(
+            &session,
+            &keys.status("recorder"),
+            1024,
+        ))
+        .unwrap();
     let seen: Seen = Default::default();
     {
         let obs = rt
@@ -716,6 +723,15 @@ fn compose_kill_and_restart_each_service() {
 
     // The recorder: a new file; the killed one keeps what it wrote.
     crash_and_wait_for_restart(&project, "recorder");
+    // The container runs before the new recorder has subscribed; its first
+    // status comes after (the steps below must fall in its file).
+    while recorder_status.try_recv().is_ok() {}
+    rt.block_on(async {
+        tokio::time::timeout(Duration::from_secs(60), recorder_status.recv_async())
+            .await
+            .expect("the restarted recorder reports within 60 s")
+            .expect("subscriber open")
+    });
     let from = seen.lock().unwrap().len();
     steps_after(&rt, &seen, from, 20, "after the recorder's restart");
     project.run(&["stop", "recorder"]);

@@ -295,14 +295,17 @@ async fn the_trainer_learns_from_every_env_that_appears_and_retires_a_dead_sims(
     let _policy = Service::spawn_logged("mast-policy", &a, &log("policy"));
     let _trainer = Service::spawn_logged("mast-trainer", &a, &log("trainer"));
     // T = 32 (configs/tiny.toml): an update of 4 envs learns 128 steps.
-    let c = trainer_until(&status, "a first update", |c| {
-        c.get("updates").is_some_and(|&u| u >= 2)
+    // The first may hold fewer (one sim's envs can finish a sequence
+    // before the other sim's first observation); by update 5 all are in.
+    let c0 = trainer_until(&status, "five updates", |c| {
+        c.get("updates").is_some_and(|&u| u >= 5)
     })
     .await;
+    let c1 = trainer_until(&status, "two more", |c| c["updates"] >= c0["updates"] + 2).await;
     assert_eq!(
-        c["env_steps"],
-        128 * c["updates"],
-        "every update holds all 4 envs: {c:?}"
+        c1["env_steps"] - c0["env_steps"],
+        128 * (c1["updates"] - c0["updates"]),
+        "updates hold all 4 envs: {c0:?} then {c1:?}"
     );
 
     sims[0].kill();
