@@ -343,12 +343,21 @@ mod tests {
         // Every claim is visible to a fourth session.
         let live = live_sims(&clients[3], &keys).await.unwrap();
         assert_eq!(live.len(), 3, "{live:?}");
-        // a's block is given back; a newcomer of the same size takes it.
+        // a's block is given back; once the bus says so (the router takes
+        // the undeclaration a moment after it is sent; a liveness guard,
+        // not a timing assertion), a newcomer of the same size takes it.
         ta.undeclare().await.unwrap();
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        while live_sims(&clients[3], &keys).await.unwrap().len() != 2 {
+            assert!(std::time::Instant::now() < deadline, "a's token never went");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
         let (d, _td) = claim_envs(&clients[3], &keys, "h", &ReplicaId::random(), 4, settle)
             .await
             .unwrap();
-        assert_eq!(d, a, "the freed block is reused");
+        // The lowest free block as the bus shows it now: a's, or lower
+        // where a claim that yielded left a gap.
+        assert_eq!(Some(d), lowest_free_block(&[b, c], 4), "{a:?} {b:?} {c:?}");
     }
 
     #[test]
