@@ -466,19 +466,30 @@ impl SimService {
     /// Publishes env `env`'s pending observation again, with its route as
     /// it is now (its replica changed).
     async fn reroute(&mut self, env: u32) -> Result<(), ServiceError> {
-        let slot = (env - self.block.first) as usize;
-        if self.last[slot].is_empty() {
+        if self.last[self.slot(env)].is_empty() {
             return Ok(());
         }
+        self.send_again(env, "rerouted").await
+    }
+
+    /// Publishes env `env`'s last observation again, byte-identical, with
+    /// its route as it is now, and counts it under `why`.
+    async fn send_again(&mut self, env: u32, why: &str) -> Result<(), ServiceError> {
+        let slot = self.slot(env);
         self.publishers[slot]
             .put(self.last[slot].clone())
             .attachment(self.route(env))
             .await
             .map_err(|e| BusError::Zenoh(e.to_string()))?;
         self.since[slot] = Instant::now();
-        self.node.count("rerouted", 1);
+        self.node.count(why, 1);
         self.node.count("observations", 1);
         Ok(())
+    }
+
+    /// The index of env id `env` in this sim's block (and its vectors).
+    fn slot(&self, env: u32) -> usize {
+        (env - self.block.first) as usize
     }
 
     /// Env `env`'s route, encoded for the observation's attachment.
@@ -502,7 +513,7 @@ impl SimService {
             m.spl,
             m.steps
         );
-        self.episode_pubs[(end.header.env_id - self.block.first) as usize]
+        self.episode_pubs[self.slot(end.header.env_id)]
             .put(encode(&end))
             .await
             .map_err(|e| BusError::Zenoh(e.to_string()))?;
@@ -517,7 +528,7 @@ impl SimService {
     /// [`SimService::timeout`] for its action.
     async fn on_resend_tick(&mut self) -> Result<(), ServiceError> {
         for env in self.sim.env_ids() {
-            let slot = (env - self.block.first) as usize;
+            let slot = self.slot(env);
             let waited = self.since[slot].elapsed();
             if waited >= self.timeout && !self.last[slot].is_empty() {
                 let (episode, step) = self.sim.pending(env);
@@ -526,14 +537,7 @@ impl SimService {
                      publishing the observation again",
                     waited.as_secs_f32()
                 );
-                self.publishers[slot]
-                    .put(self.last[slot].clone())
-                    .attachment(self.route(env))
-                    .await
-                    .map_err(|e| BusError::Zenoh(e.to_string()))?;
-                self.since[slot] = Instant::now();
-                self.node.count("resent", 1);
-                self.node.count("observations", 1);
+                self.send_again(env, "resent").await?;
             }
         }
         Ok(())
@@ -565,7 +569,7 @@ impl SimService {
             self.mappers.rebalance(env, &host);
             self.policies.rebalance(env, &host);
         }
-        let slot = (env - self.block.first) as usize;
+        let slot = self.slot(env);
         let bytes = encode(&obs);
         self.publishers[slot]
             .put(bytes.clone())
