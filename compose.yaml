@@ -72,7 +72,9 @@ x-mast: &mast
 
 # Healthy = the service's status heartbeat arrives (`mast health NAME`,
 # which joins the router as a client; see src/health.rs). Each service
-# names itself.
+# names itself; the sim, mapper and policy, which may be scaled
+# (`--scale sim=3`), check the heartbeat of their own container
+# (`--this-host`: its host name).
 x-health: &health
   interval: 10s
   timeout: 8s
@@ -102,21 +104,21 @@ services:
     <<: *mast
     healthcheck:
       <<: *health
-      test: ["CMD", "mast", "health", "sim", "--timeout-ms", "5000"]
+      test: ["CMD", "mast", "health", "sim", "--this-host", "--timeout-ms", "5000"]
     command: ["mast-sim"]
 
   mapper:
     <<: *mast
     healthcheck:
       <<: *health
-      test: ["CMD", "mast", "health", "mapper", "--timeout-ms", "5000"]
+      test: ["CMD", "mast", "health", "mapper", "--this-host", "--timeout-ms", "5000"]
     command: ["mast-mapper"]
 
   policy:
     <<: *mast
     healthcheck:
       <<: *health
-      test: ["CMD", "mast", "health", "policy", "--timeout-ms", "5000"]
+      test: ["CMD", "mast", "health", "policy", "--this-host", "--timeout-ms", "5000"]
     command: ["mast-policy"]
 
   trainer:

@@ -4,8 +4,10 @@
 //! and waits for the service's status heartbeat (`{ns}/{service}/status`,
 //! published every `status_period_ms`, 1 s by default). Healthy: a status
 //! arrives within the timeout, for this run id when one is set, in a state
-//! other than `stopping`. `router` is healthy when a client session to it
-//! opens.
+//! other than `stopping`, and with `--this-host` from a replica on this
+//! host (`bus.host`, default the host name): where several replicas of a
+//! service run, as under `docker compose --scale`, each container then
+//! checks its own. `router` is healthy when a client session to it opens.
 
 use mast_bus::config::Mode;
 use mast_bus::BusConfig;
@@ -17,9 +19,11 @@ use std::time::Duration;
 pub enum Unhealthy {
     #[error("cannot join the bus: {0}")]
     Bus(String),
-    #[error("no status from {service} on {key} within {waited:.1} s")]
+    #[error("no status from {service}{on} on {key} within {waited:.1} s")]
     Silent {
         service: String,
+        /// ` on host H` with `--this-host`, else empty.
+        on: String,
         key: String,
         waited: f32,
     },
@@ -28,11 +32,13 @@ pub enum Unhealthy {
 }
 
 /// Checks `service` and returns its status line (`state: detail`).
-/// `run_id` empty accepts any run.
+/// `run_id` empty accepts any run; `host` set accepts only a replica on
+/// that host.
 pub async fn check(
     bus: &BusConfig,
     run_id: &str,
     service: &str,
+    host: Option<&str>,
     timeout: Duration,
 ) -> Result<String, Unhealthy> {
     let started = std::time::Instant::now();
@@ -67,6 +73,7 @@ pub async fn check(
         let Ok(Ok(sample)) = tokio::time::timeout(left, sub.recv_async()).await else {
             break Err(Unhealthy::Silent {
                 service: service.to_string(),
+                on: host.map_or(String::new(), |h| format!(" on host {h}")),
                 key,
                 waited: started.elapsed().as_secs_f32(),
             });
@@ -76,6 +83,9 @@ pub async fn check(
             continue;
         };
         if !run_id.is_empty() && st.run_id != run_id {
+            continue;
+        }
+        if host.is_some_and(|h| st.host != h) {
             continue;
         }
         break if st.state == mast_msgs::ServiceState::Stopping {

@@ -110,6 +110,10 @@ enum Command {
         /// How long to wait for the service's status heartbeat, ms.
         #[arg(long, default_value_t = 5000)]
         timeout_ms: u64,
+        /// Only a replica on this host counts (`bus.host`, default the host
+        /// name): each container of a scaled service checks its own.
+        #[arg(long)]
+        this_host: bool,
     },
     /// Run the oracle agent: geodesic shortest path, then STOP.
     Oracle {
@@ -278,10 +282,14 @@ fn main() -> ExitCode {
                 service,
                 common,
                 timeout_ms,
+                this_host,
             } => {
                 let cfg: AgentConfig = mast_bus::config::load(&common)?;
                 let timeout = std::time::Duration::from_millis(timeout_ms);
-                match mast::health::check(&cfg.bus, &cfg.run_id, &service, timeout).await {
+                let host = this_host.then(|| mast_bus::replica::host_name(cfg.bus.host.as_deref()));
+                match mast::health::check(&cfg.bus, &cfg.run_id, &service, host.as_deref(), timeout)
+                    .await
+                {
                     Ok(line) => {
                         println!("{service}: healthy ({line})");
                         Ok(())

@@ -16,6 +16,11 @@
 //!   restart policies bring them back, the others say they wait, the run
 //!   goes on, the trainer resumes from its last checkpoint and the
 //!   recorder's killed file keeps what it wrote. Skipped like the above.
+//! - `compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each`:
+//!   `up -d --scale sim=3 --scale mapper=3 --scale policy=3` with
+//!   compose.yaml as it is: 6 env ids from 3 sims, each observation
+//!   answered once, the trainer learning from all 6, and one replica of
+//!   each killed in turn with every env going on. Skipped like the above.
 //! - `compose_secured_bus_trains_and_refuses_intruders`: the system under
 //!   docker/compose.tls.yaml (mutual TLS, access control by certificate,
 //!   docs/security.md) trains, and intruders from the host are refused.
@@ -311,23 +316,37 @@ fn inspect(id: &str, format: &str) -> String {
     String::from_utf8_lossy(&out.stdout).trim().to_string()
 }
 
-/// Waits (up to 90 s) until every one of `services` is healthy.
+/// The container ids of `service`, one per replica.
+fn containers(project: &Project, service: &str) -> Vec<String> {
+    container(project, service)
+        .lines()
+        .map(|l| l.trim().to_string())
+        .filter(|l| !l.is_empty())
+        .collect()
+}
+
+/// Waits (up to 90 s) until every container of each of `services` is healthy.
 fn wait_healthy(project: &Project, services: &[&str]) {
     let deadline = Instant::now() + Duration::from_secs(90);
     for service in services {
-        let id = container(project, service);
-        loop {
-            let state = inspect(&id, "{{.State.Health.Status}}");
-            if state == "healthy" {
-                break;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "{service} is {state:?}, not healthy: {}",
-                project.stdout(&["logs", "--tail", "20", service])
-            );
-            std::thread::sleep(Duration::from_millis(500));
+        for id in containers(project, service) {
+            wait_container_healthy(project, service, &id, deadline);
         }
+    }
+}
+
+fn wait_container_healthy(project: &Project, service: &str, id: &str, deadline: Instant) {
+    loop {
+        let state = inspect(id, "{{.State.Health.Status}}");
+        if state == "healthy" {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{service} ({id}) is {state:?}, not healthy: {}",
+            project.stdout(&["logs", "--tail", "20", service])
+        );
+        std::thread::sleep(Duration::from_millis(500));
     }
 }
 
@@ -479,10 +498,14 @@ fn compose_up_swap_policy_for_oracle() {
 /// everything but the container's init: a crash, not `docker stop`), then
 /// waits (up to 60 s) until the restart policy has it running again.
 fn crash_and_wait_for_restart(project: &Project, service: &str) {
-    let id = container(project, service);
-    let restarts = inspect(&id, "{{.RestartCount}}");
+    crash_container_and_wait_for_restart(&container(project, service), service);
+}
+
+/// [`crash_and_wait_for_restart`] for one container, `id`, of `service`.
+fn crash_container_and_wait_for_restart(id: &str, service: &str) {
+    let restarts = inspect(id, "{{.RestartCount}}");
     let status = Command::new("docker")
-        .args(["exec", &id, "bash", "-c", "kill -9 -1"])
+        .args(["exec", id, "bash", "-c", "kill -9 -1"])
         .status()
         .expect("docker exec runs");
     // The exec'd shell may die with the rest (exit 137): either is fine.
@@ -490,8 +513,8 @@ fn crash_and_wait_for_restart(project: &Project, service: &str) {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let (count, running) = (
-            inspect(&id, "{{.RestartCount}}"),
-            inspect(&id, "{{.State.Running}}"),
+            inspect(id, "{{.RestartCount}}"),
+            inspect(id, "{{.State.Running}}"),
         );
         if count != restarts && running == "true" {
             break;
@@ -794,6 +817,166 @@ fn compose_kill_and_restart_each_service() {
     });
 }
 
+/// Replicas under compose, with compose.yaml as it is: `up -d --scale
+/// sim=3 --scale mapper=3 --scale policy=3` (plus the trainer and the
+/// recorder). Every container is healthy by its own heartbeat (`mast
+/// health --this-host`); the three sims hold env ids 0..6, disjoint; more
+/// than one mapper and policy serve; the trainer learns from all 6 envs.
+/// Then one container of the policy, the mapper and the sim is killed in
+/// turn: every env goes on (the restarted sim takes the freed ids), no
+/// observation is answered twice at any time, and training goes on.
+#[test]
+fn compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each() {
+    let Some((tool, _engine)) =
+        compose_or_skip("compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each")
+    else {
+        return;
+    };
+    let t0 = Instant::now();
+    build_images(true);
+    let config = mounted_config(&format!("{TASK}\n[ppo]\nrollout_length = 16\n"));
+    let env = [
+        ("MAST_CONFIG_DIR", config.path().display().to_string()),
+        ("MAST_CONFIG_FILE", "test.toml".to_string()),
+        ("MAST_ENVS", "2".into()),
+        ("MAST_STEPS", "1000000".into()),
+        ("MAST_RUN_ID", "compose-scale".into()),
+        ("MAST_ROUTER_PUBLISH", "127.0.0.1:".into()),
+    ];
+    let project = Project::new(tool, &env, vec![]);
+    project.run(&[
+        "up", "-d", "--scale", "sim=3", "--scale", "mapper=3", "--scale", "policy=3",
+    ]);
+    let port = project.stdout(&["port", "router", "7447"]);
+    let endpoint = format!(
+        "tcp/127.0.0.1:{}",
+        port.rsplit(':').next().expect("HOST:PORT")
+    );
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let keys = Keys::new("mast").unwrap();
+    let session = rt.block_on(client(&endpoint, None));
+    let trainer_status = rt
+        .block_on(mast_bus::subscribe(&session, &keys.status("trainer"), 1024))
+        .unwrap();
+    let (seen, _subs) = rt.block_on(common::watch::watch(&session, &keys));
+    for service in ["sim", "mapper", "policy"] {
+        assert_eq!(
+            containers(&project, service).len(),
+            3,
+            "three {service} containers"
+        );
+    }
+    wait_healthy(
+        &project,
+        &["sim", "mapper", "policy", "trainer", "recorder"],
+    );
+    let all: Vec<u32> = (0..6).collect();
+    rt.block_on(common::watch::all_advance(
+        &seen,
+        &all,
+        20,
+        "six envs from three sims",
+    ));
+    {
+        let s = seen.lock().unwrap();
+        assert_eq!(
+            s.per_env.keys().copied().collect::<Vec<_>>(),
+            all,
+            "three sims of 2 envs hold ids 0..6, disjoint"
+        );
+        s.check_once();
+        println!(
+            "up, healthy, 6 envs in {:.1} s; serving: mappers {:?}, policies {:?}",
+            t0.elapsed().as_secs_f32(),
+            s.mappers,
+            s.policies
+        );
+        assert!(
+            s.mappers.len() >= 2,
+            "the mappers share the envs: {:?}",
+            s.mappers
+        );
+        assert!(
+            s.policies.len() >= 2,
+            "the policies share the envs: {:?}",
+            s.policies
+        );
+    }
+    // rollout_length 16: an update of all 6 envs learns 96 steps. Updates
+    // from before every env was in may hold fewer; two updates after all
+    // six ran 20 steps, all are in.
+    while trainer_status.try_recv().is_ok() {}
+    let u = trainer_counters(&rt, &trainer_status, "the trainer", |_| true)
+        .get("updates")
+        .copied()
+        .unwrap_or(0);
+    let c0 = trainer_counters(&rt, &trainer_status, "two updates", |c| {
+        c.get("updates").is_some_and(|&n| n >= u + 2)
+    });
+    let c1 = trainer_counters(&rt, &trainer_status, "two more", |c| {
+        c["updates"] >= c0["updates"] + 2
+    });
+    assert_eq!(
+        c1["env_steps"] - c0["env_steps"],
+        96 * (c1["updates"] - c0["updates"]),
+        "updates hold all 6 envs: {c0:?} then {c1:?}"
+    );
+
+    for victim in ["policy", "mapper", "sim"] {
+        let t = Instant::now();
+        let id = containers(&project, victim).remove(0);
+        crash_container_and_wait_for_restart(&id, victim);
+        if victim == "sim" {
+            // The restarted sim numbers its episodes from 0 again, so its
+            // headers repeat the killed one's: check, then count afresh.
+            let mut s = seen.lock().unwrap();
+            s.check_once();
+            s.reset();
+        }
+        rt.block_on(common::watch::all_advance(
+            &seen,
+            &all,
+            20,
+            &format!("every env after a {victim} was killed"),
+        ));
+        seen.lock().unwrap().check_once();
+        wait_container_healthy(
+            &project,
+            victim,
+            &id,
+            Instant::now() + Duration::from_secs(90),
+        );
+        println!(
+            "{victim} {id}: killed, restarted, every env 20 steps on in {:.1} s",
+            t.elapsed().as_secs_f32()
+        );
+    }
+    assert_eq!(
+        seen.lock()
+            .unwrap()
+            .per_env
+            .keys()
+            .copied()
+            .collect::<Vec<_>>(),
+        all,
+        "the restarted sim took the freed ids, no new ones"
+    );
+    while trainer_status.try_recv().is_ok() {}
+    let before = trainer_counters(&rt, &trainer_status, "the trainer", |_| true)["updates"];
+    trainer_counters(&rt, &trainer_status, "updates after the kills", |c| {
+        c["updates"] >= before + 2
+    });
+    println!("whole test {:.1} s", t0.elapsed().as_secs_f32());
+    rt.block_on(async {
+        drop(trainer_status);
+        let _ = session.close().await;
+    });
+}
+
 /// The whole system secured (docker/compose.tls.yaml over compose.yaml):
 /// every service joins the QUIC-only router (mutual TLS) with its own identity, the
 /// health checks pass, the trainer's weights reach the policy and updates
@@ -986,16 +1169,20 @@ async fn acl_only_the_sim_publishes_observations_and_the_trainer_weights() {
         .await
         .unwrap();
 
-    let sim_args = |run: &str, zid_file: Option<&Path>| {
+    // One run (a sim of another run id would refuse to join, protocol.md
+    // "Agreement"); the owner holds env 0, the intruder env 7.
+    let sim_args = |first_env: &str, zid_file: Option<&Path>| {
         let mut a: Vec<String> = [
             "--mode",
             "client",
             "--connect",
             &endpoint,
             "--run-id",
-            run,
+            "acl",
             "--set",
             "bus.listen=[]",
+            "--set",
+            first_env,
             "--set",
             "sim.num_envs=1",
             "--set",
@@ -1020,9 +1207,14 @@ async fn acl_only_the_sim_publishes_observations_and_the_trainer_weights() {
     };
     let _sim = Service::spawn(
         "mast-sim",
-        &sim_args("owner", Some(&docker.join("zenoh/sim.json5"))),
+        &sim_args("sim.first_env=0", Some(&docker.join("zenoh/sim.json5"))),
     );
-    let _intruder = Service::spawn("mast-sim", &sim_args("intruder", None));
+    let _intruder = Service::spawn("mast-sim", &sim_args("sim.first_env=7", None));
+    let who = |env: u32| match env {
+        0 => "owner".to_string(),
+        7 => "intruder".to_string(),
+        e => format!("env {e}"),
+    };
 
     // The trainer (its Zenoh id) and a foreign publisher.
     let trainer = client(&endpoint, Some(docker.join("zenoh/trainer.json5"))).await;
@@ -1035,27 +1227,26 @@ async fn acl_only_the_sim_publishes_observations_and_the_trainer_weights() {
 
     // Both sims run: their statuses pass (status is not protected) ...
     let start = Instant::now();
-    let mut status_runs = std::collections::BTreeSet::new();
+    let mut status_from = std::collections::BTreeSet::new();
     let mut obs_runs = std::collections::BTreeMap::<String, usize>::new();
     while start.elapsed() < Duration::from_secs(30)
-        && !(status_runs.contains("owner")
-            && status_runs.contains("intruder")
-            && obs_runs.get("owner").is_some_and(|&n| n >= 3))
+        && !(status_from.len() == 2 && obs_runs.get("owner").is_some_and(|&n| n >= 3))
     {
         tokio::select! {
             s = status.recv_async() => {
                 let s: Status = decode(&s.unwrap().payload().to_bytes()).unwrap();
-                status_runs.insert(s.run_id);
+                status_from.insert(s.replica);
             }
             o = obs.recv_async() => {
                 let o: Observation = decode(&o.unwrap().payload().to_bytes()).unwrap();
-                *obs_runs.entry(o.header.run_id).or_default() += 1;
+                *obs_runs.entry(who(o.header.env_id)).or_default() += 1;
             }
         }
     }
-    assert!(
-        status_runs.contains("owner") && status_runs.contains("intruder"),
-        "both sims reach the router: statuses of {status_runs:?}"
+    assert_eq!(
+        status_from.len(),
+        2,
+        "both sims reach the router: statuses of replicas {status_from:?}"
     );
     for (who, s) in [("trainer", &trainer), ("foreign", &foreign)] {
         s.put(keys.weights(), who.as_bytes().to_vec())
@@ -1070,7 +1261,7 @@ async fn acl_only_the_sim_publishes_observations_and_the_trainer_weights() {
     let until = Instant::now() + Duration::from_secs(2);
     while let Ok(Ok(o)) = tokio::time::timeout_at(until.into(), obs.recv_async()).await {
         match decode::<Observation>(&o.payload().to_bytes()) {
-            Ok(o) => *obs_runs.entry(o.header.run_id).or_default() += 1,
+            Ok(o) => *obs_runs.entry(who(o.header.env_id)).or_default() += 1,
             Err(_) => {
                 *obs_runs
                     .entry(String::from_utf8_lossy(&o.payload().to_bytes()).into())
@@ -1082,7 +1273,7 @@ async fn acl_only_the_sim_publishes_observations_and_the_trainer_weights() {
     while let Ok(w) = weights.try_recv() {
         from.push(String::from_utf8_lossy(&w.payload().to_bytes()).into());
     }
-    println!("observations by run/publisher: {obs_runs:?}; weights from {from:?}");
+    println!("observations by sim/publisher: {obs_runs:?}; weights from {from:?}");
     assert!(
         obs_runs.get("owner").is_some_and(|&n| n >= 3),
         "the sim's observations pass: {obs_runs:?}"

@@ -58,6 +58,26 @@ async fn health_says_which_services_are_alive() {
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(stdout.starts_with("sim: healthy (running: "), "{stdout}");
+    // `--this-host`: the sim runs on this host, and not on another.
+    let o = health(&connect, &["sim", "--this-host", "--timeout-ms", "20000"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = health(
+        &connect,
+        &[
+            "sim",
+            "--this-host",
+            "--set",
+            "bus.host=\"elsewhere\"",
+            "--timeout-ms",
+            "2500",
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        stderr.contains("no status from sim on host elsewhere on e2e/health/sim/status"),
+        "{stderr}"
+    );
     // Another run's sim is not this run's.
     let o = health(
         &connect,

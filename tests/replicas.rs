@@ -12,148 +12,11 @@
 
 mod common;
 
+use common::watch::{all_advance, watch};
 use common::{free_port, router, Service};
-use mast_msgs::{decode, ActionMsg, Header, Keys, MapMsg, Observation, Route};
-use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
-use std::sync::{Arc, Mutex};
+use mast_msgs::Keys;
+use std::collections::BTreeMap;
 use std::time::Duration;
-
-/// What the test saw, per observation header.
-#[derive(Default)]
-struct Seen {
-    /// Observation samples per header (re-sends and re-routes included).
-    obs: HashMap<Header, usize>,
-    maps: HashMap<Header, usize>,
-    actions: HashMap<Header, usize>,
-    /// Replicas named in routes, per service.
-    mappers: BTreeSet<String>,
-    policies: BTreeSet<String>,
-    /// The policy each publication of a header was routed to.
-    routes: HashMap<Header, Vec<Option<String>>>,
-    /// Distinct headers per env.
-    per_env: BTreeMap<u32, HashSet<Header>>,
-}
-
-impl Seen {
-    fn distinct(&self, env: u32) -> usize {
-        self.per_env.get(&env).map_or(0, HashSet::len)
-    }
-
-    /// Forgets what was seen: a sim started in a dead one's place numbers
-    /// its episodes from 0 again, so its headers repeat the dead one's.
-    fn reset(&mut self) {
-        self.obs.clear();
-        self.maps.clear();
-        self.actions.clear();
-        self.routes.clear();
-        self.per_env.clear();
-    }
-
-    /// No observation answered twice, none mapped more often than it was
-    /// published (a second mapper would double the maps).
-    fn check_once(&self) {
-        for (h, n) in &self.actions {
-            assert_eq!(
-                *n,
-                1,
-                "{h:?} answered {n} times; its publications were routed to {:?}",
-                self.routes.get(h)
-            );
-        }
-        for (h, n) in &self.maps {
-            // A map whose observation the test has not counted (it was
-            // counted before a reset, or its callback has not run yet).
-            let Some(&published) = self.obs.get(h) else {
-                continue;
-            };
-            assert!(
-                *n <= published,
-                "{h:?} mapped {n} times but published {published} times"
-            );
-        }
-    }
-}
-
-/// Watches observations (with their routes), maps and actions under `ns`.
-async fn watch(
-    session: &zenoh::Session,
-    keys: &Keys,
-) -> (Arc<Mutex<Seen>>, Vec<zenoh::pubsub::Subscriber<()>>) {
-    let seen = Arc::new(Mutex::new(Seen::default()));
-    let mut subs = Vec::new();
-    let s = seen.clone();
-    subs.push(
-        session
-            .declare_subscriber(keys.obs_all())
-            .callback(move |sample| {
-                let Ok(o) = decode::<Observation>(&sample.payload().to_bytes()) else {
-                    return;
-                };
-                let mut s = s.lock().unwrap();
-                let route = sample
-                    .attachment()
-                    .and_then(|att| decode::<Route>(&att.to_bytes()).ok());
-                s.routes
-                    .entry(o.header.clone())
-                    .or_default()
-                    .push(route.as_ref().and_then(|r| r.policy.clone()));
-                if let Some(r) = route {
-                    s.mappers.extend(r.mapper);
-                    s.policies.extend(r.policy);
-                }
-                s.per_env
-                    .entry(o.header.env_id)
-                    .or_default()
-                    .insert(o.header.clone());
-                *s.obs.entry(o.header).or_default() += 1;
-            })
-            .await
-            .unwrap(),
-    );
-    let s = seen.clone();
-    subs.push(
-        session
-            .declare_subscriber(keys.map_all())
-            .callback(move |sample| {
-                if let Ok(m) = decode::<MapMsg>(&sample.payload().to_bytes()) {
-                    *s.lock().unwrap().maps.entry(m.header).or_default() += 1;
-                }
-            })
-            .await
-            .unwrap(),
-    );
-    let s = seen.clone();
-    subs.push(
-        session
-            .declare_subscriber(keys.action_all())
-            .callback(move |sample| {
-                if let Ok(a) = decode::<ActionMsg>(&sample.payload().to_bytes()) {
-                    *s.lock().unwrap().actions.entry(a.header).or_default() += 1;
-                }
-            })
-            .await
-            .unwrap(),
-    );
-    (seen, subs)
-}
-
-/// Waits (a liveness guard, never a timing assertion) until every env of
-/// `envs` has `n` more distinct observations than now.
-async fn all_advance(seen: &Mutex<Seen>, envs: &[u32], n: usize, what: &str) {
-    let from: Vec<usize> = envs
-        .iter()
-        .map(|&e| seen.lock().unwrap().distinct(e))
-        .collect();
-    let progress = || {
-        let s = seen.lock().unwrap();
-        envs.iter()
-            .zip(&from)
-            .map(|(&e, &f)| s.distinct(e).saturating_sub(f))
-            .min()
-            .unwrap_or(0)
-    };
-    common::wait_for_progress(what, Duration::from_secs(90), n, progress).await;
-}
 
 fn args(port: u16, ns: &str, settings: &[&str]) -> Vec<String> {
     let mut s: Vec<String> = vec![
@@ -324,4 +187,104 @@ async fn the_trainer_learns_from_every_env_that_appears_and_retires_a_dead_sims(
     );
     assert_eq!(c1["skipped/retired-envs"], 2, "{c1:?}");
     assert!(sims[1].running());
+}
+
+/// Waits (up to 60 s, a liveness guard) for `service` to exit, and
+/// returns its log.
+async fn exits(service: &mut Service, log: &std::path::Path, what: &str) -> String {
+    for _ in 0..600 {
+        if !service.running() {
+            return std::fs::read_to_string(log).unwrap_or_default();
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    panic!(
+        "{what} still runs after 60 s:\n{}",
+        std::fs::read_to_string(log).unwrap_or_default()
+    );
+}
+
+/// docs/protocol.md, "Agreement": a sim of another camera size, a mapper
+/// of another map size and a policy of another run id are refused at
+/// start, each with the setting named on both sides, and the running
+/// system goes on with the env ids it had.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replicas_whose_settings_disagree_are_refused_and_disturb_nothing() {
+    const NS: &str = "e2e/agreement";
+    let port = free_port();
+    let session = router(port).await;
+    let keys = Keys::new(NS).unwrap();
+    let (seen, _subs) = watch(&session, &keys).await;
+    let a = args(port, NS, &[]);
+    let dir = tempfile::tempdir().unwrap();
+    let log = |n: &str| dir.path().join(format!("{n}.log"));
+    let mut sim = Service::spawn_logged("mast-sim", &a, &log("sim"));
+    let _mapper = Service::spawn_logged("mast-mapper", &a, &log("mapper"));
+    let mut policy = Service::spawn_logged("mast-policy", &a, &log("policy"));
+    all_advance(&seen, &[0, 1], 10, "the agreeing system runs").await;
+
+    let cases = [
+        (
+            "mast-sim",
+            "sim.camera.width=32",
+            "camera",
+            "32x64",
+            "64x64",
+        ),
+        ("mast-mapper", "mapper.radius=8", "map", "16x16", "8x8"),
+        (
+            "mast-policy",
+            "run_id=\"another-run\"",
+            "run_id",
+            "another-run",
+            "run-0",
+        ),
+    ];
+    for (bin, setting, name, ours, theirs) in cases {
+        let n = bin.trim_start_matches("mast-");
+        let mut odd =
+            Service::spawn_logged(bin, &args(port, NS, &[setting]), &log(&format!("odd-{n}")));
+        let text = exits(
+            &mut odd,
+            &log(&format!("odd-{n}")),
+            &format!("the {n} with {setting}"),
+        )
+        .await;
+        assert!(
+            !odd.child.wait().unwrap().success(),
+            "the {n} with {setting} exits with an error:\n{text}"
+        );
+        let refusal = format!("this one {name} = {ours}: refusing to join");
+        assert!(
+            text.contains(&refusal) && text.contains(&format!("has {name} = {theirs}")),
+            "the refused {n} names the setting and both values:\n{text}"
+        );
+    }
+    // The running side said whom it refused, and why.
+    let said = |n: &str| std::fs::read_to_string(log(n)).unwrap();
+    let sim_log = said("sim");
+    assert!(
+        sim_log.contains("refused a sim replica")
+            && sim_log.contains("its camera is 32x64, this sim's is 64x64"),
+        "the running sim names the refused sim and the setting:\n{sim_log}"
+    );
+    let policy_log = said("policy");
+    assert!(
+        policy_log.contains("refused a mapper replica")
+            && policy_log.contains("its map is 16x16, this policy's is 8x8"),
+        "the running policy names the refused mapper and the setting:\n{policy_log}"
+    );
+    assert!(
+        sim_log.contains("refused a policy replica")
+            && sim_log.contains("its run_id is another-run"),
+        "the running sim names the refused policy:\n{sim_log}"
+    );
+    // Nothing was taken: the same two envs go on, served once.
+    all_advance(&seen, &[0, 1], 10, "the system after the refusals").await;
+    let s = seen.lock().unwrap();
+    assert_eq!(s.per_env.keys().copied().collect::<Vec<_>>(), vec![0, 1]);
+    s.check_once();
+    assert_eq!(s.policies.len(), 1, "one policy served: {:?}", s.policies);
+    drop(s);
+    assert!(sim.running() && policy.running());
 }

@@ -228,12 +228,16 @@ async fn rights_follow_the_certificate_not_the_zenoh_id() {
     }
 
     // The real sim, by certificate: the sim's passes, the policy's does not.
-    let sim_args = |run: &str, identity: &str| -> Vec<String> {
+    // One run (a sim of another run id would refuse to join, protocol.md
+    // "Agreement"): the owner holds env 0, the other env 7.
+    let sim_args = |first_env: &str, identity: &str| -> Vec<String> {
         let mut a: Vec<String> = [
             "--connect",
             &endpoint,
             "--run-id",
-            run,
+            "tls",
+            "--set",
+            first_env,
             "--set",
             "sim.num_envs=1",
             "--set",
@@ -249,17 +253,22 @@ async fn rights_follow_the_certificate_not_the_zenoh_id() {
         a.extend(TlsConfig::from_dir(&ours, identity).as_set_flags());
         a
     };
-    let _owner = Service::spawn("mast-sim", &sim_args("owner", "sim"));
-    let _other = Service::spawn("mast-sim", &sim_args("intruder", "policy"));
+    let _owner = Service::spawn("mast-sim", &sim_args("sim.first_env=0", "sim"));
+    let _other = Service::spawn("mast-sim", &sim_args("sim.first_env=7", "policy"));
     let start = Instant::now();
     let mut runs = std::collections::BTreeMap::<String, usize>::new();
     while start.elapsed() < Duration::from_secs(60) && runs.get("owner").is_none_or(|&n| n < 5) {
         if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_secs(1), obs.recv_async()).await {
             let o: Observation = decode(&s.payload().to_bytes()).expect("an observation");
-            *runs.entry(o.header.run_id).or_default() += 1;
+            let who = match o.header.env_id {
+                0 => "owner".to_string(),
+                7 => "intruder".to_string(),
+                e => format!("env {e}"),
+            };
+            *runs.entry(who).or_default() += 1;
         }
     }
-    println!("observations by run: {runs:?}");
+    println!("observations by sim: {runs:?}");
     assert!(runs.get("owner").is_some_and(|&n| n >= 5), "{runs:?}");
     assert!(!runs.contains_key("intruder"), "{runs:?}");
 

@@ -62,7 +62,9 @@ pub const IDENTITIES: [Identity; 7] = [
 pub struct Rights {
     /// Key expressions it may put on.
     pub put: Vec<String>,
-    /// Key expressions it may declare queryables on and reply from.
+    /// Key expressions it may declare queryables on and reply from: a
+    /// replica's settings are among them (a stranger answering for a sim
+    /// could refuse every newcomer, docs/protocol.md, "Agreement").
     pub answer: Vec<String>,
     /// Key expressions it may declare liveliness tokens on: a replica's
     /// token makes sims route envs to it (docs/protocol.md, "Replicas"),
@@ -84,12 +86,12 @@ pub fn rights(identity: &str, keys: &Keys) -> Option<Rights> {
         },
         "sim" => Rights {
             put: vec![keys.obs_all(), keys.episode_end_all(), keys.status("sim")],
-            answer: vec![keys.scene_all()],
+            answer: vec![keys.scene_all(), keys.settings_of("sim")],
             announce: vec![keys.live_all("sim")],
         },
         "mapper" => Rights {
             put: vec![keys.map_all(), keys.status("mapper")],
-            answer: vec![],
+            answer: vec![keys.settings_of("mapper")],
             announce: vec![keys.live_all("mapper")],
         },
         "policy" => Rights {
@@ -98,12 +100,12 @@ pub fn rights(identity: &str, keys: &Keys) -> Option<Rights> {
                 keys.status("policy"),
                 keys.status("oracle"),
             ],
-            answer: vec![],
+            answer: vec![keys.settings_of("policy")],
             announce: vec![keys.live_all("policy")],
         },
         "trainer" => Rights {
             put: vec![keys.weights(), keys.status("trainer")],
-            answer: vec![],
+            answer: vec![keys.settings_of("trainer")],
             announce: vec![],
         },
         "recorder" => Rights {

@@ -6,10 +6,14 @@
 //! ([`acl`]), typed publishing with the right encoding ([`publish`]),
 //! counting and logging bad input once per kind ([`Rejects`]), saying when
 //! an input went silent ([`IdleWatch`]), replicas sharing the work
-//! ([`replica`]), and log set-up ([`init_logging`]).
+//! ([`replica`]) once they agree on their settings ([`agreement`]), each
+//! hearing only the envs that may be routed to it ([`feed`]), and log
+//! set-up ([`init_logging`]).
 
 pub mod acl;
+pub mod agreement;
 pub mod config;
+pub mod feed;
 pub mod idle;
 pub mod main_support;
 pub mod node;
@@ -18,6 +22,7 @@ pub mod replica;
 pub mod session;
 
 pub use config::{BusConfig, CommonArgs, ConfigError, Mode, TlsConfig};
+pub use feed::{EnvFeed, FeedTopic};
 pub use idle::IdleWatch;
 pub use node::Node;
 pub use rejects::Rejects;

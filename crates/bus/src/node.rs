@@ -11,8 +11,9 @@
 //!   filled with the counters ([`Node::status`]) and its key
 //!   ([`Node::send_status`]);
 //! - its replica identity: a random [`ReplicaId`], the host it runs on,
-//!   and the liveliness token that tells other services it lives
-//!   ([`Node::announce`], [`crate::replica`]);
+//!   the settings it must agree on with the running system
+//!   ([`Node::agree`], [`crate::agreement`]) and the liveliness token that
+//!   tells other services it lives ([`Node::announce`], [`crate::replica`]);
 //! - a clean close ([`Node::close`]).
 //!
 //! It is one place to learn, not a framework: a service still writes its
@@ -22,6 +23,7 @@
 //! build Rerun; a service that logs adds the telemetry's own counter to
 //! its status (`Telemetry::count_into`).
 
+use crate::agreement::{agree, settings_of, Agreement};
 use crate::config::BusConfig;
 use crate::rejects::Rejects;
 use crate::replica::{host_name, ReplicaId};
@@ -48,6 +50,8 @@ pub struct Node {
     host: String,
     /// The liveliness token this replica holds, once announced.
     token: Option<zenoh::liveliness::LivelinessToken>,
+    /// Its settings queryable, once agreed.
+    agreement: Option<Agreement>,
 }
 
 impl Node {
@@ -75,6 +79,7 @@ impl Node {
             replica: ReplicaId::random(),
             host: host_name(bus.host.as_deref()),
             token: None,
+            agreement: None,
         })
     }
 
@@ -103,6 +108,19 @@ impl Node {
     /// The host this replica says it runs on (`bus.host`).
     pub fn host(&self) -> &str {
         &self.host
+    }
+
+    /// Checks that the settings this replica depends on (`values`, by the
+    /// names of [`mast_msgs::Settings`], plus `run_id`) agree with every
+    /// running replica's, and from then on answers newcomers with them
+    /// ([`crate::agreement`]). Call it before claiming env ids or
+    /// announcing: a replica that disagrees gets [`BusError::Disagrees`]
+    /// and has taken nothing from the others.
+    pub async fn agree(&mut self, mut values: BTreeMap<String, String>) -> Result<(), BusError> {
+        values.insert(mast_msgs::Settings::RUN_ID.into(), self.run_id.clone());
+        let own = settings_of(self.service, &self.host, &self.replica.0, values);
+        self.agreement = Some(agree(&self.session, &self.keys, own).await?);
+        Ok(())
     }
 
     /// Declares this replica's liveliness token,
@@ -225,6 +243,8 @@ impl Node {
     /// `serving`) and sends it with [`Node::send_status`].
     pub fn status(&self, state: ServiceState, detail: String) -> Status {
         let mut status = Status::new(self.service, &self.run_id, state, detail);
+        status.host = self.host.clone();
+        status.replica = self.replica.0.clone();
         status.counters = self.counters.clone();
         for (kind, n) in self.rejects.snapshot() {
             status.counters.insert(format!("dropped/{kind}"), n);
@@ -244,6 +264,7 @@ impl Node {
         if let Some(token) = self.token {
             let _ = token.undeclare().await;
         }
+        drop(self.agreement);
         close(self.session).await;
     }
 }
@@ -281,6 +302,10 @@ mod tests {
         let s = node.status(ServiceState::Running, "5 maps".into());
         assert_eq!(s.service, "mapper");
         assert_eq!(s.run_id, "run-7");
+        assert_eq!(
+            (s.host.as_str(), s.replica.as_str()),
+            (node.host(), node.replica().0.as_str())
+        );
         assert_eq!(s.state, ServiceState::Running);
         assert_eq!(s.detail, "5 maps");
         assert_eq!(

@@ -23,6 +23,17 @@ pub enum BusError {
     /// setting, a file, its model, a thread), said in full.
     #[error("{0}")]
     Service(String),
+    /// A replica's settings disagree with a running replica's
+    /// ([`crate::agreement`]): it refuses to join.
+    #[error("{service} replica {replica} on host {host} has {setting} = {theirs}, this one {setting} = {ours}: refusing to join a system whose settings disagree (docs/protocol.md, \"Agreement\")")]
+    Disagrees {
+        setting: String,
+        ours: String,
+        theirs: String,
+        service: String,
+        replica: String,
+        host: String,
+    },
 }
 
 /// The Zenoh config a [`BusConfig`] describes.

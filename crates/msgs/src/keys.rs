@@ -155,6 +155,23 @@ impl Keys {
         format!("{}/live/sim/{host}/{replica}/{first}/{count}", self.ns)
     }
 
+    /// `{ns}/settings/{service}/{host}/{replica}`: the queryable where a
+    /// replica states the settings others must agree with
+    /// (docs/protocol.md, "Agreement").
+    pub fn settings(&self, service: &str, host: &str, replica: &str) -> String {
+        format!("{}/settings/{service}/{host}/{replica}", self.ns)
+    }
+
+    /// `{ns}/settings/**`: every replica's settings.
+    pub fn settings_all(&self) -> String {
+        format!("{}/settings/**", self.ns)
+    }
+
+    /// `{ns}/settings/{service}/**`: the settings of `service`'s replicas.
+    pub fn settings_of(&self, service: &str) -> String {
+        format!("{}/settings/{service}/**", self.ns)
+    }
+
     /// `{ns}/live/{service}/**`: every live replica of `service`.
     pub fn live_all(&self, service: &str) -> String {
         format!("{}/live/{service}/**", self.ns)

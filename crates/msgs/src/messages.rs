@@ -470,6 +470,14 @@ pub struct Status {
     /// service's heartbeat (and absent from those sent before it existed).
     #[serde(default)]
     pub serving: Option<Serving>,
+    /// The host the replica runs on (`bus.host`); empty from a tool that is
+    /// not a replica (and in heartbeats sent before it existed).
+    #[serde(default)]
+    pub host: String,
+    /// The replica's random id (docs/protocol.md, "Replicas"); empty as
+    /// `host`.
+    #[serde(default)]
+    pub replica: String,
 }
 
 impl Status {
@@ -483,6 +491,8 @@ impl Status {
             detail,
             counters: BTreeMap::new(),
             serving: None,
+            host: String::new(),
+            replica: String::new(),
         }
     }
 }
@@ -570,6 +580,60 @@ impl Message for Route {
     const NAME: &'static str = "mast.Route";
     fn version(&self) -> u16 {
         self.version
+    }
+}
+
+/// What a replica depends on that the rest of a running system must agree
+/// with: the reply of `{ns}/settings/{service}/{host}/{replica}`, and the
+/// payload of the query a starting replica sends there (docs/protocol.md,
+/// "Agreement"). `values` maps a setting's name to its value as text; a
+/// replica states only the settings it depends on, and two replicas
+/// disagree when a name both state has two values.
+///
+/// | name | value | stated by |
+/// |---|---|---|
+/// | `run_id` | the run id | every service |
+/// | `camera` | `WxH`, pixels | the sim (its camera), a learned policy and the trainer (their model's input) |
+/// | `map` | `SxS`, cells | the mapper (`2 · mapper.radius`), a policy and a trainer whose model reads a map |
+/// | `variant` | `mast`, `rgbd`, … | a learned policy, the trainer |
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Settings {
+    pub version: u16,
+    pub service: String,
+    pub host: String,
+    pub replica: String,
+    pub values: BTreeMap<String, String>,
+}
+
+impl Message for Settings {
+    const NAME: &'static str = "mast.Settings";
+    fn version(&self) -> u16 {
+        self.version
+    }
+}
+
+impl Settings {
+    /// The run id (every service states it).
+    pub const RUN_ID: &'static str = "run_id";
+    /// The camera's (or a model's input) size, [`Settings::size`].
+    pub const CAMERA: &'static str = "camera";
+    /// The egocentric map's size in cells, [`Settings::size`].
+    pub const MAP: &'static str = "map";
+    /// The model variant (`mast`, `rgbd`, …).
+    pub const VARIANT: &'static str = "variant";
+
+    /// A size as the settings state it: `WxH`.
+    pub fn size(width: impl std::fmt::Display, height: impl std::fmt::Display) -> String {
+        format!("{width}x{height}")
+    }
+
+    /// The first setting `self` and `other` both state with different
+    /// values: `(name, ours, theirs)`.
+    pub fn disagreement<'a>(&'a self, other: &'a Settings) -> Option<(&'a str, &'a str, &'a str)> {
+        self.values.iter().find_map(|(name, ours)| {
+            let theirs = other.values.get(name)?;
+            (theirs != ours).then_some((name.as_str(), ours.as_str(), theirs.as_str()))
+        })
     }
 }
 
@@ -734,6 +798,31 @@ mod tests {
         )
         .unwrap();
         assert_eq!(decode::<Status>(&bytes).unwrap().serving, None);
+        // ... and says no host or replica.
+        let old = decode::<Status>(&bytes).unwrap();
+        assert_eq!((old.host.as_str(), old.replica.as_str()), ("", ""));
+    }
+
+    #[test]
+    fn settings_disagree_only_on_a_setting_both_state() {
+        let of = |pairs: &[(&str, &str)]| Settings {
+            version: PROTOCOL_VERSION,
+            values: pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
+            ..Settings::default()
+        };
+        let sim = of(&[("run_id", "r"), ("camera", "64x64")]);
+        let mapper = of(&[("run_id", "r"), ("map", "8x8")]);
+        let policy = of(&[("run_id", "r"), ("camera", "64x64"), ("map", "16x16")]);
+        assert_eq!(sim.disagreement(&mapper), None);
+        assert_eq!(sim.disagreement(&policy), None);
+        assert_eq!(mapper.disagreement(&policy), Some(("map", "8x8", "16x16")));
+        assert_eq!(policy.disagreement(&mapper), Some(("map", "16x16", "8x8")));
+        let other_run = of(&[("run_id", "s")]);
+        assert_eq!(other_run.disagreement(&sim), Some(("run_id", "s", "r")));
+        assert_eq!(decode::<Settings>(&encode(&policy)).unwrap(), policy);
     }
 
     fn observation(w: u32, h: u32) -> Observation {

@@ -10,8 +10,8 @@
 
 use crate::map::{EnvMapper, MapperConfig};
 use mast_bus::replica::routed_to;
-use mast_bus::{BusConfig, BusError, Node, Routed};
-use mast_msgs::{decode, encode, MapMsg, Observation, ServiceState};
+use mast_bus::{BusConfig, BusError, EnvFeed, FeedTopic, Node, Routed};
+use mast_msgs::{decode, encode, MapMsg, Observation, ServiceState, Settings};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -57,8 +57,13 @@ pub async fn run(
     let mut node = Node::open("mapper", &cfg.run_id, &cfg.bus)
         .await?
         .with_heartbeat(Duration::from_millis(cfg.status_period_ms));
-    let obs_sub = node.subscribe(&node.keys().obs_all(), INBOX).await?;
-    // Subscribed first, then announced: sims route envs here from now on.
+    let side = 2 * cfg.mapper.radius;
+    node.agree([(Settings::MAP.to_string(), Settings::size(side, side))].into())
+        .await?;
+    // Subscribed first (to the envs sims may route here), then announced:
+    // sims route envs here from now on.
+    let feed = EnvFeed::open(&node, Routed::Mapper, &[FeedTopic::observations(INBOX)]).await?;
+    let (obs_rx, changes) = (feed.receiver(0).clone(), feed.changes().clone());
     node.announce().await?;
     let mut tick = node.heartbeat();
     tracing::info!(
@@ -75,21 +80,28 @@ pub async fn run(
         telemetry,
         envs: BTreeMap::new(),
         last: BTreeMap::new(),
+        feed,
     };
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
             _ = &mut shutdown => break,
-            s = obs_sub.recv_async() => {
+            s = obs_rx.recv_async() => {
                 let Ok(sample) = s else { break };
                 mapper.on_observation(sample).await?;
             }
+            c = changes.recv_async() => {
+                if let Ok(c) = c {
+                    mapper.feed.on_change(c).await?;
+                }
+            }
             _ = tick.tick() => mapper.on_tick().await?,
         }
+        mapper.feed.apply().await?;
     }
     tracing::info!("stopping after {} maps", mapper.node.counter("maps"));
     mapper.telemetry.close();
-    drop(obs_sub);
+    drop(mapper.feed);
     mapper.node.close().await;
     Ok(())
 }
@@ -103,6 +115,8 @@ struct Mapper {
     /// Each env's latest map, for re-sending on a repeated observation.
     last: BTreeMap<u32, (mast_msgs::Header, Vec<u8>)>,
     input: mast_bus::IdleWatch,
+    /// The envs subscribed to.
+    feed: EnvFeed,
 }
 
 impl Mapper {
@@ -111,13 +125,19 @@ impl Mapper {
     async fn on_observation(&mut self, sample: zenoh::sample::Sample) -> Result<(), BusError> {
         let node = &mut self.node;
         let key = sample.key_expr().to_string();
+        let routed_env = node.keys().env_of(&key);
         match routed_to(sample.attachment(), Routed::Mapper, node.replica()) {
-            Ok(true) => {}
-            Ok(false) => {
-                // Another mapper replica maps this env (or none yet).
-                node.count("routed-elsewhere", 1);
-                return Ok(());
+            Ok(here) if sample.attachment().is_some() => {
+                if let Some(e) = routed_env {
+                    self.feed.served(e, here);
+                }
+                if !here {
+                    // Another mapper replica maps this env (or none yet).
+                    node.count("routed-elsewhere", 1);
+                    return Ok(());
+                }
             }
+            Ok(_) => {}
             Err(e) => {
                 node.reject("obs/route-malformed", &format!("{key}: {e}"));
                 return Ok(());

@@ -134,6 +134,13 @@ impl Policy {
         self.model.as_ref().map_or(0, |m| m.version)
     }
 
+    /// The serving model's interface (learned agents only).
+    pub fn interface(&self) -> Option<&mast_model::features::Interface> {
+        (self.kind == AgentKind::Learned)
+            .then(|| self.model.as_ref().map(|m| &m.session.interface))
+            .flatten()
+    }
+
     /// Whether the agent needs maps.
     pub fn needs_map(&self) -> bool {
         self.kind == AgentKind::Learned

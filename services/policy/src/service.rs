@@ -17,10 +17,10 @@
 use crate::agent::{AgentKind, Loaded, Policy};
 use crate::runtime::PolicySession;
 use mast_bus::replica::routed_to;
-use mast_bus::{BusConfig, BusError, Node, Rejects, Routed};
+use mast_bus::{BusConfig, BusError, EnvFeed, FeedTopic, Node, Rejects, Routed};
 use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
 use mast_msgs::{decode, ActionMsg, MapMsg, Observation, SyncSchedule, WeightsMsg};
-use mast_msgs::{ServiceState, Serving, SyncServing};
+use mast_msgs::{ServiceState, Serving, Settings, SyncServing};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -320,6 +320,26 @@ impl LagBound {
     }
 }
 
+/// What a policy states for the agreement (docs/protocol.md,
+/// "Agreement"): a learned agent its start model's image and map sizes and
+/// the variant (when the start model is seeded weights of `policy.variant`
+/// rather than a file, whose variant the file alone knows); the other agents read only the goal, and state nothing
+/// beyond the run id.
+fn agreed_settings(policy: &Policy, variant: Option<Variant>) -> BTreeMap<String, String> {
+    let mut values = BTreeMap::new();
+    if let Some(iface) = policy.interface() {
+        let s = iface.image_size;
+        values.insert(Settings::CAMERA.to_string(), Settings::size(s, s));
+        if let Some((_, side)) = iface.map {
+            values.insert(Settings::MAP.to_string(), Settings::size(side, side));
+        }
+        if let Some(v) = variant {
+            values.insert(Settings::VARIANT.to_string(), v.to_string());
+        }
+    }
+    values
+}
+
 /// Runs the policy until `shutdown` resolves.
 pub async fn run(
     cfg: PolicyServiceConfig,
@@ -349,9 +369,18 @@ pub async fn run(
     let mut node = Node::open("policy", &cfg.run_id, &cfg.bus)
         .await?
         .with_heartbeat(Duration::from_millis(cfg.status_period_ms));
+    let seeded = p.model.is_none().then_some(p.variant);
+    node.agree(agreed_settings(&policy, seeded)).await?;
     let keys = node.keys().clone();
-    let obs_sub = node.subscribe(&keys.obs_all(), 4096).await?;
-    let map_sub = node.subscribe(&keys.map_all(), 4096).await?;
+    // Observations and maps of the envs sims may route here (mast_bus::feed).
+    let feed = EnvFeed::open(
+        &node,
+        Routed::Policy,
+        &[FeedTopic::observations(4096), FeedTopic::maps(4096)],
+    )
+    .await?;
+    let (obs_sub, map_sub) = (feed.receiver(0).clone(), feed.receiver(1).clone());
+    let changes = feed.changes().clone();
     let weights_sub = node.subscribe(&keys.weights(), 8).await?;
     // Subscribed first, then announced: sims route envs here from now on.
     node.announce().await?;
@@ -372,6 +401,7 @@ pub async fn run(
     let mut service = PolicyService {
         input: mast_bus::IdleWatch::new(format!("observations on {}", keys.obs_all())),
         elsewhere: BTreeSet::new(),
+        feed,
         policy,
         node,
         telemetry,
@@ -413,6 +443,12 @@ pub async fn run(
                     service.on_loaded(model, schedule);
                 }
             }
+            c = changes.recv_async() => {
+                if let Ok(c) = c {
+                    service.feed.on_change(c).await?;
+                }
+                continue;
+            }
             _ = tick.tick() => {
                 service.on_heartbeat().await?;
                 continue;
@@ -428,9 +464,10 @@ pub async fn run(
             service.on_map(&s);
         }
         service.answer_ready().await?;
+        service.feed.apply().await?;
     }
     service.telemetry.close();
-    drop((obs_sub, map_sub, weights_sub));
+    drop((obs_sub, map_sub, weights_sub, service.feed));
     service.node.close().await;
     Ok(())
 }
@@ -452,6 +489,8 @@ struct PolicyService {
     /// Envs whose sim routes them to another policy replica now
     /// (docs/protocol.md, "Replicas"): their maps are not kept.
     elsewhere: BTreeSet<u32>,
+    /// The envs subscribed to.
+    feed: EnvFeed,
     input: mast_bus::IdleWatch,
     /// `policy.swap = sync` with a learned model.
     sync: bool,
@@ -474,7 +513,11 @@ impl PolicyService {
             self.node.reject("obs/bad-key", &s.key_expr());
             return;
         };
-        match routed_to(s.attachment(), Routed::Policy, self.node.replica()) {
+        let routed = routed_to(s.attachment(), Routed::Policy, self.node.replica());
+        if let (Ok(here), Some(_)) = (&routed, s.attachment()) {
+            self.feed.served(env, *here);
+        }
+        match routed {
             Ok(true) => {
                 self.elsewhere.remove(&env);
             }

@@ -10,33 +10,53 @@
 //! - an env whose replica went gets another one at once (the sim publishes
 //!   its observation again with the new route);
 //! - an env without one gets the first that appears;
-//! - at an episode's start an env moves to the least loaded replica if
-//!   its own has more envs than that one: a replica that joins takes its
+//! - at an episode's start an env moves to the best replica, the least
+//!   loaded, ties broken by rank (below): a replica that joins takes its
 //!   share as episodes end, and no episode changes hands mid-way while its
 //!   replica lives (the policy's recurrent state and the mapper's map stay
 //!   where they are).
 //!
-//! Ties go to the smaller replica id, so the split is a function of the
+//! Ties go to the replica that ranks first for this sim: a hash of the
+//! sim's id and the replica's (rendezvous hashing). Each sim balances only
+//! its own envs, so with ties to the smaller id every sim would pick the
+//! same replicas (3 sims of 2 envs would leave a third policy idle); by
+//! rank, sims spread over all of them. The split is a function of the
 //! replicas alive and the order episodes end in.
 
 use mast_bus::ReplicaId;
 use std::collections::BTreeMap;
 
 /// One service's replicas and the envs given to each.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Pool {
     /// Live replicas and their hosts.
     members: BTreeMap<ReplicaId, String>,
     /// Each env's replica; `None` while no replica lives.
     of: BTreeMap<u32, Option<ReplicaId>>,
+    /// The sim's own id: the ties' rank depends on it.
+    owner: ReplicaId,
+}
+
+/// FNV-1a of `owner/replica`: the rank of `replica` for ties in `owner`'s
+/// pool (stable across processes and builds).
+fn rank(owner: &ReplicaId, replica: &ReplicaId) -> u64 {
+    let bytes = owner
+        .0
+        .bytes()
+        .chain(std::iter::once(b'/'))
+        .chain(replica.0.bytes());
+    bytes.fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
 }
 
 impl Pool {
-    /// A pool for `envs`, none of them served yet.
-    pub fn new(envs: impl Iterator<Item = u32>) -> Pool {
+    /// A pool for `envs` of the sim `owner`, none of them served yet.
+    pub fn new(envs: impl Iterator<Item = u32>, owner: &ReplicaId) -> Pool {
         Pool {
             members: BTreeMap::new(),
             of: envs.map(|e| (e, None)).collect(),
+            owner: owner.clone(),
         }
     }
 
@@ -70,12 +90,12 @@ impl Pool {
     }
 
     /// The best replica for `env` of a sim on `host`: eligible, least
-    /// loaded (not counting `env`), smallest id.
+    /// loaded (not counting `env`), first by [`rank`].
     fn best(&self, env: u32, host: &str) -> Option<ReplicaId> {
         self.members
             .keys()
             .filter(|r| self.eligible(r, host))
-            .min_by_key(|r| (self.load(r, env), (*r).clone()))
+            .min_by_key(|r| (self.load(r, env), rank(&self.owner, r), (*r).clone()))
             .cloned()
     }
 
@@ -115,17 +135,15 @@ impl Pool {
         moved
     }
 
-    /// At `env`'s episode start: moves it to the best replica if its own
-    /// is not eligible or has more envs than the best. Returns whether
-    /// the replica changed.
+    /// At `env`'s episode start: moves it to the best replica (least
+    /// loaded, then first by rank) unless it is there. Each move lowers
+    /// the pool's (load, rank) order, so envs settle and do not swap back
+    /// and forth. Returns whether the replica changed.
     pub fn rebalance(&mut self, env: u32, host: &str) -> bool {
         let Some(best) = self.best(env, host) else {
             return false;
         };
-        let keep = self.of(env).is_some_and(|cur| {
-            self.eligible(cur, host) && self.load(cur, env) <= self.load(&best, env)
-        });
-        if keep {
+        if self.of(env) == Some(&best) {
             return false;
         }
         self.of.insert(env, Some(best));
@@ -151,7 +169,7 @@ mod tests {
 
     #[test]
     fn a_joining_replica_takes_its_share_at_episode_starts_and_a_dead_ones_envs_move_at_once() {
-        let mut p = Pool::new(0..4);
+        let mut p = Pool::new(0..4, &id("sim"));
         assert_eq!(p.join(id("a"), "h".into(), "h"), vec![0, 1, 2, 3]);
         assert!((0..4).all(|e| p.of(e) == Some(&id("a"))));
         // b joins: nothing moves until episodes start.
@@ -177,7 +195,7 @@ mod tests {
 
     #[test]
     fn local_replicas_come_first_and_remote_ones_fill_in() {
-        let mut p = Pool::new(0..2);
+        let mut p = Pool::new(0..2, &id("sim"));
         p.join(id("remote"), "far".into(), "near");
         assert_eq!(p.of(0), Some(&id("remote")));
         p.join(id("z-local"), "near".into(), "near");
@@ -191,5 +209,52 @@ mod tests {
         assert_eq!(p.of(1), Some(&id("remote")));
         // A replica that was never seen leaving changes nothing.
         assert!(p.leave(&id("ghost"), "near").is_empty());
+    }
+
+    #[test]
+    fn sims_break_ties_differently_so_every_replica_gets_envs() {
+        // Three policies, sims of 2 envs each: a sim uses two of them.
+        let replicas = ["p1", "p2", "p3"].map(id);
+        let mut used = BTreeMap::<String, usize>::new();
+        let mut pairs = std::collections::BTreeSet::new();
+        for sim in [
+            "3f9a0c41d2e877b5",
+            "06c2ffee10b39a44",
+            "a1b2c3d4e5f60718",
+            "77d0e1f2a3b4c5d6",
+        ] {
+            let mut p = Pool::new(0..2, &id(sim));
+            for r in &replicas {
+                p.join(r.clone(), "h".into(), "h");
+            }
+            // The first episodes start: the envs settle, and stay.
+            for _ in 0..2 {
+                p.rebalance(0, "h");
+                p.rebalance(1, "h");
+            }
+            assert!(!p.rebalance(0, "h") && !p.rebalance(1, "h"), "settled");
+            let mut chosen: Vec<String> = loads(&p).into_keys().collect();
+            assert_eq!(chosen.len(), 2, "a sim's two envs go to two replicas");
+            for c in &chosen {
+                *used.entry(c.clone()).or_default() += 1;
+            }
+            chosen.sort();
+            pairs.insert(chosen);
+            // The same sim ends the same way whatever order they joined in.
+            let mut again = Pool::new(0..2, &id(sim));
+            for r in replicas.iter().rev() {
+                again.join(r.clone(), "h".into(), "h");
+            }
+            for _ in 0..2 {
+                again.rebalance(0, "h");
+                again.rebalance(1, "h");
+            }
+            assert_eq!(loads(&again), loads(&p));
+        }
+        assert_eq!(used.len(), 3, "every replica serves some sim: {used:?}");
+        assert!(
+            pairs.len() > 1,
+            "sims do not all pick the same pair: {pairs:?}"
+        );
     }
 }

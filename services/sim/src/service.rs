@@ -13,7 +13,7 @@ use crate::simulator::{SimConfig, SimError, Simulator};
 use mast_bus::replica::{claim_envs, live_replicas, route_attachment};
 use mast_bus::{encoding_of, BusConfig, BusError, EnvBlock, Node, Rejects};
 use mast_msgs::{
-    decode, encode, ActionMsg, EpisodeEnd, Keys, Observation, SceneInfo, ServiceState,
+    decode, encode, ActionMsg, EpisodeEnd, Keys, Observation, SceneInfo, ServiceState, Settings,
 };
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
@@ -85,6 +85,16 @@ pub async fn run(
         .await?
         .with_heartbeat(Duration::from_millis(cfg.sim.status_period_ms));
     let keys = node.keys().clone();
+    // What the mappers, policies and trainer must agree with (checked
+    // before the claim: a refused sim takes no ids).
+    node.agree(
+        [(
+            Settings::CAMERA.to_string(),
+            Settings::size(cfg.sim.camera.width, cfg.sim.camera.height),
+        )]
+        .into(),
+    )
+    .await?;
     let mut sim_cfg = cfg.sim.clone();
     let block = claim(&mut node, &mut sim_cfg).await?;
     tracing::info!(
@@ -114,8 +124,8 @@ pub async fn run(
     }
     let n = sim.num_envs() as usize;
     let mut service = SimService {
-        mappers: Pool::new(sim.env_ids()),
-        policies: Pool::new(sim.env_ids()),
+        mappers: Pool::new(sim.env_ids(), node.replica()),
+        policies: Pool::new(sim.env_ids(), node.replica()),
         block,
         sim,
         node,

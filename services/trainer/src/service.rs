@@ -20,11 +20,11 @@ use crate::ppo::{Learner, PpoConfig};
 use mast_bus::{BusConfig, BusError, Node};
 use mast_model::features::Interface;
 use mast_model::{ModelConfig, Preset, SeededInit, Variant};
-use mast_msgs::ServiceState;
 use mast_msgs::{
     decode, ActionMsg, Keys, MapMsg, Observation, Status, SyncSchedule, WeightsMsg,
     PROTOCOL_VERSION,
 };
+use mast_msgs::{ServiceState, Settings};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -395,9 +395,22 @@ pub async fn run(
 
     let telemetry = Telemetry::start("trainer", &cfg.run_id, &cfg.telemetry)
         .map_err(|e| BusError::Service(e.to_string()))?;
-    let node = Node::open("trainer", &cfg.run_id, &cfg.bus)
+    let mut node = Node::open("trainer", &cfg.run_id, &cfg.bus)
         .await?
         .with_heartbeat(Duration::from_millis(cfg.status_period_ms));
+    // The sims, mappers and policies must feed this model (docs/protocol.md,
+    // "Agreement").
+    let mut agreed = std::collections::BTreeMap::from([
+        (
+            Settings::CAMERA.to_string(),
+            Settings::size(iface.image_size, iface.image_size),
+        ),
+        (Settings::VARIANT.to_string(), t.variant.to_string()),
+    ]);
+    if let Some((_, side)) = iface.map {
+        agreed.insert(Settings::MAP.to_string(), Settings::size(side, side));
+    }
+    node.agree(agreed).await?;
     let keys = node.keys().clone();
     let obs_sub = node.subscribe(&keys.obs_all(), 8192).await?;
     let map_sub = node.subscribe(&keys.map_all(), 8192).await?;
