@@ -298,9 +298,13 @@ fn eval_says_when_the_model_cannot_read_the_observations() {
     ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{stderr}");
+    // The policy and the sim disagree on the image size, and whichever
+    // started second refuses to join, naming both (docs/protocol.md,
+    // "Agreement").
     assert!(
-        stderr.contains("the policy cannot use the observations"),
+        stderr.contains("refusing to join")
+            && stderr.contains("camera = 128x128")
+            && stderr.contains("camera = 64x64"),
         "{stderr}"
     );
-    assert!(stderr.contains("sim.camera.width=64"), "{stderr}");
 }

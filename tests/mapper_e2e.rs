@@ -124,10 +124,12 @@ async fn maps_follow_observations_and_coverage_grows_then_resets() {
         "something is mapped at step 0"
     );
 
-    // Malformed observations for other envs are dropped and counted; env 0 is still served.
-    session
-        .put(keys.obs(5), b"\x01garbage".to_vec())
-        .encoding(encoding_of::<Observation>())
+    // Malformed observations for other envs are dropped and counted; env 0
+    // is still served. The mapper hears only envs a live sim holds
+    // (mast_bus::feed): these are held by a sim on a host with no mapper.
+    let _junk_sim = session
+        .liveliness()
+        .declare_token(keys.live_sim("junk-host", "feedfacefeedface", 5, 3))
         .await
         .unwrap();
     let mut nan = obs.clone();
@@ -135,16 +137,22 @@ async fn maps_follow_observations_and_coverage_grows_then_resets() {
     let mut depth = nan.depth.to_f32().unwrap();
     depth[10] = f32::NAN;
     nan.depth = mast_msgs::Tensor::from_f32(nan.depth.shape.clone(), &depth);
-    session.put(keys.obs(6), encode(&nan)).await.unwrap();
     let mut bad_class = obs.clone();
     bad_class.header.env_id = 7;
     let mut sem = bad_class.semantic.as_u8().unwrap().to_vec();
     sem[3] = 200;
     bad_class.semantic = mast_msgs::Tensor::from_u8(bad_class.semantic.shape.clone(), sem);
-    session.put(keys.obs(7), encode(&bad_class)).await.unwrap();
-
     let mut counters = BTreeMap::new();
     for _ in 0..30 {
+        // Put again each time: the first may come before the mapper
+        // subscribed to these envs.
+        session
+            .put(keys.obs(5), b"\x01garbage".to_vec())
+            .encoding(encoding_of::<Observation>())
+            .await
+            .unwrap();
+        session.put(keys.obs(6), encode(&nan)).await.unwrap();
+        session.put(keys.obs(7), encode(&bad_class)).await.unwrap();
         let st: Status = recv(&status_sub).await;
         counters = st.counters;
         let dropped: u64 = counters

@@ -121,9 +121,12 @@ impl EnvFeed {
         for s in ["sim", service] {
             let tx = changes_tx.clone();
             watch.push(
+                // With history: Zenoh then knows every token it is told
+                // is gone (without, each such token logs an error).
                 session
                     .liveliness()
                     .declare_subscriber(keys.live_all(s))
+                    .history(true)
                     .callback(move |sample: Sample| {
                         let alive = sample.kind() == SampleKind::Put;
                         let _ = tx.send((alive, sample.key_expr().to_string()));
