@@ -2,6 +2,7 @@
 //! and Habitat's PointNav v1 task.
 
 pub mod camera;
+pub mod dataset;
 pub mod navgrid;
 pub mod routes;
 pub mod service;

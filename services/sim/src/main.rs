@@ -52,14 +52,34 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Write episodes as JSON lines (house, start, yaw, goal, geodesic distance).
+    /// Write the first episodes of the schedule: JSON lines, or a Habitat
+    /// PointNav v1 dataset (gzipped for a `.gz` name).
     Episodes {
         #[arg(long, default_value = "val")]
         split: Split,
         #[arg(long, default_value_t = 10)]
         count: u32,
+        #[arg(long, value_enum, default_value = "jsonl")]
+        format: tools::EpisodeFormat,
+        /// Also write the houses the episodes play in, as
+        /// DIR/{split}/house-{k}.glb (the scene ids of --format habitat).
+        #[arg(long, value_name = "DIR")]
+        export_scenes: Option<PathBuf>,
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Check a Habitat PointNav v1 dataset: every episode playable, and its
+    /// recorded geodesic distances against this sim's.
+    CheckEpisodes {
+        /// The dataset (default: sim.episodes_file).
+        #[arg(long)]
+        file: Option<PathBuf>,
+        /// Where its scene ids are resolved (default: sim.scenes_dir).
+        #[arg(long)]
+        scenes_dir: Option<PathBuf>,
+        /// Also write every episode's figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
     /// Measure rays/s per core and frames/s on 1 and all cores.
     Bench {
@@ -102,8 +122,48 @@ fn main() -> ExitCode {
         } => tools::parse_pose(&pose)
             .and_then(|p| tools::render_view(&cfg.sim, split, house, p, size, &out))
             .map_err(|e| e.to_string()),
-        Command::Episodes { split, count, out } => {
-            tools::list_episodes(&cfg.sim, split, count, &out).map_err(|e| e.to_string())
+        Command::Episodes {
+            split,
+            count,
+            format,
+            export_scenes,
+            out,
+        } => tools::list_episodes(
+            &cfg.sim,
+            split,
+            count,
+            format,
+            export_scenes.as_deref(),
+            &out,
+        )
+        .map_err(|e| e.to_string()),
+        Command::CheckEpisodes {
+            file,
+            scenes_dir,
+            json,
+        } => {
+            let mut sim = cfg.sim.clone();
+            sim.episodes_file = file.or(sim.episodes_file);
+            sim.scenes_dir = scenes_dir.or(sim.scenes_dir);
+            tools::check_episodes(&sim)
+                .map_err(|e| e.to_string())
+                .and_then(|c| {
+                    println!(
+                        "{} episodes, {} with a recorded geodesic distance, {} moved onto the navigable area",
+                        c.episodes, c.recorded, c.snapped
+                    );
+                    println!(
+                        "geodesic distance, this sim vs the file: mean |diff| {:.3} m, max {:.3} m, mean relative {:.2} %",
+                        c.mean_abs_diff,
+                        c.max_abs_diff,
+                        100.0 * c.mean_rel_diff
+                    );
+                    match json {
+                        Some(p) => std::fs::write(&p, serde_json::to_string_pretty(&c).unwrap())
+                            .map_err(|e| format!("{}: {e}", p.display())),
+                        None => Ok(()),
+                    }
+                })
         }
         Command::Bench {
             houses,

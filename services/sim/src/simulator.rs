@@ -1,7 +1,9 @@
 //! The simulator without the bus: N environments, each running PointNav
-//! episodes in houses of one split (or one scene file), producing protocol
-//! [`Observation`]s. The service ([`crate::service`]) moves these over Zenoh;
-//! tests and tools drive it directly.
+//! episodes, producing protocol [`Observation`]s. Houses and episodes come
+//! from a [`HouseSource`]: generated houses of one split, one scene file, a
+//! folder of scene files per split, or a Habitat episode dataset. The
+//! service ([`crate::service`]) moves these over Zenoh; tests and tools
+//! drive it directly.
 //!
 //! Env ids: a simulator holds `num_envs` consecutive ids from `first_env`
 //! (0 unless a block was claimed on the bus; docs/protocol.md, "Replicas").
@@ -9,11 +11,13 @@
 //! Episode schedule: env `first_env + e`'s `k`-th episode is dataset episode
 //! `g = episode_offset + first_env·2^17 + k·num_envs + e`, played in house
 //! `first_house + g mod houses` as that house's episode number
-//! `g div houses`. An episode is a pure function of (split, house, index),
+//! `g div houses` (from a dataset: the file's episode `g mod N`). An
+//! episode is a pure function of (split, house, index),
 //! and sims holding different blocks play different episodes (a block
 //! would reach the next one's after 2^17 episodes per env).
 
 use crate::camera::{self, CameraSpec};
+use crate::dataset::{DatasetError, EpisodeDataset};
 use crate::navgrid::{NavGrid, NavParams};
 use crate::task::{sample_episode, Episode, EpisodeSpec, NoEpisode, StepOutcome, TaskParams};
 use crate::world::World;
@@ -56,6 +60,14 @@ pub struct SimConfig {
     pub claim_settle_ms: u64,
     /// Play every episode in this glTF/OBJ scene instead of generated houses.
     pub scene_file: Option<PathBuf>,
+    /// A folder of scene files: house `k` of a split is the `k`-th scene
+    /// file (`.glb`, `.gltf`, `.obj`, by name) of `scenes_dir/{split}/`.
+    /// With `episodes_file`, where its `scene_id`s are resolved instead.
+    pub scenes_dir: Option<PathBuf>,
+    /// Play exactly the episodes of this Habitat PointNav v1 dataset
+    /// (`{split}.json.gz`, docs/scenes-files.md, "Episode datasets"),
+    /// instead of sampling them.
+    pub episodes_file: Option<PathBuf>,
     /// Worker threads for rendering; 0 = one per core. Default 0.
     pub threads: usize,
     /// After this long without an env's action, log a warning and publish
@@ -80,6 +92,8 @@ impl Default for SimConfig {
             first_env: None,
             claim_settle_ms: 300,
             scene_file: None,
+            scenes_dir: None,
+            episodes_file: None,
             threads: 0,
             action_timeout_ms: 2000,
             status_period_ms: 1000,
@@ -98,6 +112,8 @@ pub enum SimError {
     Config(String),
     #[error(transparent)]
     SceneFile(#[from] mast_scene::io::SceneFileError),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
     #[error("{scene}: {source}")]
     NoEpisode {
         scene: String,
@@ -154,6 +170,25 @@ impl SimConfig {
         if let Some(path) = &self.scene_file {
             if !path.exists() {
                 return bad(format!("sim.scene_file {} does not exist", path.display()));
+            }
+            if self.scenes_dir.is_some() || self.episodes_file.is_some() {
+                return bad(
+                    "sim.scene_file plays one scene: leave out sim.scenes_dir and sim.episodes_file"
+                        .into(),
+                );
+            }
+        }
+        if let Some(path) = &self.episodes_file {
+            if !path.is_file() {
+                return bad(format!(
+                    "sim.episodes_file {} does not exist",
+                    path.display()
+                ));
+            }
+        }
+        if let Some(dir) = &self.scenes_dir {
+            if !dir.is_dir() {
+                return bad(format!("sim.scenes_dir {} is not a folder", dir.display()));
             }
         }
         Ok(())
@@ -219,10 +254,192 @@ impl House {
     }
 }
 
-/// Houses built so far, shared by all envs (houses are built once).
-#[derive(Default)]
-struct HouseCache {
-    houses: Mutex<HashMap<u32, Arc<House>>>,
+/// Where houses and episodes come from, and the houses built so far
+/// (built once, on first use, shared by all envs).
+pub struct HouseSource {
+    kind: SourceKind,
+    split: Split,
+    first_house: u32,
+    houses: u32,
+    nav: NavParams,
+    house_params: HouseParams,
+    task: TaskParams,
+    built: Mutex<HashMap<u32, Arc<House>>>,
+}
+
+enum SourceKind {
+    /// Houses generated from the split's seeds.
+    Generated,
+    /// One scene file; every episode plays in it.
+    File(Arc<House>, PathBuf),
+    /// The scene files of `scenes_dir/{split}/`, in name order.
+    Dir(Vec<PathBuf>),
+    /// A Habitat dataset: its episodes, in its scenes.
+    Dataset(Arc<EpisodeDataset>),
+}
+
+/// The extensions a scenes folder's files are read with.
+const SCENE_EXTENSIONS: [&str; 3] = ["glb", "gltf", "obj"];
+
+impl HouseSource {
+    /// The source `cfg` names: its dataset, scenes folder, scene file or
+    /// generated houses. Reads the dataset (and checks every episode's
+    /// fields and scene file) or lists the folder now; scenes load later.
+    pub fn new(cfg: &SimConfig) -> Result<HouseSource, SimError> {
+        let kind = if let Some(path) = &cfg.scene_file {
+            let scene = mast_scene::io::load_scene(path)?;
+            let house = House::new(scene, "file".into(), 0, &cfg.nav);
+            SourceKind::File(Arc::new(house), path.clone())
+        } else if let Some(path) = &cfg.episodes_file {
+            SourceKind::Dataset(Arc::new(EpisodeDataset::load(
+                path,
+                cfg.scenes_dir.as_deref(),
+            )?))
+        } else if let Some(dir) = &cfg.scenes_dir {
+            let folder = dir.join(cfg.split.name());
+            let listing = std::fs::read_dir(&folder).map_err(|e| {
+                SimError::Config(format!(
+                    "sim.scenes_dir: {}: {e} (house k of split {} is the k-th scene file there)",
+                    folder.display(),
+                    cfg.split
+                ))
+            })?;
+            let mut files: Vec<PathBuf> = listing
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                        SCENE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str())
+                    })
+                })
+                .collect();
+            files.sort();
+            if files.len() <= cfg.first_house as usize {
+                return Err(SimError::Config(format!(
+                    "sim.scenes_dir: {} holds {} scene files (.glb, .gltf, .obj); sim.first_house is {}",
+                    folder.display(),
+                    files.len(),
+                    cfg.first_house
+                )));
+            }
+            SourceKind::Dir(files)
+        } else {
+            SourceKind::Generated
+        };
+        Ok(HouseSource {
+            kind,
+            split: cfg.split,
+            first_house: cfg.first_house,
+            houses: cfg.houses,
+            nav: cfg.nav.clone(),
+            house_params: cfg.house.clone(),
+            task: cfg.task.clone(),
+            built: Mutex::default(),
+        })
+    }
+
+    /// How many houses the schedule cycles through (a dataset: its scenes).
+    pub fn house_count(&self) -> u32 {
+        match &self.kind {
+            SourceKind::Generated => self.houses,
+            SourceKind::File(..) => 1,
+            SourceKind::Dir(files) => self.houses.min(files.len() as u32 - self.first_house),
+            SourceKind::Dataset(d) => d.scenes.len() as u32,
+        }
+    }
+
+    /// The dataset, when episodes come from one.
+    pub fn dataset(&self) -> Option<&EpisodeDataset> {
+        match &self.kind {
+            SourceKind::Dataset(d) => Some(d),
+            _ => None,
+        }
+    }
+
+    /// The (house, index) of dataset episode `g`: house `first_house + g mod
+    /// houses`, its episode `g div houses`; from a dataset file, its episode
+    /// `g mod len` in that episode's scene.
+    pub fn schedule(&self, g: u64) -> (u32, u32) {
+        match &self.kind {
+            SourceKind::Dataset(d) => {
+                let i = (g % d.episodes.len() as u64) as usize;
+                (d.episodes[i].scene as u32, i as u32)
+            }
+            SourceKind::File(..) => (0, g as u32),
+            _ => {
+                let houses = self.house_count() as u64;
+                (self.first_house + (g % houses) as u32, (g / houses) as u32)
+            }
+        }
+    }
+
+    /// House `index` (a dataset's or a folder's: its scene `index`), built
+    /// on first use.
+    pub fn house(&self, index: u32) -> Result<Arc<House>, SimError> {
+        if let SourceKind::File(h, _) = &self.kind {
+            return Ok(h.clone());
+        }
+        if let Some(h) = self.built.lock().unwrap().get(&index) {
+            return Ok(h.clone());
+        }
+        // Build outside the lock; a racing builder makes the same house.
+        let built = Arc::new(match &self.kind {
+            SourceKind::Generated => {
+                House::generated(self.split, index, &self.house_params, &self.nav)
+            }
+            SourceKind::Dir(files) => {
+                let scene = mast_scene::io::load_scene(&files[index as usize])?;
+                House::new(scene, self.split.name().into(), index, &self.nav)
+            }
+            SourceKind::Dataset(d) => {
+                let scene = mast_scene::io::load_scene(&d.scenes[index as usize])?;
+                let house = House::new(scene, d.split.clone(), index, &self.nav);
+                // Every episode of the scene is checked once, when it is
+                // built, so that a bad one stops the sim at once, by name.
+                for i in d.episodes_of(index as usize) {
+                    d.spec(i, &house.grid)?;
+                }
+                house
+            }
+            SourceKind::File(..) => unreachable!("returned above"),
+        });
+        Ok(self
+            .built
+            .lock()
+            .unwrap()
+            .entry(index)
+            .or_insert(built)
+            .clone())
+    }
+
+    /// The `scene_id` a Habitat dataset gives house `index` (see
+    /// `mast-sim episodes --format habitat`): `{split}/house-{k}.glb` for a
+    /// generated house (where `--export-scenes` writes it), the file's name
+    /// for a scene file, `{split}/{name}` for a folder's scene, the resolved
+    /// path for a dataset's.
+    pub fn scene_id(&self, index: u32) -> String {
+        let name = |p: &std::path::Path| {
+            p.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        };
+        match &self.kind {
+            SourceKind::Generated => format!("{}/house-{index}.glb", self.split),
+            SourceKind::File(_, path) => name(path),
+            SourceKind::Dir(files) => format!("{}/{}", self.split, name(&files[index as usize])),
+            SourceKind::Dataset(d) => d.scenes[index as usize].display().to_string(),
+        }
+    }
+
+    /// Dataset episode `g`: its house and its definition.
+    pub fn episode(&self, g: u64) -> Result<(Arc<House>, EpisodeSpec), SimError> {
+        let (house_index, index) = self.schedule(g);
+        let house = self.house(house_index)?;
+        let spec = match &self.kind {
+            SourceKind::Dataset(d) => d.spec(index as usize, &house.grid)?,
+            _ => house.episode(index, &self.task)?,
+        };
+        Ok((house, spec))
+    }
 }
 
 /// One environment.
@@ -240,8 +457,7 @@ struct Env {
 pub struct Simulator {
     cfg: SimConfig,
     run_id: String,
-    cache: HouseCache,
-    file_house: Option<Arc<House>>,
+    source: HouseSource,
     envs: Vec<Env>,
     pool: rayon::ThreadPool,
 }
@@ -255,18 +471,11 @@ impl Simulator {
             .thread_name(|i| format!("sim-render-{i}"))
             .build()
             .map_err(|e| SimError::Config(format!("sim.threads: {e}")))?;
-        let file_house = match &cfg.scene_file {
-            Some(path) => {
-                let scene = mast_scene::io::load_scene(path)?;
-                Some(Arc::new(House::new(scene, "file".into(), 0, &cfg.nav)))
-            }
-            None => None,
-        };
+        let source = HouseSource::new(&cfg)?;
         let mut sim = Simulator {
             cfg,
             run_id: run_id.to_string(),
-            cache: HouseCache::default(),
-            file_house,
+            source,
             envs: Vec::new(),
             pool,
         };
@@ -320,49 +529,27 @@ impl Simulator {
         &self.run_id
     }
 
-    fn house(&self, index: u32) -> Arc<House> {
-        if let Some(h) = &self.file_house {
-            return h.clone();
-        }
-        if let Some(h) = self.cache.houses.lock().unwrap().get(&index) {
-            return h.clone();
-        }
-        // Build outside the lock; a racing builder makes the same house.
-        let built = Arc::new(House::generated(
-            self.cfg.split,
-            index,
-            &self.cfg.house,
-            &self.cfg.nav,
-        ));
-        self.cache
-            .houses
-            .lock()
-            .unwrap()
-            .entry(index)
-            .or_insert(built)
-            .clone()
-    }
-
     /// The dataset (house, index) of env `env`'s episode `k`.
     pub fn schedule(&self, env: u32, k: u64) -> (u32, u32) {
+        self.source.schedule(self.dataset_episode(env, k))
+    }
+
+    /// Where the houses and episodes come from.
+    pub fn source(&self) -> &HouseSource {
+        &self.source
+    }
+
+    /// Dataset episode number `g` of env `env`'s episode `k`.
+    fn dataset_episode(&self, env: u32, k: u64) -> u64 {
         let first = self.first_env() as u64;
-        let g = self.cfg.episode_offset
+        self.cfg.episode_offset
             + (first << 17)
             + k * self.cfg.num_envs as u64
-            + (env as u64 - first);
-        let houses = if self.file_house.is_some() {
-            1
-        } else {
-            self.cfg.houses as u64
-        };
-        let house = self.cfg.first_house + (g % houses) as u32;
-        (house, (g / houses) as u32)
+            + (env as u64 - first)
     }
 
     fn start_episode(&self, id: u32, episode_id: u64) -> Result<Env, SimError> {
-        let (house_index, index) = self.schedule(id, episode_id);
-        let house = self.house(house_index);
-        let spec = house.episode(index, &self.cfg.task)?;
+        let (house, spec) = self.source.episode(self.dataset_episode(id, episode_id))?;
         let episode = Episode::new(&house.grid, spec);
         Ok(Env {
             id,

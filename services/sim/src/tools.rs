@@ -1,8 +1,9 @@
 //! The `mast-sim` tools: export a house as glTF, render one view to PNGs,
-//! list episodes, and benchmark the renderer.
+//! list episodes (as JSON lines or a Habitat dataset), check a Habitat
+//! dataset against the sim's geodesics, and benchmark the renderer.
 
 use crate::camera::{self, CameraSpec};
-use crate::simulator::{House, SimConfig, SimError};
+use crate::simulator::{House, HouseSource, SimConfig, SimError};
 use mast_msgs::Pose;
 use mast_scene::split::Split;
 use parry3d::math::{Point, Vector};
@@ -11,6 +12,7 @@ use parry3d::shape::TriMesh;
 use serde::Serialize;
 use std::io::Write;
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// A tool that failed; the message names the file or argument.
@@ -37,15 +39,19 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> ToolError + '_ {
     }
 }
 
-/// Builds house `house` of `split` (or the configured scene file).
-pub fn load_house(cfg: &SimConfig, split: Split, house: u32) -> Result<House, ToolError> {
-    match &cfg.scene_file {
-        Some(path) => {
-            let scene = mast_scene::io::load_scene(path).map_err(SimError::from)?;
-            Ok(House::new(scene, "file".into(), 0, &cfg.nav))
-        }
-        None => Ok(House::generated(split, house, &cfg.house, &cfg.nav)),
-    }
+/// The houses and episodes of `cfg` with its split set to `split`.
+fn source_of(cfg: &SimConfig, split: Split) -> Result<HouseSource, ToolError> {
+    let cfg = SimConfig {
+        split,
+        ..cfg.clone()
+    };
+    Ok(HouseSource::new(&cfg)?)
+}
+
+/// Builds house `house` of `split` (or of the configured scene file, scenes
+/// folder or dataset).
+pub fn load_house(cfg: &SimConfig, split: Split, house: u32) -> Result<Arc<House>, ToolError> {
+    Ok(source_of(cfg, split)?.house(house)?)
 }
 
 /// `export-scene`: the house as binary glTF.
@@ -205,50 +211,163 @@ struct EpisodeLine {
     euclidean_distance: f32,
 }
 
-/// `episodes`: the first `count` episodes of the schedule over
-/// `cfg.houses` houses of `split` (house `g mod houses`, index `g div houses`).
+/// How `episodes` writes its file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EpisodeFormat {
+    /// One JSON object per line (house, start, yaw, goal, distances).
+    Jsonl,
+    /// Habitat's PointNav v1 dataset (`{"episodes": [...]}`, gzipped when
+    /// the file name ends in `.gz`).
+    Habitat,
+}
+
+/// `episodes`: the first `count` episodes of the schedule over the houses
+/// of `split` (house `g mod houses`, index `g div houses`; a dataset's
+/// episodes in file order). With `export_scenes`, every house they play in
+/// is also written there as `{split}/house-{k}.glb`, so that the Habitat
+/// file and that folder play again through `sim.episodes_file` and
+/// `sim.scenes_dir`.
 pub fn list_episodes(
     cfg: &SimConfig,
     split: Split,
     count: u32,
+    format: EpisodeFormat,
+    export_scenes: Option<&Path>,
     out: &Path,
 ) -> Result<(), ToolError> {
-    let file = std::fs::File::create(out).map_err(io_err(out))?;
-    let mut w = std::io::BufWriter::new(file);
-    let houses = if cfg.scene_file.is_some() {
-        1
-    } else {
-        cfg.houses
-    };
-    let mut built: Vec<Option<House>> = (0..houses).map(|_| None).collect();
-    for g in 0..count {
-        let h = g % houses;
-        if built[h as usize].is_none() {
-            built[h as usize] = Some(load_house(cfg, split, cfg.first_house + h)?);
-        }
-        let house = built[h as usize].as_ref().expect("built above");
-        let e = house.episode(g / houses, &cfg.task)?;
-        let line = EpisodeLine {
-            split: e.reference.split.clone(),
-            house: e.reference.house,
-            index: e.reference.index,
-            scene: house.scene.name.clone(),
-            start: e.start,
-            start_yaw: e.start_yaw,
-            goal: e.goal,
-            geodesic_distance: e.geodesic_distance,
-            euclidean_distance: e.euclidean_distance,
-        };
-        writeln!(
-            w,
-            "{}",
-            serde_json::to_string(&line).expect("plain data serialises")
-        )
-        .map_err(io_err(out))?;
+    let source = source_of(cfg, split)?;
+    let mut episodes = Vec::with_capacity(count as usize);
+    for g in 0..count as u64 {
+        let (house, spec) = source.episode(g)?;
+        episodes.push((spec, house));
     }
-    w.flush().map_err(io_err(out))?;
+    if let Some(dir) = export_scenes {
+        let mut written = std::collections::BTreeSet::new();
+        for (spec, house) in &episodes {
+            if written.insert(spec.reference.house) {
+                let path = dir.join(source.scene_id(spec.reference.house));
+                if let Some(parent) = path.parent() {
+                    std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+                }
+                mast_scene::io::export_glb(&house.scene, &path).map_err(SimError::from)?;
+            }
+        }
+        eprintln!("wrote {} scenes under {}", written.len(), dir.display());
+    }
+    match format {
+        EpisodeFormat::Habitat => {
+            let with_ids: Vec<_> = episodes
+                .into_iter()
+                .map(|(spec, _)| {
+                    let id = source.scene_id(spec.reference.house);
+                    (spec, id)
+                })
+                .collect();
+            crate::dataset::write_habitat(&crate::dataset::to_habitat(&with_ids), out)
+                .map_err(io_err(out))?;
+        }
+        EpisodeFormat::Jsonl => {
+            let file = std::fs::File::create(out).map_err(io_err(out))?;
+            let mut w = std::io::BufWriter::new(file);
+            for (e, house) in &episodes {
+                let line = EpisodeLine {
+                    split: e.reference.split.clone(),
+                    house: e.reference.house,
+                    index: e.reference.index,
+                    scene: house.scene.name.clone(),
+                    start: e.start,
+                    start_yaw: e.start_yaw,
+                    goal: e.goal,
+                    geodesic_distance: e.geodesic_distance,
+                    euclidean_distance: e.euclidean_distance,
+                };
+                writeln!(
+                    w,
+                    "{}",
+                    serde_json::to_string(&line).expect("plain data serialises")
+                )
+                .map_err(io_err(out))?;
+            }
+            w.flush().map_err(io_err(out))?;
+        }
+    }
     eprintln!("wrote {count} episodes to {}", out.display());
     Ok(())
+}
+
+/// One episode of `check-episodes`.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeCheck {
+    pub episode_id: String,
+    pub scene: String,
+    /// The geodesic distance the file records.
+    pub recorded: Option<f32>,
+    /// The geodesic distance on this sim's grid.
+    pub ours: f32,
+    /// Whether the start or the goal was moved onto the navigable area.
+    pub snapped: bool,
+}
+
+/// What `check-episodes` found.
+#[derive(Debug, Clone, Serialize)]
+pub struct DatasetCheck {
+    pub episodes: usize,
+    /// Episodes whose file records a geodesic distance.
+    pub recorded: usize,
+    pub snapped: usize,
+    /// Mean and largest |ours − recorded|, metres, and the mean of
+    /// |ours − recorded| / recorded.
+    pub mean_abs_diff: f64,
+    pub max_abs_diff: f64,
+    pub mean_rel_diff: f64,
+    pub rows: Vec<EpisodeCheck>,
+}
+
+/// `check-episodes`: plays every episode of the configured dataset onto its
+/// scene's grid (failing, by file, episode and field, on the first that
+/// cannot be played) and compares its recorded geodesic distances with this
+/// sim's.
+pub fn check_episodes(cfg: &SimConfig) -> Result<DatasetCheck, ToolError> {
+    if cfg.episodes_file.is_none() {
+        return Err(ToolError::Arg(
+            "check-episodes needs a dataset: --file or sim.episodes_file".into(),
+        ));
+    }
+    let source = HouseSource::new(cfg)?;
+    let d = source.dataset().expect("episodes_file gives a dataset");
+    let mut rows = Vec::with_capacity(d.episodes.len());
+    for (scene, path) in d.scenes.iter().enumerate() {
+        let house = source.house(scene as u32)?;
+        for i in d.episodes_of(scene) {
+            let spec = d.spec(i, &house.grid).map_err(SimError::from)?;
+            let e = &d.episodes[i];
+            let moved = |a: [f32; 3], b: [f32; 3]| a[0] != b[0] || a[2] != b[2];
+            rows.push(EpisodeCheck {
+                episode_id: e.id.clone(),
+                scene: path.display().to_string(),
+                recorded: e.recorded_geodesic,
+                ours: spec.geodesic_distance,
+                snapped: moved(spec.start, e.start) || moved(spec.goal, e.goal),
+            });
+        }
+    }
+    let diffs: Vec<(f64, f64)> = rows
+        .iter()
+        .filter_map(|r| {
+            r.recorded
+                .map(|g| (g as f64, (r.ours as f64 - g as f64).abs()))
+        })
+        .collect();
+    let n = diffs.len().max(1) as f64;
+    Ok(DatasetCheck {
+        episodes: rows.len(),
+        recorded: diffs.len(),
+        snapped: rows.iter().filter(|r| r.snapped).count(),
+        mean_abs_diff: diffs.iter().map(|d| d.1).sum::<f64>() / n,
+        max_abs_diff: diffs.iter().map(|d| d.1).fold(0.0, f64::max),
+        mean_rel_diff: diffs.iter().map(|d| d.1 / d.0.max(1e-6)).sum::<f64>() / n,
+        rows,
+    })
 }
 
 /// One row of the benchmark table.
