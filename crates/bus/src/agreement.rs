@@ -127,7 +127,6 @@ pub async fn agree(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{BusConfig, Mode};
 
     fn values(pairs: &[(&str, &str)]) -> BTreeMap<String, String> {
         pairs
@@ -136,41 +135,20 @@ mod tests {
             .collect()
     }
 
-    /// Two sessions of one peer-to-peer bus on a loopback port.
-    async fn two_sessions(ns: &str) -> (zenoh::Session, zenoh::Session) {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        let a = crate::open_session(&BusConfig {
-            mode: Mode::Peer,
-            listen: vec![endpoint.clone()],
-            connect: vec![],
-            multicast_scouting: false,
-            namespace: ns.into(),
-            ..BusConfig::default()
-        })
-        .await
-        .unwrap();
-        let b = crate::open_session(&BusConfig {
-            mode: Mode::Peer,
-            listen: vec![],
-            connect: vec![endpoint],
-            multicast_scouting: false,
-            namespace: ns.into(),
-            ..BusConfig::default()
-        })
-        .await
-        .unwrap();
-        (a, b)
+    /// Two clients of one router on a loopback port (and the router).
+    async fn two_sessions() -> (zenoh::Session, zenoh::Session, zenoh::Session) {
+        let (router, ep) = crate::test_bus::router().await;
+        (
+            crate::test_bus::client(&ep).await,
+            crate::test_bus::client(&ep).await,
+            router,
+        )
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_replica_that_disagrees_is_refused_and_one_that_agrees_joins() {
         let keys = Keys::new("t/agreement").unwrap();
-        let (a, b) = two_sessions("t/agreement").await;
+        let (a, b, _router) = two_sessions().await;
         let sim = settings_of(
             "sim",
             "h1",

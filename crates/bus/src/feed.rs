@@ -22,9 +22,9 @@
 use crate::node::Node;
 use crate::replica::{live_replicas, EnvBlock, ReplicaId, Routed};
 use crate::session::BusError;
-use mast_msgs::Keys;
+use mast_msgs::{Keys, LiveReplica};
 use std::collections::{BTreeMap, BTreeSet};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::AtomicU64;
 use std::sync::Arc;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
@@ -162,13 +162,13 @@ impl EnvFeed {
             serving: BTreeSet::new(),
             dirty: true,
         };
+        // The watchers' history brings the same tokens, but through the
+        // callback, some time later; the query answers now, so the
+        // subscriptions stand before `open` returns. Noting a token twice
+        // changes nothing.
         for s in ["sim", service] {
             for r in live_replicas(&feed.session, &feed.keys, s).await? {
-                let key = match r.block {
-                    Some((first, count)) => feed.keys.live_sim(&r.host, &r.replica, first, count),
-                    None => feed.keys.live(&r.service, &r.host, &r.replica),
-                };
-                feed.note(true, &key);
+                feed.note(true, r);
             }
         }
         feed.apply().await?;
@@ -187,7 +187,9 @@ impl EnvFeed {
 
     /// Follows a change in the live replicas.
     pub async fn on_change(&mut self, change: LiveChange) -> Result<(), BusError> {
-        self.note(change.0, &change.1);
+        if let Some(r) = self.keys.replica_of(&change.1) {
+            self.note(change.0, r);
+        }
         self.apply().await
     }
 
@@ -216,10 +218,8 @@ impl EnvFeed {
         self.queues.first().is_some_and(|q| q.all.is_some())
     }
 
-    fn note(&mut self, alive: bool, key: &str) {
-        let Some(r) = self.keys.replica_of(key) else {
-            return;
-        };
+    /// Follows replica `r` appearing (`alive`) or going.
+    fn note(&mut self, alive: bool, r: LiveReplica) {
         if r.service == "sim" {
             let Some((first, count)) = r.block else {
                 return;
@@ -305,20 +305,15 @@ async fn declare(
     key: String,
     q: &Queue,
 ) -> Result<Subscriber<()>, BusError> {
-    let (tx, dropped, capacity) = (q.tx.clone(), q.dropped.clone(), q.topic.capacity);
-    let what = key.clone();
+    let callback = crate::session::enqueue(
+        q.tx.clone(),
+        q.dropped.clone(),
+        key.clone(),
+        q.topic.capacity,
+    );
     session
         .declare_subscriber(key.clone())
-        .callback(move |sample: Sample| {
-            if let Err(flume::TrySendError::Full(_)) = tx.try_send(sample) {
-                let n = dropped.fetch_add(1, Ordering::Relaxed) + 1;
-                if n == 1 || n % 1000 == 0 {
-                    tracing::warn!(
-                        "subscriber {what}: queue of {capacity} full, {n} sample(s) dropped so far"
-                    );
-                }
-            }
-        })
+        .callback(callback)
         .await
         .map_err(|e| BusError::Zenoh(format!("subscribe {key}: {e}")))
 }
@@ -326,26 +321,7 @@ async fn declare(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{BusConfig, Mode};
-
-    /// A router on a free loopback port and its endpoint.
-    async fn router() -> (zenoh::Session, String) {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let ep = format!("tcp/127.0.0.1:{port}");
-        let r = crate::open_session(&BusConfig {
-            mode: Mode::Router,
-            listen: vec![ep.clone()],
-            connect: vec![],
-            ..BusConfig::default()
-        })
-        .await
-        .unwrap();
-        (r, ep)
-    }
+    use crate::config::BusConfig;
 
     async fn node(service: &'static str, ep: &str, ns: &str, host: &str) -> Node {
         Node::open(
@@ -378,7 +354,7 @@ mod tests {
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_replica_hears_its_hosts_sims_and_those_of_hosts_without_one() {
         const NS: &str = "t/feed";
-        let (_router, ep) = router().await;
+        let (_router, ep) = crate::test_bus::router().await;
         let keys = Keys::new(NS).unwrap();
         let me = node("policy", &ep, NS, "h1").await;
         let mut feed = EnvFeed::open(&me, Routed::Policy, &[FeedTopic::observations(64)])

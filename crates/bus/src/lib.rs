@@ -20,6 +20,8 @@ pub mod node;
 pub mod rejects;
 pub mod replica;
 pub mod session;
+#[cfg(test)]
+mod test_bus;
 
 pub use config::{BusConfig, CommonArgs, ConfigError, Mode, TlsConfig};
 pub use feed::{EnvFeed, FeedTopic};

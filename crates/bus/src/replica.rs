@@ -290,31 +290,10 @@ mod tests {
 
     /// A router on a free loopback port and `n` clients of it.
     async fn bus(n: usize) -> (zenoh::Session, Vec<zenoh::Session>) {
-        use crate::config::{BusConfig, Mode};
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let ep = format!("tcp/127.0.0.1:{port}");
-        let router = crate::open_session(&BusConfig {
-            mode: Mode::Router,
-            listen: vec![ep.clone()],
-            connect: vec![],
-            ..BusConfig::default()
-        })
-        .await
-        .unwrap();
+        let (router, ep) = crate::test_bus::router().await;
         let mut clients = Vec::new();
         for _ in 0..n {
-            clients.push(
-                crate::open_session(&BusConfig {
-                    connect: vec![ep.clone()],
-                    ..BusConfig::default()
-                })
-                .await
-                .unwrap(),
-            );
+            clients.push(crate::test_bus::client(&ep).await);
         }
         (router, clients)
     }

@@ -170,9 +170,26 @@ pub async fn subscribe(
     capacity: usize,
 ) -> Result<QueuedSubscriber, BusError> {
     let (tx, rx) = flume::bounded(capacity);
-    let dropped = std::sync::atomic::AtomicU64::new(0);
-    let what = key.to_string();
-    let callback = zenoh::handlers::Callback::from(move |sample: zenoh::sample::Sample| {
+    let callback =
+        zenoh::handlers::Callback::from(enqueue(tx, Default::default(), key.to_string(), capacity));
+    session
+        .declare_subscriber(key.to_string())
+        .with((callback, rx))
+        .await
+        .map_err(|e| BusError::Zenoh(format!("subscribe {key}: {e}")))
+}
+
+/// A subscriber callback that queues each sample into `tx` without ever
+/// blocking Zenoh's thread: a sample that finds the queue (of `capacity`)
+/// full is dropped, counted in `dropped`, and warned about on the first drop
+/// and every 1000th (`what` names the subscription in the warning).
+pub(crate) fn enqueue(
+    tx: flume::Sender<zenoh::sample::Sample>,
+    dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    what: String,
+    capacity: usize,
+) -> impl Fn(zenoh::sample::Sample) + Send + Sync + 'static {
+    move |sample| {
         if let Err(flume::TrySendError::Full(_)) = tx.try_send(sample) {
             let n = dropped.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             if n == 1 || n % 1000 == 0 {
@@ -181,12 +198,7 @@ pub async fn subscribe(
                 );
             }
         }
-    });
-    session
-        .declare_subscriber(key.to_string())
-        .with((callback, rx))
-        .await
-        .map_err(|e| BusError::Zenoh(format!("subscribe {key}: {e}")))
+    }
 }
 
 /// The Zenoh encoding of message type `M`: CBOR with its schema id.
