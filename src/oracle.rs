@@ -108,11 +108,28 @@ impl OracleGuide {
         })
     }
 
+    /// The free forward step from `(x, z)` along heading `yaw + k·turn`.
+    fn step(&self, x: f32, z: f32, yaw: f32, k: usize) -> Option<(f32, f32)> {
+        let p = &self.params;
+        let heading = yaw + (k as f32 * p.turn_deg).to_radians();
+        let (dx, dz) = (
+            -heading.sin() * p.forward_step,
+            -heading.cos() * p.forward_step,
+        );
+        self.segment_is_free(x, z, dx, dz)
+            .then_some((x + dx, z + dz))
+    }
+
     /// The next action from base position `(x, z)` and heading `yaw`.
     ///
     /// Among the headings reachable by whole turns, pick the one whose
     /// forward step lands closest to the goal (ties: the smaller turn); move
-    /// if it is the current heading, else turn towards it.
+    /// if it is the current heading, else turn towards it. Where no single
+    /// step gets closer but the goal is not yet within the success distance
+    /// (a goal beside a wall, the step overshooting it at every heading),
+    /// look two steps ahead: the heading whose best second step lands
+    /// closest, so the agent steps aside once instead of turning in place
+    /// until the episode ends.
     pub fn act(&self, x: f32, z: f32, yaw: f32) -> Action {
         let p = &self.params;
         let here = self.distance_at(x, z);
@@ -120,23 +137,37 @@ impl OracleGuide {
             return Action::Stop;
         }
         let turns = (360.0 / p.turn_deg).round() as usize;
-        let mut best = (f32::INFINITY, usize::MAX);
-        for k in 0..turns {
-            let heading = yaw + (k as f32 * p.turn_deg).to_radians();
-            let (dx, dz) = (
-                -heading.sin() * p.forward_step,
-                -heading.cos() * p.forward_step,
-            );
-            if !self.segment_is_free(x, z, dx, dz) {
-                continue;
+        let turn_cost = |k: usize| k.min(turns - k);
+        // (distance, heading) of the best step, ties to the smaller turn.
+        let pick = |value: &dyn Fn(usize) -> f32| {
+            let mut best = (f32::INFINITY, usize::MAX);
+            for k in 0..turns {
+                let d = value(k);
+                if d < best.0 - 1e-5
+                    || ((d - best.0).abs() <= 1e-5
+                        && best.1 != usize::MAX
+                        && turn_cost(k) < turn_cost(best.1))
+                {
+                    best = (d, k);
+                }
             }
-            let d = self.distance_at(x + dx, z + dz);
-            let turn_cost = k.min(turns - k);
-            if d < best.0 - 1e-5
-                || ((d - best.0).abs() <= 1e-5 && turn_cost < best.1.min(turns - best.1))
-            {
-                best = (d, k);
-            }
+            best
+        };
+        let one = |k: usize| {
+            self.step(x, z, yaw, k)
+                .map_or(f32::INFINITY, |(x1, z1)| self.distance_at(x1, z1))
+        };
+        let mut best = pick(&one);
+        if (best.1 == usize::MAX || best.0 >= here) && here >= p.success_distance {
+            let two = |k: usize| {
+                self.step(x, z, yaw, k).map_or(f32::INFINITY, |(x1, z1)| {
+                    (0..turns)
+                        .filter_map(|k2| self.step(x1, z1, yaw, k2))
+                        .map(|(x2, z2)| self.distance_at(x2, z2))
+                        .fold(f32::INFINITY, f32::min)
+                })
+            };
+            best = pick(&two);
         }
         if best.1 == usize::MAX || best.0 >= here {
             // No step gets closer: we are as close as a step allows.
@@ -245,5 +276,54 @@ mod tests {
             "ended {} from the goal",
             g.distance_at(x, z)
         );
+    }
+    /// Walks the oracle from `(x, z, yaw)` with `turn_deg` turns; where it
+    /// stops, or `None` if it never does within `limit` actions.
+    fn walk(
+        g: &OracleGuide,
+        turn_deg: f32,
+        (mut x, mut z, mut yaw): (f32, f32, f32),
+        limit: usize,
+    ) -> Option<f32> {
+        for _ in 0..limit {
+            match g.act(x, z, yaw) {
+                Action::Stop => return Some(g.distance_at(x, z)),
+                Action::MoveForward => {
+                    x -= yaw.sin() * 0.25;
+                    z -= yaw.cos() * 0.25;
+                }
+                Action::TurnLeft => yaw = wrap(yaw + turn_deg.to_radians()),
+                Action::TurnRight => yaw = wrap(yaw - turn_deg.to_radians()),
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn with_coarse_turns_it_still_arrives_from_every_start() {
+        // 30° turns (configs/tiny.toml, configs/rooms.toml): from some
+        // poses every single step overshoots the goal, and only stepping
+        // aside first gets within the success distance.
+        let params = OracleParams {
+            turn_deg: 30.0,
+            ..OracleParams::default()
+        };
+        let g = OracleGuide::new(&room(), params).unwrap();
+        let mut starts = 0;
+        for i in 0..17 {
+            for j in 0..17 {
+                for k in 0..6 {
+                    let (x, z) = (0.25 + 0.22 * i as f32, 0.25 + 0.22 * j as f32);
+                    let yaw = wrap(0.37 + k as f32);
+                    let end = walk(&g, 30.0, (x, z, yaw), 200);
+                    assert!(
+                        end.is_some_and(|d| d < 0.2),
+                        "from ({x}, {z}, {yaw}) it ended at {end:?}"
+                    );
+                    starts += 1;
+                }
+            }
+        }
+        assert_eq!(starts, 17 * 17 * 6);
     }
 }
