@@ -35,7 +35,10 @@ pub struct PpoConfig {
     /// Steps each env contributes to one rollout, `T`. Default 64 (cpu);
     /// the paper uses 256.
     pub rollout_length: u32,
-    /// Passes over each rollout. Default 4.
+    /// Passes over each rollout. Default 2 (cpu), as habitat-baselines'
+    /// DD-PPO: the update is most of a cpu run's CPU time, and 2 passes
+    /// learn the README's runs as well as 4 (docs/trainer.md, "Tuning");
+    /// the paper preset keeps 4.
     pub epochs: u32,
     /// Minibatches per pass; each holds `B / minibatches` whole env
     /// sequences. Default 2.
@@ -71,7 +74,7 @@ impl Default for PpoConfig {
     fn default() -> Self {
         PpoConfig {
             rollout_length: 64,
-            epochs: 4,
+            epochs: 2,
             minibatches: 2,
             gamma: 0.99,
             gae_lambda: 0.95,
@@ -90,10 +93,11 @@ impl Default for PpoConfig {
 
 impl PpoConfig {
     /// The paper's numbers: rollout 256, lr 1e-4 decayed linearly, and
-    /// Habitat's defaults for the rest.
+    /// Habitat's defaults for the rest (4 epochs: habitat-baselines' PPO).
     pub fn paper() -> PpoConfig {
         PpoConfig {
             rollout_length: 256,
+            epochs: 4,
             learning_rate: 1e-4,
             lr_decay: true,
             ..PpoConfig::default()
