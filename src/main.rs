@@ -161,6 +161,7 @@ struct OracleTask {
     forward_step: f32,
     turn_deg: f32,
     success_distance: f32,
+    sliding: bool,
 }
 
 impl Default for OracleTask {
@@ -170,6 +171,7 @@ impl Default for OracleTask {
             forward_step: p.forward_step,
             turn_deg: p.turn_deg,
             success_distance: p.success_distance,
+            sliding: p.sliding,
         }
     }
 }
@@ -183,6 +185,7 @@ impl OracleTask {
             // Stop a little inside the success radius (the default margin).
             stop_distance: self.success_distance * d.stop_distance / d.success_distance,
             success_distance: self.success_distance,
+            sliding: self.sliding,
         }
     }
 }

@@ -19,6 +19,10 @@ pub struct OracleParams {
     pub stop_distance: f32,
     /// The task's success distance, metres: STOP here when no move gets closer.
     pub success_distance: f32,
+    /// The task slides along obstacles (`sim.task.sliding`): a blocked
+    /// move still gets somewhere, which the oracle uses when no free move
+    /// gets closer.
+    pub sliding: bool,
 }
 
 impl Default for OracleParams {
@@ -28,6 +32,7 @@ impl Default for OracleParams {
             turn_deg: 10.0,
             stop_distance: 0.12,
             success_distance: 0.2,
+            sliding: true,
         }
     }
 }
@@ -108,16 +113,45 @@ impl OracleGuide {
         })
     }
 
-    /// The free forward step from `(x, z)` along heading `yaw + k·turn`.
-    fn step(&self, x: f32, z: f32, yaw: f32, k: usize) -> Option<(f32, f32)> {
+    /// The forward step from `(x, z)` along heading `yaw + k·turn`: where
+    /// it lands if its whole segment is free, else `None`; with `slide`,
+    /// where the task's motion takes it (sub-steps of half a cell, a blocked
+    /// one keeping its larger free axis-aligned part, as `sim.task.sliding`
+    /// does), `None` only if it does not move at all.
+    fn step(&self, x: f32, z: f32, yaw: f32, k: usize, slide: bool) -> Option<(f32, f32)> {
         let p = &self.params;
         let heading = yaw + (k as f32 * p.turn_deg).to_radians();
         let (dx, dz) = (
             -heading.sin() * p.forward_step,
             -heading.cos() * p.forward_step,
         );
-        self.segment_is_free(x, z, dx, dz)
-            .then_some((x + dx, z + dz))
+        if !slide {
+            return self
+                .segment_is_free(x, z, dx, dz)
+                .then_some((x + dx, z + dz));
+        }
+        let free = |x: f32, z: f32| self.cell(x, z).is_some_and(|c| self.navigable[c] == 1);
+        let n = (p.forward_step / (self.cell / 2.0)).ceil().max(1.0) as usize;
+        let (sx, sz) = (dx / n as f32, dz / n as f32);
+        let (mut px, mut pz) = (x, z);
+        for _ in 0..n {
+            let (first, second) = if sx.abs() >= sz.abs() {
+                ((sx, 0.0), (0.0, sz))
+            } else {
+                ((0.0, sz), (sx, 0.0))
+            };
+            match [(sx, sz), first, second]
+                .into_iter()
+                .find(|&(ax, az)| (ax != 0.0 || az != 0.0) && free(px + ax, pz + az))
+            {
+                Some((ax, az)) => {
+                    px += ax;
+                    pz += az;
+                }
+                None => break,
+            }
+        }
+        (px != x || pz != z).then_some((px, pz))
     }
 
     /// The next action from base position `(x, z)` and heading `yaw`.
@@ -153,23 +187,33 @@ impl OracleGuide {
             }
             best
         };
-        let one = |k: usize| {
-            self.step(x, z, yaw, k)
+        let one = |k: usize, slide: bool| {
+            self.step(x, z, yaw, k, slide)
                 .map_or(f32::INFINITY, |(x1, z1)| self.distance_at(x1, z1))
         };
-        let mut best = pick(&one);
-        if (best.1 == usize::MAX || best.0 >= here) && here >= p.success_distance {
-            let two = |k: usize| {
-                self.step(x, z, yaw, k).map_or(f32::INFINITY, |(x1, z1)| {
+        let two = |k: usize, slide: bool| {
+            self.step(x, z, yaw, k, slide)
+                .map_or(f32::INFINITY, |(x1, z1)| {
                     (0..turns)
-                        .filter_map(|k2| self.step(x1, z1, yaw, k2))
+                        .filter_map(|k2| self.step(x1, z1, yaw, k2, slide))
                         .map(|(x2, z2)| self.distance_at(x2, z2))
                         .fold(f32::INFINITY, f32::min)
                 })
-            };
-            best = pick(&two);
+        };
+        let stuck = |b: (f32, usize)| b.1 == usize::MAX || b.0 >= here;
+        let mut best = pick(&|k| one(k, false));
+        // Free moves first; then, where none gets closer short of the
+        // success distance, two moves ahead, then moves that slide.
+        if stuck(best) && here >= p.success_distance {
+            best = pick(&|k| two(k, false));
+            if stuck(best) && p.sliding {
+                best = pick(&|k| one(k, true));
+            }
+            if stuck(best) && p.sliding {
+                best = pick(&|k| two(k, true));
+            }
         }
-        if best.1 == usize::MAX || best.0 >= here {
+        if stuck(best) {
             // No step gets closer: we are as close as a step allows.
             return if here < p.success_distance {
                 Action::Stop

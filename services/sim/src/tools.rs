@@ -209,6 +209,19 @@ struct EpisodeLine {
     goal: [f32; 3],
     geodesic_distance: f32,
     euclidean_distance: f32,
+    /// The rooms of a generated house holding the start and the goal (their
+    /// index in the floor plan; `None` in a doorway, a wall's thickness or a
+    /// scene from a file, which has no plan).
+    start_room: Option<usize>,
+    goal_room: Option<usize>,
+}
+
+/// The room of `scene`'s floor plan holding floor point `p`.
+fn room_of(scene: &mast_scene::Scene, p: [f32; 3]) -> Option<usize> {
+    scene
+        .rooms
+        .iter()
+        .position(|r| p[0] >= r.min[0] && p[0] <= r.max[0] && p[2] >= r.min[1] && p[2] <= r.max[1])
 }
 
 /// How `episodes` writes its file.
@@ -280,6 +293,8 @@ pub fn list_episodes(
                     goal: e.goal,
                     geodesic_distance: e.geodesic_distance,
                     euclidean_distance: e.euclidean_distance,
+                    start_room: room_of(&house.scene, e.start),
+                    goal_room: room_of(&house.scene, e.goal),
                 };
                 writeln!(
                     w,
