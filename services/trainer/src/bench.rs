@@ -175,7 +175,10 @@ mod tests {
     fn an_update_counts_one_forward_for_values_and_three_per_epoch() {
         let cfg = ModelConfig::preset(Variant::Mast, Preset::Cpu);
         let forward = cfg.flops() as f64;
-        let ppo = PpoConfig::default();
+        let ppo = PpoConfig {
+            epochs: 4,
+            ..PpoConfig::default()
+        };
         // 64 steps × 8 envs: 65 × 8 value rows, then 4 epochs of 512
         // samples at forward + backward (3 forward passes' worth).
         let want = forward * (65.0 * 8.0 + 4.0 * 512.0 * 3.0);
