@@ -38,6 +38,13 @@ def _shutdown(bus: SimBus, system: LocalSystem | None) -> None:
         system.close()
 
 
+def checked_render_mode(render_mode: str | None, supported: list[str]) -> str | None:
+    """`render_mode` if the env supports it (None always is), else ValueError."""
+    if render_mode is not None and render_mode not in supported:
+        raise ValueError(f"render_mode {render_mode!r}: supported are None and {supported}")
+    return render_mode
+
+
 class Driver:
     """A Zenoh session on one sim, driving `envs` of it.
 

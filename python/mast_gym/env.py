@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import logger, spaces
 
-from .driver import MAX_OFFSET, Driver
+from .driver import MAX_OFFSET, Driver, checked_render_mode
 from .errors import InvalidActionError
 from .protocol import Observation, step_info, to_gym
 
@@ -89,9 +89,7 @@ class PointNavEnv(gym.Env[dict[str, np.ndarray], int]):
         log_dir: str | os.PathLike[str] | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode {render_mode!r}: supported are None and 'rgb_array'")
-        self.render_mode = render_mode
+        self.render_mode = checked_render_mode(render_mode, self.metadata["render_modes"])
         self.maps = maps
         self._driver = Driver(
             num_envs=None,

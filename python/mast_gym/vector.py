@@ -21,7 +21,7 @@ from gymnasium import logger, spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .driver import MAX_OFFSET, Driver
+from .driver import MAX_OFFSET, Driver, checked_render_mode
 from .env import check_action
 from .protocol import Observation, step_info, to_gym
 
@@ -54,9 +54,7 @@ class PointNavVectorEnv(VectorEnv):
         log_dir: str | os.PathLike[str] | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode {render_mode!r}: supported are None and 'rgb_array'")
-        self.render_mode = render_mode
+        self.render_mode = checked_render_mode(render_mode, self.metadata["render_modes"])
         self.maps = maps
         self._driver = Driver(
             num_envs=num_envs,
