@@ -15,7 +15,7 @@
 //! corrupt or hostile file cannot exhaust memory.
 
 use crate::navgrid::NavGrid;
-use crate::task::{wrap_angle, EpisodeSpec};
+use crate::task::{wrap_angle, Episode, EpisodeSpec};
 use mast_msgs::EpisodeRef;
 use serde::{Deserialize, Serialize};
 use std::io::Read;
@@ -397,6 +397,53 @@ impl EpisodeDataset {
     /// navigable area if they lie within [`SNAP_DISTANCE`] of it, the goal
     /// reachable from the start, the geodesic distance this grid gives.
     pub fn spec(&self, index: usize, grid: &NavGrid) -> Result<EpisodeSpec, DatasetError> {
+        self.episode(index, grid).map(|e| e.spec)
+    }
+
+    /// Episode `index` ready to play: [`EpisodeDataset::spec`] and the
+    /// episode's geodesic field, searched once for both.
+    pub fn episode(&self, index: usize, grid: &NavGrid) -> Result<Episode, DatasetError> {
+        let (index, start, goal) = self.placed(index, grid)?;
+        let e = &self.episodes[index];
+        let spec = EpisodeSpec {
+            reference: EpisodeRef {
+                split: self.split.clone(),
+                house: e.scene as u32,
+                index: index as u32,
+            },
+            start,
+            start_yaw: e.start_yaw,
+            goal,
+            // Filled in from the episode's own field below.
+            geodesic_distance: f32::NAN,
+            euclidean_distance: ((goal[0] - start[0]).powi(2) + (goal[2] - start[2]).powi(2))
+                .sqrt(),
+        };
+        let mut episode = Episode::new(grid, spec);
+        let geodesic_distance = episode.distance_to_goal();
+        if !geodesic_distance.is_finite() {
+            // `placed` checked the islands; the search agrees with them
+            // (navgrid's tests), so this is only a second line of defence.
+            return Err(self.unreachable(index));
+        }
+        episode.spec.geodesic_distance = geodesic_distance;
+        Ok(episode)
+    }
+
+    /// Checks episode `index` against `grid` as [`EpisodeDataset::spec`]
+    /// does, without a geodesic search: reachability comes from the grid's
+    /// islands. A scene's every episode is checked when it is built.
+    pub fn check(&self, index: usize, grid: &NavGrid) -> Result<(), DatasetError> {
+        self.placed(index, grid).map(|_| ())
+    }
+
+    /// The episode's index (modulo the count), and its start and goal moved
+    /// onto `grid`, the goal reachable from the start.
+    fn placed(
+        &self,
+        index: usize,
+        grid: &NavGrid,
+    ) -> Result<(usize, [f32; 3], [f32; 3]), DatasetError> {
         let index = index % self.episodes.len();
         let e = &self.episodes[index];
         let bad = |field: &'static str, why: String| DatasetError::Episode {
@@ -407,31 +454,23 @@ impl EpisodeDataset {
         };
         let start = snap(grid, e.start).map_err(|w| bad("start_position", w))?;
         let goal = snap(grid, e.goal).map_err(|w| bad("goals[0].position", w))?;
-        let field = grid.geodesic_field(goal[0], goal[2]);
-        let geodesic_distance = field.at_point(grid, start[0], start[2]);
-        if !geodesic_distance.is_finite() {
-            return Err(bad(
-                "goals[0].position",
-                format!(
-                    "unreachable from the start {:?} on the navigable area",
-                    e.start
-                ),
-            ));
+        if !grid.reaches(start[0], start[2], goal[0], goal[2]) {
+            return Err(self.unreachable(index));
         }
-        let euclidean_distance =
-            ((goal[0] - start[0]).powi(2) + (goal[2] - start[2]).powi(2)).sqrt();
-        Ok(EpisodeSpec {
-            reference: EpisodeRef {
-                split: self.split.clone(),
-                house: e.scene as u32,
-                index: index as u32,
-            },
-            start,
-            start_yaw: e.start_yaw,
-            goal,
-            geodesic_distance,
-            euclidean_distance,
-        })
+        Ok((index, start, goal))
+    }
+
+    fn unreachable(&self, index: usize) -> DatasetError {
+        let e = &self.episodes[index];
+        DatasetError::Episode {
+            path: self.path.clone(),
+            episode: e.id.clone(),
+            field: "goals[0].position",
+            why: format!(
+                "unreachable from the start {:?} on the navigable area",
+                e.start
+            ),
+        }
     }
 
     /// The indices of the episodes that play in scene `scene`.

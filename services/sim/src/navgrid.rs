@@ -283,6 +283,25 @@ impl NavGrid {
         (id != u32::MAX).then_some(id)
     }
 
+    /// Whether a [`GeodesicField`] towards `(gx, gz)` gives point `(x, z)` a
+    /// finite distance ([`GeodesicField::at_point`]: the point's cell or one
+    /// of its 8 neighbours on the goal's island), answered from the islands
+    /// without a search.
+    pub fn reaches(&self, x: f32, z: f32, gx: f32, gz: f32) -> bool {
+        let Some(goal) = self.cell_of(gx, gz).and_then(|(i, j)| self.island_of(i, j)) else {
+            return false;
+        };
+        let Some((i, j)) = self.cell_of(x, z) else {
+            return false;
+        };
+        (-1..=1).any(|di| {
+            (-1..=1).any(|dj| {
+                self.index(i as i32 + di, j as i32 + dj)
+                    .is_some_and(|k| self.island[k] == goal)
+            })
+        })
+    }
+
     /// Cell count of each island.
     pub fn island_sizes(&self) -> &[usize] {
         &self.island_sizes
@@ -614,6 +633,28 @@ mod tests {
                 // Finite distance <=> same island.
                 let same = g.island[k] != u32::MAX && g.island[k] == g.island[src];
                 prop_assert_eq!(a.is_finite(), same);
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, rng_seed: proptest::test_runner::RngSeed::Fixed(0x7265_6163), ..ProptestConfig::default() })]
+        /// `reaches` (islands, no search) says exactly when `at_point` is
+        /// finite, for points anywhere on and off the navigable area.
+        #[test]
+        fn reaches_agrees_with_the_search(
+            mask in proptest::collection::vec(proptest::bool::weighted(0.6), 100),
+            goal in (-0.5f32..5.5, -0.5f32..5.5),
+            points in proptest::collection::vec((-0.5f32..5.5, -0.5f32..5.5), 1..16),
+        ) {
+            let g = NavGrid::from_mask([0.0, 0.0], 0.5, 10, 10, mask);
+            let field = g.geodesic_field(goal.0, goal.1);
+            for (x, z) in points {
+                prop_assert_eq!(
+                    g.reaches(x, z, goal.0, goal.1),
+                    field.at_point(&g, x, z).is_finite(),
+                    "point ({}, {}) towards ({}, {})", x, z, goal.0, goal.1
+                );
             }
         }
     }

@@ -396,7 +396,7 @@ impl HouseSource {
                 // Every episode of the scene is checked once, when it is
                 // built, so that a bad one stops the sim at once, by name.
                 for i in d.episodes_of(index as usize) {
-                    d.spec(i, &house.grid)?;
+                    d.check(i, &house.grid)?;
                 }
                 house
             }
@@ -439,6 +439,18 @@ impl HouseSource {
             _ => house.episode(index, &self.task)?,
         };
         Ok((house, spec))
+    }
+
+    /// Dataset episode `g` ready to play in its house. A dataset episode's
+    /// geodesic distance comes from the same field the episode plays with.
+    pub fn start(&self, g: u64) -> Result<(Arc<House>, Episode), SimError> {
+        let (house_index, index) = self.schedule(g);
+        let house = self.house(house_index)?;
+        let episode = match &self.kind {
+            SourceKind::Dataset(d) => d.episode(index as usize, &house.grid)?,
+            _ => Episode::new(&house.grid, house.episode(index, &self.task)?),
+        };
+        Ok((house, episode))
     }
 }
 
@@ -549,8 +561,7 @@ impl Simulator {
     }
 
     fn start_episode(&self, id: u32, episode_id: u64) -> Result<Env, SimError> {
-        let (house, spec) = self.source.episode(self.dataset_episode(id, episode_id))?;
-        let episode = Episode::new(&house.grid, spec);
+        let (house, episode) = self.source.start(self.dataset_episode(id, episode_id))?;
         Ok(Env {
             id,
             episode_id,
