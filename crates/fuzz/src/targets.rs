@@ -328,6 +328,7 @@ fn small_scene() -> mast_scene::Scene {
             SceneObject::boxed(CHAIR, [1.0, 0.0, 1.0], [1.5, 0.9, 1.5]).to_mesh(),
         ],
         rooms: vec![],
+        textures: Vec::new(),
     }
 }
 

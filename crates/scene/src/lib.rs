@@ -13,6 +13,9 @@
 pub mod house;
 pub mod io;
 pub mod split;
+mod surface;
+
+pub use surface::{BaseColour, Filter, Texture, TextureMap, Wrap};
 
 use mast_msgs::mpcat40::ClassId;
 use serde::{Deserialize, Serialize};
@@ -36,6 +39,10 @@ pub struct SceneObject {
     pub class: ClassId,
     /// Geometry in world metres.
     pub shape: ObjectShape,
+    /// The colour a scene file gives the object (meshes only); `None`: the
+    /// renderer's material for its class.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub colour: Option<BaseColour>,
 }
 
 /// What a room is used for; decides the furniture it holds.
@@ -85,6 +92,9 @@ pub struct Scene {
     pub objects: Vec<SceneObject>,
     /// Rooms, when the scene came from the generator (empty for loaded files).
     pub rooms: Vec<Room>,
+    /// The images objects' [`BaseColour`]s look up (loaded files only).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub textures: Vec<Texture>,
 }
 
 impl SceneObject {
@@ -93,6 +103,7 @@ impl SceneObject {
         SceneObject {
             class,
             shape: ObjectShape::Box { min, max },
+            colour: None,
         }
     }
 
@@ -104,6 +115,11 @@ impl SceneObject {
             shape: ObjectShape::Mesh {
                 vertices,
                 triangles,
+            },
+            // A box's 8 corners are not a mesh's vertices; a mesh keeps its own.
+            colour: match self.shape {
+                ObjectShape::Mesh { .. } => self.colour.clone(),
+                ObjectShape::Box { .. } => None,
             },
         }
     }
@@ -266,6 +282,7 @@ mod tests {
                         min: [0.0, 0.0, 0.0],
                         max: [1.0, 1.0, 1.0],
                     },
+                    colour: None,
                 },
                 SceneObject {
                     class: 2,
@@ -273,8 +290,10 @@ mod tests {
                         vertices: vec![[-1.0, 0.5, 2.0], [0.0, 3.0, 0.0], [0.5, 0.5, 0.5]],
                         triangles: vec![[0, 1, 2]],
                     },
+                    colour: None,
                 },
             ],
+            textures: Vec::new(),
         };
         assert_eq!(scene.bounds(), Some(([-1.0, 0.0, 0.0], [1.0, 3.0, 2.0])));
         assert_eq!(Scene::default().bounds(), None);

@@ -655,6 +655,7 @@ mod tests {
             name: "box-room".into(),
             objects,
             rooms: vec![],
+            textures: Vec::new(),
         };
         House::new(scene, "test".into(), 0, &NavParams::default())
     }
@@ -929,6 +930,7 @@ mod tests {
                     block(c::SOFA, at(1.6, -1.2), 0.2, 1.0),
                 ],
                 rooms: vec![],
+                textures: Vec::new(),
             };
             let house = House::new(scene, "test".into(), 0, &NavParams::default());
             let pose = Pose {

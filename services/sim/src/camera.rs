@@ -177,7 +177,8 @@ pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
                             o[1] + dir[1] * hit.t,
                             o[2] + dir[2] * hit.t,
                         ];
-                        let col = shade(class, hit.object, p, hit.normal, dir, hit.t);
+                        let base = world.base_colour(&hit, p);
+                        let col = shade(class, hit.object, base, p, hit.normal, dir, hit.t);
                         rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
                     }
                     None => {
@@ -239,23 +240,22 @@ fn cell_noise(p: [f32; 3], freq: f32, seed: u32) -> f32 {
     (h & 0xffff) as f32 / 65535.0
 }
 
-/// Shades one hit: albedo × tint × texture × lighting, then sRGB.
+/// Shades one hit: albedo × tint × texture × lighting, then sRGB. With a
+/// base colour from the scene file (`file`), that is the albedo, untinted
+/// and without the procedural texture.
 #[inline]
-fn shade(class: u8, object: u32, p: [f32; 3], n: [f32; 3], dir: [f32; 3], t: f32) -> [u8; 3] {
-    let base = albedo(class);
-    let th = hash(object.wrapping_mul(2654435761).wrapping_add(class as u32));
-    let tint = [0, 8, 16].map(|s| 0.85 + 0.3 * ((th >> s) & 0xff) as f32 / 255.0);
-    let texture = match class {
-        // Planks along x, each with its own shade.
-        c::FLOOR => 0.8 + 0.35 * cell_noise([p[0] * 0.25, 0.0, p[2]], 6.7, 11),
-        c::TABLE | c::CHAIR | c::DOOR | c::CHEST_OF_DRAWERS | c::SHELVING => {
-            0.85 + 0.25 * cell_noise([p[0], p[1] * 8.0, p[2]], 3.0, 5)
-        }
-        c::SOFA | c::CUSHION | c::CURTAIN | c::TOWEL | c::BED => {
-            0.85 + 0.3 * cell_noise(p, 40.0, 7)
-        }
-        c::WALL | c::CEILING => 0.93 + 0.1 * cell_noise(p, 2.0, 3),
-        _ => 0.92 + 0.16 * cell_noise(p, 10.0, 13),
+fn shade(
+    class: u8,
+    object: u32,
+    file: Option<[f32; 3]>,
+    p: [f32; 3],
+    n: [f32; 3],
+    dir: [f32; 3],
+    t: f32,
+) -> [u8; 3] {
+    let (base, tint, texture) = match file {
+        Some(colour) => (colour, [1.0; 3], 1.0),
+        None => material(class, object, p),
     };
     let emissive = matches!(class, c::LIGHTING | c::WINDOW);
     let light = if emissive {
@@ -275,6 +275,28 @@ fn shade(class: u8, object: u32, p: [f32; 3], n: [f32; 3], dir: [f32; 3], t: f32
     out
 }
 
+/// The class material at `p`: albedo, the object's tint and the procedural
+/// surface texture.
+#[inline]
+fn material(class: u8, object: u32, p: [f32; 3]) -> ([f32; 3], [f32; 3], f32) {
+    let base = albedo(class);
+    let th = hash(object.wrapping_mul(2654435761).wrapping_add(class as u32));
+    let tint = [0, 8, 16].map(|s| 0.85 + 0.3 * ((th >> s) & 0xff) as f32 / 255.0);
+    let texture = match class {
+        // Planks along x, each with its own shade.
+        c::FLOOR => 0.8 + 0.35 * cell_noise([p[0] * 0.25, 0.0, p[2]], 6.7, 11),
+        c::TABLE | c::CHAIR | c::DOOR | c::CHEST_OF_DRAWERS | c::SHELVING => {
+            0.85 + 0.25 * cell_noise([p[0], p[1] * 8.0, p[2]], 3.0, 5)
+        }
+        c::SOFA | c::CUSHION | c::CURTAIN | c::TOWEL | c::BED => {
+            0.85 + 0.3 * cell_noise(p, 40.0, 7)
+        }
+        c::WALL | c::CEILING => 0.93 + 0.1 * cell_noise(p, 2.0, 3),
+        _ => 0.92 + 0.16 * cell_noise(p, 10.0, 13),
+    };
+    (base, tint, texture)
+}
+
 /// Entries of the linear-to-sRGB table: fine enough that neighbouring
 /// entries differ by at most one 8-bit level.
 const SRGB_STEPS: usize = 4096;
@@ -292,7 +314,9 @@ static SRGB: std::sync::LazyLock<[u8; SRGB_STEPS]> = std::sync::LazyLock::new(||
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mast_scene::{Scene, SceneObject};
+    use mast_scene::{
+        BaseColour, Filter, ObjectShape, Scene, SceneObject, Texture, TextureMap, Wrap,
+    };
 
     /// A closed 4 m × 3 m × 6 m box room: floor y=0, ceiling y=3, walls at
     /// x=±2 and z=±3 (each a 0.1 m slab outside the room).
@@ -308,7 +332,183 @@ mod tests {
                 SceneObject::boxed(c::WINDOW, [-2.0, 0.0, -3.1], [2.0, 3.0, -3.0]),
                 SceneObject::boxed(c::DOOR, [-2.0, 0.0, 3.0], [2.0, 3.0, 3.1]),
             ],
+            textures: Vec::new(),
         }
+    }
+
+    /// A 2 m × 2 m wall quad 1 m ahead of a camera at the origin looking
+    /// along −Z, so it fills a 90° view exactly: corners bottom-left,
+    /// bottom-right, top-right, top-left.
+    fn wall_quad(colour: BaseColour, textures: Vec<Texture>) -> Scene {
+        let h = CameraSpec::default().mount_height;
+        Scene {
+            name: "quad".into(),
+            rooms: vec![],
+            objects: vec![SceneObject {
+                class: c::WALL,
+                shape: ObjectShape::Mesh {
+                    vertices: vec![
+                        [-1.0, h - 1.0, -1.0],
+                        [1.0, h - 1.0, -1.0],
+                        [1.0, h + 1.0, -1.0],
+                        [-1.0, h + 1.0, -1.0],
+                    ],
+                    triangles: vec![[0, 1, 2], [0, 2, 3]],
+                },
+                colour: Some(colour),
+            }],
+            textures,
+        }
+    }
+
+    /// Linear red and blue of pixel `(u, v)`, with the light divided out
+    /// (the quad is flat and faces the camera, so the light only varies
+    /// with the angle: the ratio of red to blue is the albedo's).
+    fn red_blue(f: &Frame, u: usize, v: usize) -> (f32, f32) {
+        let k = 3 * (v * f.width as usize + u);
+        let lin = |b: u8| (b as f32 / 255.0).powf(2.2);
+        (lin(f.rgb[k]), lin(f.rgb[k + 2]))
+    }
+
+    #[test]
+    fn texture_colours_the_wall_through_its_uvs_with_the_filter_it_names() {
+        // Left texel red, right texel blue; UVs put u = 0 on the left edge.
+        let texture = Texture {
+            name: "red-blue".into(),
+            width: 2,
+            height: 1,
+            srgb: vec![255, 0, 0, 0, 0, 255],
+        };
+        let map = |filter| BaseColour {
+            factor: [1.0, 1.0, 1.0],
+            vertex_colours: None,
+            texture: Some(TextureMap {
+                texture: 0,
+                uvs: vec![[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]],
+                filter,
+                wrap: [Wrap::Clamp; 2],
+            }),
+        };
+        let spec = CameraSpec::square(32);
+        let pose = Pose {
+            position: [0.0; 3],
+            yaw: 0.0,
+        };
+        let nearest = render(
+            &World::new(&wall_quad(map(Filter::Nearest), vec![texture.clone()])),
+            &spec,
+            &pose,
+        );
+        let bilinear = render(
+            &World::new(&wall_quad(map(Filter::Bilinear), vec![texture])),
+            &spec,
+            &pose,
+        );
+        assert!(
+            nearest.semantic.iter().all(|&s| s == c::WALL),
+            "the quad fills the view"
+        );
+        for v in [4, 16, 28] {
+            for u in 0..32 {
+                let (r, b) = red_blue(&nearest, u, v);
+                // Nearest: pure red on the left half, pure blue on the right.
+                if u < 16 {
+                    assert!(r > 0.05 && b == 0.0, "nearest ({u},{v}): {r} {b}");
+                } else {
+                    assert!(b > 0.05 && r == 0.0, "nearest ({u},{v}): {r} {b}");
+                }
+            }
+            // Bilinear: the edge texels hold their colour up to the texel
+            // centres (u = ¼ and ¾ of the width) and blend in between, the
+            // share of blue growing left to right.
+            let share = |u| {
+                let (r, b) = red_blue(&bilinear, u, v);
+                b / (r + b)
+            };
+            assert!(
+                share(2) < 0.01 && share(29) > 0.99,
+                "{} {}",
+                share(2),
+                share(29)
+            );
+            let mid: Vec<f32> = (9..23).map(share).collect();
+            assert!(mid.windows(2).all(|w| w[1] > w[0]), "{mid:?}");
+            assert!((share(15) - 0.5).abs() < 0.1 && (share(16) - 0.5).abs() < 0.1);
+        }
+        // The factor multiplies the texture.
+        let mut dim = map(Filter::Nearest);
+        dim.factor = [0.25, 1.0, 1.0];
+        let texture = Texture {
+            name: "red".into(),
+            width: 1,
+            height: 1,
+            srgb: vec![255, 0, 0],
+        };
+        let full = render(
+            &World::new(&wall_quad(map(Filter::Nearest), vec![texture.clone()])),
+            &spec,
+            &pose,
+        );
+        let quarter = render(&World::new(&wall_quad(dim, vec![texture])), &spec, &pose);
+        let (r_full, _) = red_blue(&full, 16, 16);
+        let (r_quarter, _) = red_blue(&quarter, 16, 16);
+        assert!(
+            (r_quarter / r_full - 0.25).abs() < 0.03,
+            "{r_quarter} / {r_full}"
+        );
+    }
+
+    #[test]
+    fn vertex_colours_interpolate_across_each_triangle() {
+        // Red on the left corners, blue on the right ones.
+        let colour = BaseColour {
+            factor: [1.0; 3],
+            vertex_colours: Some(vec![
+                [1.0, 0.0, 0.0],
+                [0.0, 0.0, 1.0],
+                [0.0, 0.0, 1.0],
+                [1.0, 0.0, 0.0],
+            ]),
+            texture: None,
+        };
+        let world = World::new(&wall_quad(colour, vec![]));
+        let f = render(
+            &world,
+            &CameraSpec::square(32),
+            &Pose {
+                position: [0.0; 3],
+                yaw: 0.0,
+            },
+        );
+        for v in [3, 16, 29] {
+            // Blue's share is the pixel's x across the quad, on both
+            // triangles (the diagonal runs corner to corner).
+            for u in 0..32 {
+                let (r, b) = red_blue(&f, u, v);
+                let x = (u as f32 + 0.5) / 32.0;
+                assert!(
+                    ((b / (r + b)) - x).abs() < 0.03,
+                    "({u},{v}): {} vs {x}",
+                    b / (r + b)
+                );
+            }
+        }
+        // A colour whose lists do not fit the mesh keeps the class material.
+        let bad = BaseColour {
+            factor: [1.0; 3],
+            vertex_colours: Some(vec![[1.0, 0.0, 0.0]]),
+            texture: None,
+        };
+        let plain = render(
+            &World::new(&wall_quad(bad, vec![])),
+            &CameraSpec::square(8),
+            &Pose {
+                position: [0.0; 3],
+                yaw: 0.0,
+            },
+        );
+        let (r, b) = red_blue(&plain, 4, 4);
+        assert!(b > 0.0 && r > 0.0, "the wall's paint, not red: {r} {b}");
     }
 
     /// Depth of every pixel of a box room, in closed form: the z-depth is

@@ -4,8 +4,10 @@
 
 use crate::camera::{self, CameraSpec};
 use crate::simulator::{House, HouseSource, SimConfig, SimError};
+use crate::world::World;
 use mast_msgs::Pose;
 use mast_scene::split::Split;
+use mast_scene::{BaseColour, Filter, ObjectShape, Scene, Texture, TextureMap, Wrap};
 use parry3d::math::{Point, Vector};
 use parry3d::query::{Ray, RayCast};
 use parry3d::shape::TriMesh;
@@ -433,6 +435,25 @@ pub fn bench(
         poses.len(),
         tris / built.len().max(1)
     );
+    // The same houses as triangle meshes, the way a scene file brings them
+    // (exported as GLB and loaded back), without and with a texture on
+    // every surface.
+    let tmp = std::env::temp_dir().join(format!("mast-sim-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
+    let mut meshes = Vec::new();
+    let mut textured = Vec::new();
+    for (i, h) in built.iter().enumerate() {
+        let path = tmp.join(format!("house-{i}.glb"));
+        mast_scene::io::export_glb(&h.scene, &path).map_err(SimError::from)?;
+        let scene = mast_scene::io::load_scene(&path).map_err(SimError::from)?;
+        textured.push(World::new(&with_bench_texture(&scene)));
+        meshes.push(World::new(&scene));
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+    eprintln!(
+        "as triangles: {} per house on average",
+        meshes.iter().map(World::primitive_count).sum::<usize>() / meshes.len().max(1)
+    );
     let mut rows = Vec::new();
     for &size in sizes {
         let spec = CameraSpec {
@@ -440,33 +461,45 @@ pub fn bench(
             height: size,
             ..cfg.camera.clone()
         };
-        for threads in [1, cores] {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .map_err(|e| ToolError::Arg(e.to_string()))?;
-            // Frames across envs in parallel, as the service steps them.
-            let (frames, secs) = pool.install(|| {
-                use rayon::prelude::*;
-                let start = Instant::now();
-                let mut frames = 0usize;
-                while start.elapsed().as_secs_f64() < seconds {
-                    poses.par_iter().for_each(|(h, p)| {
-                        std::hint::black_box(camera::render(&built[*h].world, &spec, p));
-                    });
-                    frames += poses.len();
+        let boxes: Vec<&World> = built.iter().map(|h| &h.world).collect();
+        let meshes: Vec<&World> = meshes.iter().collect();
+        let textured: Vec<&World> = textured.iter().collect();
+        for (what, worlds, all_cores) in [
+            ("render (rgb+depth+semantic)", &boxes, true),
+            ("render, triangles (houses as GLB)", &meshes, false),
+            ("render, triangles + 256² texture", &textured, false),
+        ] {
+            for threads in [1, cores] {
+                if threads > 1 && (!all_cores || cores == 1) {
+                    continue;
                 }
-                (frames, start.elapsed().as_secs_f64())
-            });
-            let rays = frames as f64 * (size * size) as f64;
-            rows.push(BenchRow {
-                what: "render (rgb+depth+semantic)".into(),
-                size,
-                threads,
-                frames_per_s: frames as f64 / secs,
-                rays_per_s: rays / secs,
-                rays_per_s_per_core: rays / secs / threads as f64,
-            });
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .map_err(|e| ToolError::Arg(e.to_string()))?;
+                // Frames across envs in parallel, as the service steps them.
+                let (frames, secs) = pool.install(|| {
+                    use rayon::prelude::*;
+                    let start = Instant::now();
+                    let mut frames = 0usize;
+                    while start.elapsed().as_secs_f64() < seconds {
+                        poses.par_iter().for_each(|(h, p)| {
+                            std::hint::black_box(camera::render(worlds[*h], &spec, p));
+                        });
+                        frames += poses.len();
+                    }
+                    (frames, start.elapsed().as_secs_f64())
+                });
+                let rays = frames as f64 * (size * size) as f64;
+                rows.push(BenchRow {
+                    what: what.into(),
+                    size,
+                    threads,
+                    frames_per_s: frames as f64 / secs,
+                    rays_per_s: rays / secs,
+                    rays_per_s_per_core: rays / secs / threads as f64,
+                });
+            }
         }
         // The ray walk alone (hit, class, normal; no shading), one core.
         let mut hint = None;
@@ -498,6 +531,45 @@ pub fn bench(
         ));
     }
     Ok(rows)
+}
+
+/// `scene` with a 256² texture on every object, its UVs a planar
+/// projection (1 m of wall or floor spans half the texture, repeated), for
+/// the bench's textured rows: every hit samples it bilinearly.
+fn with_bench_texture(scene: &Scene) -> Scene {
+    const SIZE: u32 = 256;
+    let mut srgb = Vec::with_capacity((SIZE * SIZE * 3) as usize);
+    for y in 0..SIZE {
+        for x in 0..SIZE {
+            let v = ((x / 16 + y / 16) % 2 * 96 + (x * 7 + y * 3) % 64) as u8;
+            srgb.extend_from_slice(&[v + 80, v / 2 + 60, 200 - v / 2]);
+        }
+    }
+    let mut out = scene.clone();
+    out.textures = vec![Texture {
+        name: "bench".into(),
+        width: SIZE,
+        height: SIZE,
+        srgb,
+    }];
+    for o in &mut out.objects {
+        if let ObjectShape::Mesh { vertices, .. } = &o.shape {
+            o.colour = Some(BaseColour {
+                factor: [1.0; 3],
+                vertex_colours: None,
+                texture: Some(TextureMap {
+                    texture: 0,
+                    uvs: vertices
+                        .iter()
+                        .map(|v| [(v[0] + v[2]) * 0.5, v[1] * 0.5])
+                        .collect(),
+                    filter: Filter::Bilinear,
+                    wrap: [Wrap::Repeat; 2],
+                }),
+            });
+        }
+    }
+    out
 }
 
 /// Casts every pixel ray of every pose with `cast(house, origin, dir,

@@ -11,7 +11,7 @@
 //! `mast-sim bench`).
 
 use mast_msgs::mpcat40::ClassId;
-use mast_scene::{ObjectShape, Scene};
+use mast_scene::{BaseColour, Filter, ObjectShape, Scene, Texture, Wrap};
 use parry3d::bounding_volume::Aabb;
 use parry3d::math::Point;
 use parry3d::partitioning::Qbvh;
@@ -51,6 +51,23 @@ pub struct World {
     nodes: Vec<Node4>,
     prims: Vec<Primitive>,
     classes: Vec<ClassId>,
+    /// Per primitive, its entry in `colours` (`EMPTY`: the class
+    /// material). Empty when no object has a file colour, as in generated
+    /// houses, so they pay nothing for it.
+    colour_of: Vec<u32>,
+    colours: Vec<TriangleColour>,
+    textures: Vec<Texture>,
+}
+
+/// A triangle's base colour: its corners' attributes, ready to interpolate
+/// with the hit's barycentric coordinates.
+#[derive(Debug, Clone)]
+struct TriangleColour {
+    factor: [f32; 3],
+    /// Linear RGB at the corners (white without `COLOR_0`).
+    corners: [[f32; 3]; 3],
+    /// Texture, filter, wrap and the corners' UVs.
+    texture: Option<(u32, Filter, [Wrap; 2], [[f32; 2]; 3])>,
 }
 
 /// One node of the tree, flattened from parry's [`Qbvh`] into plain arrays
@@ -89,6 +106,7 @@ impl World {
     pub fn new(scene: &Scene) -> World {
         let mut prims = Vec::new();
         let mut classes = Vec::with_capacity(scene.objects.len());
+        let (mut colour_of, mut colours) = (Vec::new(), Vec::new());
         for (i, obj) in scene.objects.iter().enumerate() {
             let object = i as u32;
             classes.push(obj.class);
@@ -126,6 +144,13 @@ impl World {
                     vertices,
                     triangles,
                 } => {
+                    // A loader checks the lists' lengths; a scene built
+                    // otherwise with lists that do not fit keeps the class
+                    // material rather than indexing past them.
+                    let colour = obj
+                        .colour
+                        .as_ref()
+                        .filter(|c| c.fits(vertices.len(), scene.textures.len()));
                     for t in triangles {
                         let [a, b, c] = t.map(|k| vertices[k as usize]);
                         let e1 = sub(b, a);
@@ -133,6 +158,11 @@ impl World {
                         let n = cross(e1, e2);
                         let len = dot(n, n).sqrt();
                         if len > 1e-12 {
+                            if let Some(colour) = colour {
+                                colour_of.resize(prims.len(), EMPTY);
+                                colour_of.push(colours.len() as u32);
+                                colours.push(TriangleColour::of(colour, *t));
+                            }
                             prims.push(Primitive::Triangle {
                                 a,
                                 e1,
@@ -151,11 +181,46 @@ impl World {
             .enumerate()
             .map(|(i, p)| (i as u32, aabb_of(p)));
         qbvh.clear_and_rebuild(leaves, 0.0);
+        if !colour_of.is_empty() {
+            colour_of.resize(prims.len(), EMPTY);
+        }
         World {
             nodes: flatten(&qbvh),
             prims,
             classes,
+            colour_of,
+            colours,
+            textures: if colours_used(&scene.objects) {
+                scene.textures.clone()
+            } else {
+                Vec::new()
+            },
         }
+    }
+
+    /// The linear-RGB base colour a scene file gives the surface `hit` hit,
+    /// at world point `p` on it; `None` where the class material applies.
+    pub fn base_colour(&self, hit: &Hit, p: [f32; 3]) -> Option<[f32; 3]> {
+        let k = *self.colour_of.get(hit.primitive as usize)?;
+        let c = self.colours.get(k as usize)?;
+        let Primitive::Triangle { a, e1, e2, .. } = self.prims[hit.primitive as usize] else {
+            return None;
+        };
+        let [w0, w1, w2] = barycentric(a, e1, e2, p);
+        let mix3 =
+            |v: [[f32; 3]; 3]| std::array::from_fn(|i| w0 * v[0][i] + w1 * v[1][i] + w2 * v[2][i]);
+        let vertex: [f32; 3] = mix3(c.corners);
+        let texel = match &c.texture {
+            Some((t, filter, wrap, uv)) => {
+                let at = [
+                    w0 * uv[0][0] + w1 * uv[1][0] + w2 * uv[2][0],
+                    w0 * uv[0][1] + w1 * uv[1][1] + w2 * uv[2][1],
+                ];
+                self.textures[*t as usize].sample(at, *filter, *wrap)
+            }
+            None => [1.0; 3],
+        };
+        Some(std::array::from_fn(|i| c.factor[i] * vertex[i] * texel[i]))
     }
 
     /// Number of leaf primitives (boxes and triangles).
@@ -276,6 +341,45 @@ impl World {
             primitive,
         })
     }
+}
+
+/// Whether any object carries a file colour.
+fn colours_used(objects: &[mast_scene::SceneObject]) -> bool {
+    objects.iter().any(|o| o.colour.is_some())
+}
+
+impl TriangleColour {
+    fn of(c: &BaseColour, t: [u32; 3]) -> TriangleColour {
+        let corners = match &c.vertex_colours {
+            Some(v) => t.map(|k| v[k as usize]),
+            None => [[1.0; 3]; 3],
+        };
+        TriangleColour {
+            factor: c.factor,
+            corners,
+            texture: c
+                .texture
+                .as_ref()
+                .map(|m| (m.texture, m.filter, m.wrap, t.map(|k| m.uvs[k as usize]))),
+        }
+    }
+}
+
+/// Barycentric weights of `p` in the triangle `a, a + e1, a + e2` (p is
+/// taken as on its plane), each clamped to `[0, 1]` against rounding at
+/// the edges.
+#[inline]
+fn barycentric(a: [f32; 3], e1: [f32; 3], e2: [f32; 3], p: [f32; 3]) -> [f32; 3] {
+    let d = sub(p, a);
+    let (d00, d01, d11) = (dot(e1, e1), dot(e1, e2), dot(e2, e2));
+    let (d20, d21) = (dot(d, e1), dot(d, e2));
+    let denom = d00 * d11 - d01 * d01;
+    if denom.abs() < 1e-30 {
+        return [1.0, 0.0, 0.0];
+    }
+    let w1 = ((d11 * d20 - d01 * d21) / denom).clamp(0.0, 1.0);
+    let w2 = ((d00 * d21 - d01 * d20) / denom).clamp(0.0, 1.0 - w1);
+    [1.0 - w1 - w2, w1, w2]
 }
 
 fn object_of(p: &Primitive) -> u32 {
@@ -507,6 +611,7 @@ mod tests {
                 SceneObject::boxed(5, [-1.0, -1.0, -3.0], [1.0, 1.0, -2.0]),
                 SceneObject::boxed(3, [5.0, -1.0, -3.0], [6.0, 1.0, -2.0]),
             ],
+            textures: Vec::new(),
         };
         let w = World::new(&scene);
         let h = w.cast([0.0, 0.0, 0.0], [0.0, 0.0, -1.0], 100.0).unwrap();

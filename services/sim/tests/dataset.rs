@@ -133,6 +133,7 @@ fn two_islands(path: &Path) {
             SceneObject::boxed(c::WALL, [2.9, 0.0, 0.0], [3.1, 2.6, 4.0]),
         ],
         rooms: vec![],
+        textures: Vec::new(),
     };
     mast_scene::io::export_glb(&scene, path).unwrap();
 }

@@ -115,6 +115,7 @@ impl Out {
                     min: b.min,
                     max: b.max,
                 },
+                colour: None,
             });
             self.rooms.push(room);
         }

@@ -476,6 +476,7 @@ pub fn generate_with_plan(seed: u64, params: &HouseParams) -> (Scene, FloorPlan)
         name: format!("house-{seed:016x}"),
         objects: out.objects,
         rooms: room_list.clone(),
+        textures: Vec::new(),
     };
     let plan = FloorPlan {
         width,
@@ -913,6 +914,7 @@ mod tests {
                 min: [z[0][0] + 0.2, 0.0, z[0][1] + 0.2],
                 max: [z[1][0] - 0.2, 0.9, z[1][1] - 0.2],
             },
+            colour: None,
         });
         assert!(clearance_of(&blocked, &plan).is_err());
         // every doorway walled up: rooms become unreachable
@@ -924,6 +926,7 @@ mod tests {
                     min: [d.min[0], 0.0, d.min[1]],
                     max: [d.max[0], p.door_height, d.max[1]],
                 },
+                colour: None,
             });
         }
         assert!(free_space_of(&walled, &plan).is_err());

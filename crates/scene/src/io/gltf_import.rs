@@ -2,12 +2,22 @@
 //! the `.gltf` or from base64 `data:` URIs; the node hierarchy walked from
 //! the default scene with its transforms composed; one labelled mesh object
 //! per triangle primitive.
+//!
+//! A buffer file must lie inside the scene file's folder (its URI relative,
+//! and no `..` climbing out of the folder), and at most `byteLength` bytes
+//! of it are read, up to [`MAX_BUFFER_BYTES`]: a scene from a dataset
+//! cannot make the sim read arbitrary files or exhaust memory.
 
-use std::path::Path;
+use std::io::Read;
+use std::path::{Component, Path, PathBuf};
+
+/// The most bytes one glTF buffer may declare (1 GiB; an HM3D scene's GLB,
+/// textures included, is a few hundred MB at most).
+const MAX_BUFFER_BYTES: usize = 1 << 30;
 
 use super::class_names::class_of_names;
 use super::{LoadReport, SceneFileError};
-use crate::{ObjectShape, SceneObject};
+use crate::{BaseColour, Filter, ObjectShape, SceneObject, Texture, TextureMap, Wrap};
 
 /// The objects of a `.glb` / `.gltf` file (see
 /// [`load_scene_with_report`](super::load_scene_with_report)).
@@ -15,7 +25,7 @@ pub(super) fn load_gltf(
     path: &Path,
     bytes: &[u8],
     report: &mut LoadReport,
-) -> Result<Vec<SceneObject>, SceneFileError> {
+) -> Result<(Vec<SceneObject>, Vec<Texture>), SceneFileError> {
     // The gltf crate (1.4.1) panics on some documents it should refuse,
     // e.g. a primitive attribute naming an accessor that does not exist
     // (gltf-json's mesh validation indexes without a check): found by
@@ -71,14 +81,22 @@ fn read_gltf(
     path: &Path,
     bytes: &[u8],
     report: &mut LoadReport,
-) -> Result<Vec<SceneObject>, SceneFileError> {
+) -> Result<(Vec<SceneObject>, Vec<Texture>), SceneFileError> {
     let gltf_err = |msg: String| SceneFileError::Gltf {
         path: path.to_owned(),
         msg,
     };
     // Node, mesh and material names come with the typed document (the gltf
     // crate's `names` feature).
-    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| gltf_err(e.to_string()))?;
+    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| {
+        if mentions_basisu(bytes) {
+            gltf_err(format!(
+                "{KTX2_UNSUPPORTED} (the file requires KHR_texture_basisu; {e})"
+            ))
+        } else {
+            gltf_err(e.to_string())
+        }
+    })?;
     let doc = &gltf.document;
 
     // Resolve every buffer up front. This stays hand-written (with
@@ -114,11 +132,29 @@ fn read_gltf(
                         "buffer {i}: remote URI {uri:?} is not supported"
                     )));
                 } else {
+                    if buffer.length() > MAX_BUFFER_BYTES {
+                        return Err(gltf_err(format!(
+                            "buffer {i} declares byteLength {}, more than the {MAX_BUFFER_BYTES} bytes allowed",
+                            buffer.length()
+                        )));
+                    }
                     let rel = percent_decode(uri);
-                    let file = base.join(&rel);
-                    std::fs::read(&file).map_err(|e| {
+                    let file = inside(base, &rel).ok_or_else(|| {
+                        gltf_err(format!(
+                            "buffer {i}: URI {uri:?} points outside the scene's folder {}",
+                            base.display()
+                        ))
+                    })?;
+                    let cannot = |e: std::io::Error| {
                         gltf_err(format!("buffer {i}: cannot read {}: {e}", file.display()))
-                    })?
+                    };
+                    let mut data = Vec::new();
+                    std::fs::File::open(&file)
+                        .map_err(cannot)?
+                        .take(buffer.length() as u64)
+                        .read_to_end(&mut data)
+                        .map_err(cannot)?;
+                    data
                 }
             }
         };
@@ -148,6 +184,12 @@ fn read_gltf(
 
     let nodes: Vec<gltf::Node> = doc.nodes().collect();
     let mut objects = Vec::new();
+    let mut images = Images {
+        base,
+        buffers: &buffers,
+        textures: Vec::new(),
+        of_image: std::collections::HashMap::new(),
+    };
     let mut on_path = vec![false; nodes.len()];
     // Depth-first walk with an explicit stack; `None` marks leaving a node.
     let mut stack: Vec<(Option<usize>, Mat4)> = Vec::new();
@@ -190,12 +232,13 @@ fn read_gltf(
                 &mesh,
                 &world,
                 &buffers,
+                &mut images,
                 report,
                 &mut objects,
             )?;
         }
     }
-    Ok(objects)
+    Ok((objects, images.textures))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -206,6 +249,7 @@ fn load_gltf_mesh(
     mesh: &gltf::Mesh,
     world: &Mat4,
     buffers: &[Vec<u8>],
+    images: &mut Images,
     report: &mut LoadReport,
     objects: &mut Vec<SceneObject>,
 ) -> Result<(), SceneFileError> {
@@ -292,6 +336,8 @@ fn load_gltf_mesh(
         // Keep only the used vertices, in order of first use, transformed.
         let mut remap = vec![u32::MAX; positions.len()];
         let mut vertices = Vec::new();
+        // The file's index of each kept vertex, for its other attributes.
+        let mut order: Vec<u32> = Vec::new();
         for t in &mut tris {
             for k in t.iter_mut() {
                 let slot = &mut remap[*k as usize];
@@ -312,6 +358,7 @@ fn load_gltf_mesh(
                     }
                     *slot = vertices.len() as u32;
                     vertices.push(q);
+                    order.push(*k);
                 }
                 *k = *slot;
             }
@@ -323,6 +370,14 @@ fn load_gltf_mesh(
         // The default material (no `material` index) has no name.
         tried.extend(prim.material().name().map(str::to_owned));
         let class = class_of_names(&tried);
+        let colour =
+            base_colour(&prim, &reader, positions.len(), &order, images).map_err(|e| match e {
+                ColourError::Geometry(msg) => bad(msg),
+                ColourError::File(msg) => SceneFileError::Gltf {
+                    path: path.to_owned(),
+                    msg: format!("{label}: {msg}"),
+                },
+            })?;
         report.add_object(objects.len(), class, tris.len(), &tried);
         objects.push(SceneObject {
             class,
@@ -330,9 +385,217 @@ fn load_gltf_mesh(
                 vertices,
                 triangles: tris,
             },
+            colour,
         });
     }
     Ok(())
+}
+
+/// What the KTX2 error says, wherever it is found.
+const KTX2_UNSUPPORTED: &str = "KTX2/Basis Universal textures are not supported; \
+    convert them to PNG or JPEG (e.g. `gltf-transform png IN OUT`) or use the scene's \
+    JPEG-textured variant";
+
+/// The first bytes of a KTX2 file.
+const KTX2_MAGIC: [u8; 12] = [
+    0xAB, b'K', b'T', b'X', b' ', b'2', b'0', 0xBB, b'\r', b'\n', 0x1A, b'\n',
+];
+
+/// Whether the file's JSON names the Basis texture extension (only looked
+/// at once the gltf crate has refused the file).
+fn mentions_basisu(bytes: &[u8]) -> bool {
+    let needle = b"KHR_texture_basisu";
+    let has = |json: &[u8]| json.windows(needle.len()).any(|w| w == needle);
+    match gltf::Glb::from_slice(bytes) {
+        Ok(glb) => has(&glb.json),
+        Err(_) => has(bytes),
+    }
+}
+
+/// The textures decoded so far: each glTF image once, however many
+/// primitives use it.
+struct Images<'a> {
+    /// The scene file's folder (image URIs are confined to it, as buffers).
+    base: &'a Path,
+    buffers: &'a [Vec<u8>],
+    textures: Vec<Texture>,
+    of_image: std::collections::HashMap<usize, u32>,
+}
+
+impl Images<'_> {
+    /// The scene texture of glTF image `image`, decoded on first use.
+    fn texture(&mut self, image: &gltf::Image) -> Result<u32, String> {
+        if let Some(&k) = self.of_image.get(&image.index()) {
+            return Ok(k);
+        }
+        let i = image.index();
+        let buffers = self.buffers;
+        let (bytes, name, ktx2): (std::borrow::Cow<[u8]>, String, bool) = match image.source() {
+            gltf::image::Source::View { view, mime_type } => {
+                let buffer = &buffers[view.buffer().index()];
+                let bytes = buffer
+                    .get(view.offset()..view.offset() + view.length())
+                    .ok_or_else(|| format!("image {i}: its bufferView is outside its buffer"))?;
+                let name = image
+                    .name()
+                    .map_or_else(|| format!("image {i}"), str::to_owned);
+                (bytes.into(), name, mime_type == "image/ktx2")
+            }
+            gltf::image::Source::Uri { uri, mime_type } => {
+                let ktx2 = mime_type == Some("image/ktx2") || uri.ends_with(".ktx2");
+                if ktx2 {
+                    return Err(format!("image {i} ({uri:?}): {KTX2_UNSUPPORTED}"));
+                }
+                let bytes = if let Some(rest) = uri.strip_prefix("data:") {
+                    let (_, payload) = rest.split_once(";base64,").ok_or_else(|| {
+                        format!("image {i}: only base64 data: URIs are supported")
+                    })?;
+                    base64_decode(payload)
+                        .map_err(|e| format!("image {i}: bad base64 data URI: {e}"))?
+                } else if uri.contains("://") {
+                    return Err(format!("image {i}: remote URI {uri:?} is not supported"));
+                } else {
+                    let file = inside(self.base, &percent_decode(uri)).ok_or_else(|| {
+                        format!(
+                            "image {i}: URI {uri:?} points outside the scene's folder {}",
+                            self.base.display()
+                        )
+                    })?;
+                    let cannot = |e: std::io::Error| {
+                        format!("image {i}: cannot read {}: {e}", file.display())
+                    };
+                    let mut data = Vec::new();
+                    std::fs::File::open(&file)
+                        .map_err(cannot)?
+                        .take(MAX_BUFFER_BYTES as u64 + 1)
+                        .read_to_end(&mut data)
+                        .map_err(cannot)?;
+                    if data.len() > MAX_BUFFER_BYTES {
+                        return Err(format!(
+                            "image {i}: {} is larger than {MAX_BUFFER_BYTES} bytes",
+                            file.display()
+                        ));
+                    }
+                    data
+                };
+                let short = uri.get(..uri.len().min(64)).unwrap_or("data URI");
+                (bytes.into(), short.to_owned(), false)
+            }
+        };
+        if ktx2 || bytes.starts_with(&KTX2_MAGIC) {
+            return Err(format!("image {i} ({name}): {KTX2_UNSUPPORTED}"));
+        }
+        let decoded = image::load_from_memory(&bytes)
+            .map_err(|e| format!("image {i} ({name}): cannot decode it as PNG or JPEG: {e}"))?
+            .into_rgb8();
+        let k = self.textures.len() as u32;
+        self.textures.push(Texture {
+            name,
+            width: decoded.width(),
+            height: decoded.height(),
+            srgb: decoded.into_raw(),
+        });
+        self.of_image.insert(i, k);
+        Ok(k)
+    }
+}
+
+/// Why a primitive's colour could not be read: its geometry data (a
+/// `BadGeometry` error) or the file's images and structure (`Gltf`).
+enum ColourError {
+    Geometry(String),
+    File(String),
+}
+
+/// The base colour of one primitive, its per-vertex lists in the order of
+/// `order` (the file's index of each kept vertex). `None` where the file
+/// gives neither a texture nor `COLOR_0`: a material with a factor alone
+/// keeps the class material, because label exports (this project's
+/// included) put the class's display colour there.
+fn base_colour<'a, 's, F>(
+    prim: &gltf::Primitive<'a>,
+    reader: &gltf::mesh::Reader<'a, 's, F>,
+    file_vertices: usize,
+    order: &[u32],
+    images: &mut Images,
+) -> Result<Option<BaseColour>, ColourError>
+where
+    F: Clone + Fn(gltf::Buffer<'a>) -> Option<&'s [u8]>,
+{
+    let pbr = prim.material().pbr_metallic_roughness();
+    /// A per-vertex list of the file, in the kept vertices' order.
+    fn picked<T: Copy>(
+        all: Vec<T>,
+        what: &str,
+        file_vertices: usize,
+        order: &[u32],
+    ) -> Result<Vec<T>, ColourError> {
+        if all.len() != file_vertices {
+            return Err(ColourError::Geometry(format!(
+                "{what} has {} entries for {file_vertices} vertices",
+                all.len()
+            )));
+        }
+        Ok(order.iter().map(|&k| all[k as usize]).collect())
+    }
+    let vertex_colours = match reader.read_colors(0) {
+        Some(c) => {
+            let c: Vec<[f32; 3]> =
+                picked(c.into_rgb_f32().collect(), "COLOR_0", file_vertices, order)?;
+            if c.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(ColourError::Geometry(
+                    "COLOR_0 has a non-finite value".into(),
+                ));
+            }
+            Some(c)
+        }
+        None => None,
+    };
+    let texture = match pbr.base_color_texture() {
+        Some(info) => {
+            let set = info.tex_coord();
+            let uvs = reader.read_tex_coords(set).ok_or_else(|| {
+                ColourError::Geometry(format!(
+                    "baseColorTexture reads TEXCOORD_{set}, which the primitive lacks"
+                ))
+            })?;
+            let uvs: Vec<[f32; 2]> = picked(
+                uvs.into_f32().collect(),
+                &format!("TEXCOORD_{set}"),
+                file_vertices,
+                order,
+            )?;
+            let texture = info.texture();
+            let sampler = texture.sampler();
+            let wrap = |m: gltf::texture::WrappingMode| match m {
+                gltf::texture::WrappingMode::ClampToEdge => Wrap::Clamp,
+                gltf::texture::WrappingMode::MirroredRepeat => Wrap::Mirror,
+                gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
+            };
+            let filter = match sampler.mag_filter() {
+                Some(gltf::texture::MagFilter::Nearest) => Filter::Nearest,
+                _ => Filter::Bilinear,
+            };
+            Some(TextureMap {
+                texture: images
+                    .texture(&texture.source())
+                    .map_err(ColourError::File)?,
+                uvs,
+                filter,
+                wrap: [wrap(sampler.wrap_s()), wrap(sampler.wrap_t())],
+            })
+        }
+        None => None,
+    };
+    if vertex_colours.is_none() && texture.is_none() {
+        return Ok(None);
+    }
+    let [r, g, b, _] = pbr.base_color_factor();
+    Ok(Some(BaseColour {
+        factor: [r, g, b],
+        vertex_colours,
+        texture,
+    }))
 }
 
 /// Decodes standard base64 (with or without `=` padding).
@@ -362,6 +625,29 @@ fn base64_decode(s: &str) -> Result<Vec<u8>, String> {
         return Err("truncated input".into());
     }
     Ok(out)
+}
+
+/// `rel` joined to `base`, if it names a path inside `base`: relative, and
+/// no `..` climbing above `base` (judged on the path's text; a symbolic link
+/// inside the folder is the user's own and is followed).
+fn inside(base: &Path, rel: &str) -> Option<PathBuf> {
+    let mut depth = 0usize;
+    let mut out = base.to_path_buf();
+    for part in Path::new(rel).components() {
+        match part {
+            Component::Normal(p) => {
+                depth += 1;
+                out.push(p);
+            }
+            Component::CurDir => {}
+            Component::ParentDir => {
+                depth = depth.checked_sub(1)?;
+                out.pop();
+            }
+            Component::RootDir | Component::Prefix(_) => return None,
+        }
+    }
+    (depth > 0).then_some(out)
 }
 
 /// Decodes `%XX` escapes of a relative URI (invalid escapes stay as written).
@@ -544,6 +830,294 @@ mod tests {
     }
 
     #[test]
+    fn buffer_uris_stay_inside_the_scene_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let scenes = dir.path().join("scenes");
+        std::fs::create_dir_all(scenes.join("sub")).unwrap();
+        // The same bytes, reachable from the folder's parent and from inside.
+        let bin = hierarchy_bin();
+        std::fs::write(dir.path().join("outside.bin"), &bin).unwrap();
+        std::fs::write(scenes.join("sub/inside.bin"), &bin).unwrap();
+        let outside = dir.path().join("outside.bin");
+        for uri in [
+            "../outside.bin".to_string(),
+            "sub/../../outside.bin".to_string(),
+            outside.display().to_string(),
+            ".".to_string(),
+        ] {
+            let path = scenes.join("escape.gltf");
+            std::fs::write(&path, hierarchy_gltf(&uri, bin.len())).unwrap();
+            let msg = load_scene(&path).unwrap_err().to_string();
+            assert!(
+                msg.contains("outside the scene's folder") && msg.contains("escape.gltf"),
+                "{uri}: {msg}"
+            );
+        }
+        // Inside the folder, `..` that stays in it included, loads.
+        for uri in ["sub/inside.bin", "sub/../sub/./inside.bin"] {
+            let path = scenes.join("ok.gltf");
+            std::fs::write(&path, hierarchy_gltf(uri, bin.len())).unwrap();
+            let (scene, report) = load_scene_with_report(&path).unwrap();
+            check_hierarchy(&scene, &report);
+        }
+        // A byteLength over the cap is refused before anything is read.
+        let path = scenes.join("huge.gltf");
+        std::fs::write(
+            &path,
+            hierarchy_gltf("sub/inside.bin", MAX_BUFFER_BYTES + 1),
+        )
+        .unwrap();
+        let msg = load_scene(&path).unwrap_err().to_string();
+        assert!(msg.contains("more than the"), "{msg}");
+        assert_eq!(inside(Path::new("a"), "b/../c"), Some(PathBuf::from("a/c")));
+        assert_eq!(inside(Path::new("a"), "b/.."), None);
+    }
+
+    /// A GLB the tests generate: three quads (positions, indices) side by
+    /// side. "Wall" samples image 0 through TEXCOORD_0 with a NEAREST,
+    /// clamp/mirror sampler and a factor; "Floor" has COLOR_0 and a factor;
+    /// "Chair" has a factor only. `image` is the image's bytes and MIME type;
+    /// `edit` changes the JSON before it is written.
+    fn coloured_glb(image: (&[u8], &str), edit: impl FnOnce(&mut Value)) -> Vec<u8> {
+        let mut bin = Vec::new();
+        let quad = [
+            [0.0f32, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+        ];
+        for v in quad {
+            for c in v {
+                bin.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        // Index 3 first, so that the kept-vertex order differs from the file's.
+        for i in [3u16, 0, 1, 3, 1, 2] {
+            bin.extend_from_slice(&i.to_le_bytes());
+        }
+        for uv in [[0.0f32, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]] {
+            for c in uv {
+                bin.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        for col in [
+            [1.0f32, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [1.0, 1.0, 1.0],
+        ] {
+            for c in col {
+                bin.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        let image_at = bin.len();
+        bin.extend_from_slice(image.0);
+        while bin.len() % 4 != 0 {
+            bin.push(0);
+        }
+        let prim = |extra: Value, material: u32| {
+            let mut attributes = json!({"POSITION": 0});
+            for (k, v) in extra.as_object().unwrap() {
+                attributes[k] = v.clone();
+            }
+            json!({"primitives": [{"attributes": attributes, "indices": 1, "material": material}]})
+        };
+        let mut root = json!({
+            "asset": {"version": "2.0"},
+            "scene": 0,
+            "scenes": [{"nodes": [0, 1, 2]}],
+            "nodes": [
+                {"name": "Wall", "mesh": 0},
+                {"name": "Floor", "mesh": 1},
+                {"name": "Chair", "mesh": 2}
+            ],
+            "meshes": [
+                prim(json!({"TEXCOORD_0": 2}), 0),
+                prim(json!({"COLOR_0": 3}), 1),
+                prim(json!({}), 2)
+            ],
+            "materials": [
+                {"name": "wall", "pbrMetallicRoughness": {
+                    "baseColorFactor": [0.5, 1.0, 1.0, 1.0],
+                    "baseColorTexture": {"index": 0}}},
+                {"name": "floor", "pbrMetallicRoughness": {"baseColorFactor": [1.0, 0.5, 1.0, 1.0]}},
+                {"name": "chair", "pbrMetallicRoughness": {"baseColorFactor": [0.2, 0.3, 0.4, 1.0]}}
+            ],
+            "textures": [{"sampler": 0, "source": 0}],
+            "samplers": [{"magFilter": 9728, "wrapS": 33071, "wrapT": 33648}],
+            "images": [{"bufferView": 4, "mimeType": image.1}],
+            "accessors": [
+                {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+                 "min": [0, 0, 0], "max": [1, 1, 0]},
+                {"bufferView": 1, "componentType": 5123, "count": 6, "type": "SCALAR"},
+                {"bufferView": 2, "componentType": 5126, "count": 4, "type": "VEC2"},
+                {"bufferView": 3, "componentType": 5126, "count": 4, "type": "VEC3"}
+            ],
+            "bufferViews": [
+                {"buffer": 0, "byteOffset": 0, "byteLength": 48},
+                {"buffer": 0, "byteOffset": 48, "byteLength": 12},
+                {"buffer": 0, "byteOffset": 60, "byteLength": 32},
+                {"buffer": 0, "byteOffset": 92, "byteLength": 48},
+                {"buffer": 0, "byteOffset": image_at, "byteLength": image.0.len()}
+            ],
+            "buffers": [{"byteLength": bin.len()}]
+        });
+        edit(&mut root);
+        write_glb(&serde_json::to_vec(&root).unwrap(), Some(&bin))
+    }
+
+    /// 2 × 2 RGB: red, green / blue, white, encoded as `format`.
+    fn four_texels(format: image::ImageFormat) -> Vec<u8> {
+        let img =
+            image::RgbImage::from_raw(2, 2, vec![255, 0, 0, 0, 255, 0, 0, 0, 255, 255, 255, 255])
+                .unwrap();
+        let mut out = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut out, format).unwrap();
+        out.into_inner()
+    }
+
+    fn load_bytes(name: &str, bytes: &[u8]) -> Result<Scene, SceneFileError> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(name);
+        std::fs::write(&path, bytes).unwrap();
+        load_scene(&path)
+    }
+
+    #[test]
+    fn base_colour_texture_vertex_colours_and_factors_load() {
+        let png = four_texels(image::ImageFormat::Png);
+        let scene = load_bytes("coloured.glb", &coloured_glb((&png, "image/png"), |_| {})).unwrap();
+        assert_eq!(scene.textures.len(), 1);
+        let t = &scene.textures[0];
+        assert_eq!((t.width, t.height), (2, 2));
+        assert_eq!(t.srgb, vec![255, 0, 0, 0, 255, 0, 0, 0, 255, 255, 255, 255]);
+        // Kept vertices come in order of first use: file vertices 3, 0, 1, 2.
+        let order = [3usize, 0, 1, 2];
+        let wall = scene.objects[0]
+            .colour
+            .as_ref()
+            .expect("the wall is textured");
+        assert_eq!(wall.factor, [0.5, 1.0, 1.0]);
+        assert!(wall.vertex_colours.is_none());
+        let map = wall.texture.as_ref().unwrap();
+        assert_eq!(map.texture, 0);
+        assert_eq!(
+            (map.filter, map.wrap),
+            (Filter::Nearest, [Wrap::Clamp, Wrap::Mirror])
+        );
+        let uvs = [[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]];
+        assert_eq!(map.uvs, order.map(|k| uvs[k]).to_vec());
+        // Each kept vertex keeps its own UV: the texel under vertex 2's UV
+        // (1, 0), top right, is green.
+        let (v, _) = mesh_of(&scene.objects[0]);
+        let top_right = v.iter().position(|p| *p == [1.0, 1.0, 0.0]).unwrap();
+        assert_eq!(
+            t.sample(map.uvs[top_right], map.filter, map.wrap),
+            [0.0, 1.0, 0.0]
+        );
+        let floor = scene.objects[1]
+            .colour
+            .as_ref()
+            .expect("the floor has COLOR_0");
+        assert_eq!(floor.factor, [1.0, 0.5, 1.0]);
+        let cols = [
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [1.0, 1.0, 1.0],
+        ];
+        assert_eq!(
+            floor.vertex_colours.as_deref(),
+            Some(&order.map(|k| cols[k])[..])
+        );
+        // A factor alone is a label colour: the class material stays.
+        assert_eq!(scene.objects[2].colour, None);
+        assert_eq!(scene.objects[2].class, CHAIR);
+
+        // JPEG decodes too (lossy: near the texels, same size).
+        let jpeg = four_texels(image::ImageFormat::Jpeg);
+        let scene = load_bytes("jpeg.glb", &coloured_glb((&jpeg, "image/jpeg"), |_| {})).unwrap();
+        assert_eq!((scene.textures[0].width, scene.textures[0].height), (2, 2));
+
+        // Without a sampler: bilinear and repeat.
+        let scene = load_bytes(
+            "nosampler.glb",
+            &coloured_glb((&png, "image/png"), |j| {
+                j["textures"][0].as_object_mut().unwrap().remove("sampler");
+            }),
+        )
+        .unwrap();
+        let map = scene.objects[0]
+            .colour
+            .as_ref()
+            .unwrap()
+            .texture
+            .as_ref()
+            .unwrap();
+        assert_eq!(
+            (map.filter, map.wrap),
+            (Filter::Bilinear, [Wrap::Repeat; 2])
+        );
+    }
+
+    #[test]
+    fn unusable_textures_are_errors_that_say_why() {
+        let png = four_texels(image::ImageFormat::Png);
+        let err = |name: &str, bytes: Vec<u8>| load_bytes(name, &bytes).unwrap_err().to_string();
+        // KTX2, by MIME type, by its bytes, and as a required extension.
+        let mut ktx2 = KTX2_MAGIC.to_vec();
+        ktx2.extend_from_slice(&[0; 20]);
+        for (name, msg) in [
+            (
+                "ktx2-mime.glb",
+                err("ktx2-mime.glb", coloured_glb((&ktx2, "image/ktx2"), |_| {})),
+            ),
+            (
+                "ktx2-bytes.glb",
+                err("ktx2-bytes.glb", coloured_glb((&ktx2, "image/png"), |_| {})),
+            ),
+            (
+                "basisu.glb",
+                err(
+                    "basisu.glb",
+                    coloured_glb((&png, "image/png"), |j| {
+                        j["extensionsUsed"] = json!(["KHR_texture_basisu"]);
+                        j["extensionsRequired"] = json!(["KHR_texture_basisu"]);
+                    }),
+                ),
+            ),
+        ] {
+            assert!(msg.contains("KTX2") && msg.contains(name), "{name}: {msg}");
+        }
+        // Not an image at all.
+        let msg = err(
+            "junk.glb",
+            coloured_glb((b"not an image", "image/png"), |_| {}),
+        );
+        assert!(
+            msg.contains("cannot decode it as PNG or JPEG") && msg.contains("Wall"),
+            "{msg}"
+        );
+        // A texture without the UV set it names.
+        let msg = err(
+            "nouv.glb",
+            coloured_glb((&png, "image/png"), |j| {
+                j["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["texCoord"] =
+                    json!(1);
+            }),
+        );
+        assert!(msg.contains("TEXCOORD_1"), "{msg}");
+        // An image file outside the scene's folder.
+        let msg = err(
+            "escape.glb",
+            coloured_glb((&png, "image/png"), |j| {
+                j["images"][0] = json!({"uri": "../secret.png"});
+            }),
+        );
+        assert!(msg.contains("outside the scene's folder"), "{msg}");
+    }
+
+    #[test]
     fn truncated_glb_is_a_gltf_error() {
         let bytes = export_glb_bytes(&sample_scene());
         let dir = tempfile::tempdir().unwrap();
@@ -562,6 +1136,7 @@ mod tests {
             name: "m".into(),
             rooms: vec![],
             objects: vec![SceneObject::boxed(CHAIR, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0])],
+            textures: Vec::new(),
         };
         let bytes = export_glb_bytes(&scene);
         let glb = gltf::binary::Glb::from_slice(&bytes).unwrap();

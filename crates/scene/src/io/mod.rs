@@ -21,11 +21,13 @@ mod class_names;
 mod export;
 mod gltf_import;
 mod obj;
+mod semantic;
 #[cfg(test)]
 mod test_support;
 
 pub use class_names::class_from_name;
 pub use export::{export_glb, export_glb_bytes};
+pub use semantic::{category_class, SemanticReport};
 
 use std::path::{Path, PathBuf};
 
@@ -62,6 +64,14 @@ pub enum SceneFileError {
     /// `msg` names the node / object.
     #[error("{}: bad geometry: {msg}", .path.display())]
     BadGeometry { path: PathBuf, msg: String },
+    /// An HM3D-style semantic table (`ID.semantic.txt`) that cannot be
+    /// read: `line` is 1-based.
+    #[error("{}:{line}: {msg}", .path.display())]
+    Semantic {
+        path: PathBuf,
+        line: usize,
+        msg: String,
+    },
 }
 
 /// What [`load_scene_with_report`] found besides the scene itself.
@@ -83,6 +93,9 @@ pub struct LoadReport {
     pub skipped_empty: usize,
     /// Things that did not stop the load (a missing `.mtl` library…).
     pub warnings: Vec<String>,
+    /// Where the labels came from an HM3D-style semantic mesh and table
+    /// beside the file: what that did.
+    pub semantic: Option<SemanticReport>,
 }
 
 /// An object whose names matched no class.
@@ -182,10 +195,43 @@ pub fn load_scene_with_report(path: &Path) -> Result<(Scene, LoadReport), SceneF
         source,
     })?;
     let mut report = LoadReport::new();
-    let objects = match kind {
+    let (mut objects, textures) = match kind {
         FileKind::Gltf => gltf_import::load_gltf(path, &bytes, &mut report)?,
-        FileKind::Obj => obj::load_obj(path, &bytes, &mut report)?,
+        FileKind::Obj => (obj::load_obj(path, &bytes, &mut report)?, Vec::new()),
     };
+    if let Some(sidecar) = semantic::sidecar(path) {
+        let read = |p: &Path| {
+            std::fs::read(p).map_err(|source| SceneFileError::Io {
+                path: p.to_owned(),
+                source,
+            })
+        };
+        let table_bytes = read(&sidecar.table)?;
+        let table = semantic::parse_table(&sidecar.table, &String::from_utf8_lossy(&table_bytes))?;
+        let (labels, _) =
+            gltf_import::load_gltf(&sidecar.mesh, &read(&sidecar.mesh)?, &mut LoadReport::new())?;
+        let mut done = SemanticReport {
+            table: sidecar.table.clone(),
+            ..Default::default()
+        };
+        objects = semantic::label(objects, &labels, &table, &mut done);
+        // The objects were split by class: count them again.
+        let warnings = std::mem::take(&mut report.warnings);
+        report = LoadReport::new();
+        report.warnings = warnings;
+        for o in &objects {
+            let n = match &o.shape {
+                crate::ObjectShape::Mesh { triangles, .. } => triangles.len(),
+                crate::ObjectShape::Box { .. } => 12,
+            };
+            report.object_triangles.push(n);
+            if let Some(c) = report.class_triangles.get_mut(o.class as usize) {
+                *c += n;
+            }
+            report.triangles += n;
+        }
+        report.semantic = Some(done);
+    }
     if objects.is_empty() {
         return Err(SceneFileError::EmptyScene {
             path: path.to_owned(),
@@ -200,6 +246,7 @@ pub fn load_scene_with_report(path: &Path) -> Result<(Scene, LoadReport), SceneF
             name,
             objects,
             rooms: Vec::new(),
+            textures,
         },
         report,
     ))
@@ -285,6 +332,120 @@ mod tests {
         assert!(matches!(err, SceneFileError::UnsupportedExtension { .. }));
     }
 
+    /// A GLB of one node per `(triangles, RGB)`, each with `COLOR_0` (RGBA
+    /// bytes, normalised) of its colour on every vertex: an HM3D-style
+    /// semantic mesh.
+    fn vertex_coloured_glb(objects: &[(Vec<[f32; 3]>, [u8; 3])]) -> Vec<u8> {
+        let mut bin = Vec::new();
+        let (mut nodes, mut meshes, mut accessors, mut views) = (vec![], vec![], vec![], vec![]);
+        for (k, (corners, rgb)) in objects.iter().enumerate() {
+            let at = bin.len();
+            for p in corners {
+                for c in p {
+                    bin.extend_from_slice(&c.to_le_bytes());
+                }
+            }
+            let colours = bin.len();
+            for _ in corners {
+                bin.extend_from_slice(&[rgb[0], rgb[1], rgb[2], 255]);
+            }
+            views.push(json!({"buffer": 0, "byteOffset": at, "byteLength": colours - at}));
+            views
+                .push(json!({"buffer": 0, "byteOffset": colours, "byteLength": 4 * corners.len()}));
+            let lo = [0, 1, 2].map(|i| corners.iter().map(|p| p[i]).fold(f32::INFINITY, f32::min));
+            let hi = [0, 1, 2].map(|i| {
+                corners
+                    .iter()
+                    .map(|p| p[i])
+                    .fold(f32::NEG_INFINITY, f32::max)
+            });
+            accessors.push(
+                json!({"bufferView": 2 * k, "componentType": 5126, "count": corners.len(),
+                                  "type": "VEC3", "min": lo, "max": hi}),
+            );
+            accessors.push(
+                json!({"bufferView": 2 * k + 1, "componentType": 5121, "normalized": true,
+                                  "count": corners.len(), "type": "VEC4"}),
+            );
+            meshes.push(
+                json!({"primitives": [{"attributes": {"POSITION": 2 * k, "COLOR_0": 2 * k + 1}}]}),
+            );
+            nodes.push(json!({"mesh": k}));
+        }
+        let root = json!({
+            "asset": {"version": "2.0"},
+            "scenes": [{"nodes": (0..objects.len()).collect::<Vec<_>>()}],
+            "nodes": nodes, "meshes": meshes, "accessors": accessors, "bufferViews": views,
+            "buffers": [{"byteLength": bin.len()}]
+        });
+        write_glb(&serde_json::to_vec(&root).unwrap(), Some(&bin))
+    }
+
+    #[test]
+    fn an_hm3d_semantic_mesh_and_table_beside_the_scene_label_it() {
+        use mast_msgs::mpcat40::{CABINET, UNLABELED};
+        // The scene: two unlabelled boxes 3 m apart, as a textured scan
+        // would come (no names that map).
+        let boxes = [
+            SceneObject::boxed(UNLABELED, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0]),
+            SceneObject::boxed(UNLABELED, [3.0, 0.0, 0.0], [4.0, 1.0, 1.0]),
+        ];
+        let scene = Scene {
+            name: "scan".into(),
+            objects: boxes.to_vec(),
+            ..Default::default()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ROOM.basis.glb");
+        export_glb(&scene, &path).unwrap();
+        // Without the sidecar: unlabelled.
+        let (plain, report) = load_scene_with_report(&path).unwrap();
+        assert!(plain.objects.iter().all(|o| o.class == UNLABELED));
+        assert_eq!(report.semantic, None);
+        // The semantic mesh: the same boxes' triangles, coloured by object.
+        let corners = |o: &SceneObject| {
+            let (v, t) = o.shape.to_triangles();
+            t.iter()
+                .flat_map(|t| t.map(|k| v[k as usize]))
+                .collect::<Vec<_>>()
+        };
+        std::fs::write(
+            dir.path().join("ROOM.semantic.glb"),
+            vertex_coloured_glb(&[
+                (corners(&boxes[0]), [0x11, 0x22, 0x33]),
+                (corners(&boxes[1]), [0x44, 0x55, 0x66]),
+            ]),
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join("ROOM.semantic.txt"),
+            "HM3D Semantic Annotations\n1,112233,\"kitchen cabinet\",0\n2,445566,\"mystery thing\",0\n",
+        )
+        .unwrap();
+        let (labelled, report) = load_scene_with_report(&path).unwrap();
+        let classes: Vec<_> = labelled.objects.iter().map(|o| o.class).collect();
+        assert_eq!(classes, [CABINET, UNLABELED]);
+        let sem = report.semantic.as_ref().unwrap();
+        assert_eq!(
+            (
+                sem.annotations,
+                sem.far_triangles,
+                sem.unknown_colour_triangles
+            ),
+            (2, 0, 0)
+        );
+        assert_eq!(sem.unmapped_categories, ["mystery thing"]);
+        assert_eq!(report.triangles, 24);
+        assert_eq!(report.class_triangles[CABINET as usize], 12);
+        // A broken table stops the load and says where.
+        std::fs::write(dir.path().join("ROOM.semantic.txt"), "1,11223,\"wall\",0\n").unwrap();
+        let msg = load_scene(&path).unwrap_err().to_string();
+        assert!(
+            msg.contains("ROOM.semantic.txt:1:") && msg.contains("six hex digits"),
+            "{msg}"
+        );
+    }
+
     #[test]
     fn nan_vertex_is_bad_geometry() {
         let mut scene = sample_scene();
@@ -368,7 +529,9 @@ mod tests {
                     vertices: vec![[0.0; 3]],
                     triangles: vec![[0, 0, 3]],
                 },
+                colour: None,
             }],
+            textures: Vec::new(),
         };
         let err = export_glb(&scene, &dir.path().join("bad.glb")).unwrap_err();
         assert!(matches!(err, SceneFileError::BadGeometry { .. }), "{err}");

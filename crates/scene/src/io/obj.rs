@@ -140,6 +140,7 @@ pub(super) fn load_obj(
                 vertices,
                 triangles,
             },
+            colour: None,
         });
     }
     Ok(objects)

@@ -24,8 +24,10 @@ pub(super) fn sample_scene() -> Scene {
                     ],
                     triangles: vec![[0, 1, 2], [0, 2, 3]],
                 },
+                colour: None,
             },
         ],
+        textures: Vec::new(),
     }
 }
 
