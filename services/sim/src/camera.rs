@@ -28,6 +28,20 @@ pub struct CameraSpec {
     pub mount_height: f32,
     /// Depth is clipped to this, metres. Default 10.
     pub max_depth: f32,
+    /// How visibility is found: `"rays"` (one ray per pixel through the
+    /// tree, the default) or `"raster"` (the triangles drawn into a depth
+    /// buffer, then one exact ray test per pixel; the same images but at
+    /// edges, see docs/sim.md "Rendering").
+    pub renderer: Renderer,
+}
+
+/// See [`CameraSpec::renderer`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Renderer {
+    #[default]
+    Rays,
+    Raster,
 }
 
 impl Default for CameraSpec {
@@ -38,6 +52,7 @@ impl Default for CameraSpec {
             hfov_deg: 90.0,
             mount_height: 1.25,
             max_depth: 10.0,
+            renderer: Renderer::Rays,
         }
     }
 }
@@ -138,8 +153,17 @@ pub struct Frame {
 /// depth clip, as a real camera does.
 const FAR: f32 = 1000.0;
 
-/// Renders the view from `pose`, rows in parallel on rayon's current pool.
+/// Renders the view from `pose` with the renderer `spec` names, rows in
+/// parallel on rayon's current pool.
 pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
+    match spec.renderer {
+        Renderer::Rays => render_rays(world, spec, pose),
+        Renderer::Raster => crate::raster::render(world, spec, pose),
+    }
+}
+
+/// [`render`] with one ray per pixel through the tree.
+pub fn render_rays(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
     let info = spec.info();
     let (w, h) = (spec.width as usize, spec.height as usize);
     let mut frame = Frame {
@@ -244,7 +268,7 @@ fn cell_noise(p: [f32; 3], freq: f32, seed: u32) -> f32 {
 /// base colour from the scene file (`file`), that is the albedo, untinted
 /// and without the procedural texture.
 #[inline]
-fn shade(
+pub(crate) fn shade(
     class: u8,
     object: u32,
     file: Option<[f32; 3]>,

@@ -4,6 +4,7 @@
 pub mod camera;
 pub mod dataset;
 pub mod navgrid;
+pub mod raster;
 pub mod routes;
 pub mod service;
 pub mod simulator;

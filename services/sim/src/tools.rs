@@ -464,11 +464,24 @@ pub fn bench(
         let boxes: Vec<&World> = built.iter().map(|h| &h.world).collect();
         let meshes: Vec<&World> = meshes.iter().collect();
         let textured: Vec<&World> = textured.iter().collect();
-        for (what, worlds, all_cores) in [
-            ("render (rgb+depth+semantic)", &boxes, true),
-            ("render, triangles (houses as GLB)", &meshes, false),
-            ("render, triangles + 256² texture", &textured, false),
+        use camera::Renderer::{Raster, Rays};
+        for (what, worlds, renderer, all_cores) in [
+            ("render (rgb+depth+semantic)", &boxes, Rays, true),
+            ("render, raster", &boxes, Raster, true),
+            ("render, triangles (houses as GLB)", &meshes, Rays, false),
+            ("render, triangles, raster", &meshes, Raster, false),
+            ("render, triangles + 256² texture", &textured, Rays, false),
+            (
+                "render, triangles + 256² texture, raster",
+                &textured,
+                Raster,
+                false,
+            ),
         ] {
+            let spec = CameraSpec {
+                renderer,
+                ..spec.clone()
+            };
             for threads in [1, cores] {
                 if threads > 1 && (!all_cores || cores == 1) {
                     continue;
@@ -500,6 +513,31 @@ pub fn bench(
                     rays_per_s_per_core: rays / secs / threads as f64,
                 });
             }
+        }
+        // Rasterised visibility alone (the nearest primitive per pixel; no
+        // exact hit, no shading), one core, boxes and triangles.
+        for (what, worlds) in [
+            ("raster visibility only (primitive per pixel)", &boxes),
+            ("raster visibility only, triangles", &meshes),
+        ] {
+            let start = Instant::now();
+            let mut frames = 0usize;
+            while start.elapsed().as_secs_f64() < seconds {
+                for (h, p) in &poses {
+                    std::hint::black_box(crate::raster::visibility(worlds[*h], &spec, p));
+                }
+                frames += poses.len();
+            }
+            let secs = start.elapsed().as_secs_f64();
+            let rays = frames as f64 * (size * size) as f64;
+            rows.push(BenchRow {
+                what: what.into(),
+                size,
+                threads: 1,
+                frames_per_s: frames as f64 / secs,
+                rays_per_s: rays / secs,
+                rays_per_s_per_core: rays / secs,
+            });
         }
         // The ray walk alone (hit, class, normal; no shading), one core.
         let mut hint = None;

@@ -343,6 +343,110 @@ impl World {
     }
 }
 
+/// A view frustum for [`World::visible_triangles`]: planes `(n, d)`, a
+/// point `p` inside all of them when `n · p + d >= 0` for each.
+pub(crate) type Frustum = [([f32; 3], f32); 5];
+
+impl World {
+    /// Calls `f(primitive, corners)` for every triangle of every primitive
+    /// whose tree box meets `frustum`: a mesh triangle as it is (both its
+    /// sides can be seen), a box as the two triangles of each face that
+    /// faces `eye` (the others are hidden behind them).
+    pub(crate) fn visible_triangles(
+        &self,
+        frustum: &Frustum,
+        eye: [f32; 3],
+        mut f: impl FnMut(u32, [[f32; 3]; 3]),
+    ) {
+        if self.nodes.is_empty() {
+            return;
+        }
+        let outside = |lo: [f32; 3], hi: [f32; 3]| {
+            frustum.iter().any(|&(n, d)| {
+                let p = [0, 1, 2].map(|k| if n[k] >= 0.0 { hi[k] } else { lo[k] });
+                dot(n, p) + d < 0.0
+            })
+        };
+        let mut stack = vec![0u32];
+        while let Some(id) = stack.pop() {
+            let node = &self.nodes[id as usize];
+            for lane in 0..4 {
+                let child = node.child[lane];
+                if child == EMPTY {
+                    continue;
+                }
+                let lo = [0, 1, 2].map(|k| node.lo[k][lane]);
+                let hi = [0, 1, 2].map(|k| node.hi[k][lane]);
+                if outside(lo, hi) {
+                    continue;
+                }
+                if !node.leaf {
+                    stack.push(child);
+                    continue;
+                }
+                match self.prims[child as usize] {
+                    Primitive::Triangle { a, e1, e2, .. } => f(child, [a, add(a, e1), add(a, e2)]),
+                    Primitive::Box { min, max, .. } => {
+                        let corner = |x: bool, y: bool, z: bool| {
+                            [
+                                if x { max[0] } else { min[0] },
+                                if y { max[1] } else { min[1] },
+                                if z { max[2] } else { min[2] },
+                            ]
+                        };
+                        // Each face: (axis, at max?), its corners in order.
+                        for axis in 0..3 {
+                            for high in [false, true] {
+                                let facing = if high {
+                                    eye[axis] > max[axis]
+                                } else {
+                                    eye[axis] < min[axis]
+                                };
+                                if !facing {
+                                    continue;
+                                }
+                                let quad: [[f32; 3]; 4] = std::array::from_fn(|q| {
+                                    let (u, v) = [
+                                        (false, false),
+                                        (true, false),
+                                        (true, true),
+                                        (false, true),
+                                    ][q];
+                                    match axis {
+                                        0 => corner(high, u, v),
+                                        1 => corner(u, high, v),
+                                        _ => corner(u, v, high),
+                                    }
+                                });
+                                f(child, [quad[0], quad[1], quad[2]]);
+                                f(child, [quad[0], quad[2], quad[3]]);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The hit of the ray `origin + t·dir` on primitive `primitive` alone,
+    /// computed as [`World::cast`] computes the winner's (so a rasteriser
+    /// that found the primitive gets the ray caster's depth and normal);
+    /// `None` when the exact test misses it (a pixel centre on an edge).
+    pub(crate) fn hit_on(&self, primitive: u32, origin: [f32; 3], dir: [f32; 3]) -> Option<Hit> {
+        let prim = self.prims.get(primitive as usize)?;
+        let dir = dir.map(|d| if d == 0.0 { 1e-20 } else { d });
+        let inv = dir.map(|d| 1.0 / d);
+        let (t, n, object) = intersect(prim, origin, dir, inv, f32::INFINITY)?;
+        let n = if dot(n, dir) > 0.0 { n.map(|c| -c) } else { n };
+        Some(Hit {
+            t,
+            normal: n,
+            object,
+            primitive,
+        })
+    }
+}
+
 /// Whether any object carries a file colour.
 fn colours_used(objects: &[mast_scene::SceneObject]) -> bool {
     objects.iter().any(|o| o.colour.is_some())

@@ -1,0 +1,416 @@
+//! Primary visibility by rasterisation (`sim.camera.renderer = "raster"`):
+//! the same RGB, depth and semantic images as the ray caster, with the
+//! question "which surface does this pixel see" answered for all pixels at
+//! once by drawing the triangles into a depth buffer instead of walking the
+//! tree once per pixel.
+//!
+//! Every pinhole ray starts at the same point, so visibility is a z-buffer:
+//! the triangles whose tree boxes meet the view frustum are clipped to the
+//! near plane, projected, and scanned over the pixel centres with
+//! perspective-correct depth (1/z interpolated in screen space). Each pixel
+//! keeps the nearest primitive; then its ray is tested against that one
+//! primitive exactly ([`World::hit_on`]), so depth, normal and colour are
+//! the ray caster's bit for bit wherever both pick the same surface. They
+//! differ only where a pixel centre lies on the shared edge of two
+//! surfaces at the same depth (tests below measure how often).
+
+use crate::camera::{camera_frame, shade, CameraSpec, Frame};
+use crate::world::{Frustum, World};
+use mast_msgs::mpcat40 as c;
+use mast_msgs::Pose;
+use rayon::prelude::*;
+
+/// Nearest depth drawn, metres: what lies closer is clipped away. The
+/// agent's radius keeps walls farther than this from the camera.
+const NEAR: f32 = 1e-3;
+
+const NONE: u32 = u32::MAX;
+
+/// A vertex in camera coordinates: `x` right, `y` down, `z` forward.
+type Cam = [f32; 3];
+
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// Renders the view from `pose` as [`camera::render`](crate::camera::render)
+/// does, with rasterised visibility.
+pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
+    let info = spec.info();
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    let (o, right, down, fwd) = camera_frame(pose, spec.mount_height);
+    let ray = |x: f32, y: f32| [0, 1, 2].map(|k| right[k] * x + down[k] * y + fwd[k]);
+    let prim = visibility(world, spec, pose);
+    let mut frame = Frame {
+        width: spec.width,
+        height: spec.height,
+        rgb: vec![0; w * h * 3],
+        depth: vec![0.0; w * h],
+        semantic: vec![0; w * h],
+    };
+    frame
+        .rgb
+        .par_chunks_mut(w * 3)
+        .zip(frame.depth.par_chunks_mut(w))
+        .zip(frame.semantic.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(v, ((rgb, depth), sem))| {
+            let y = (v as f32 + 0.5 - info.cy) / info.fy;
+            for u in 0..w {
+                let x = (u as f32 + 0.5 - info.cx) / info.fx;
+                let dir = ray(x, y);
+                let k = prim[v * w + u];
+                let hit = (k != NONE).then(|| world.hit_on(k, o, dir)).flatten();
+                match hit {
+                    Some(hit) => {
+                        depth[u] = hit.t.min(spec.max_depth);
+                        let class = world.class_of(hit.object);
+                        sem[u] = class;
+                        let p = [0, 1, 2].map(|i| o[i] + dir[i] * hit.t);
+                        let base = world.base_colour(&hit, p);
+                        let col = shade(class, hit.object, base, p, hit.normal, dir, hit.t);
+                        rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
+                    }
+                    None => {
+                        depth[u] = spec.max_depth;
+                        sem[u] = c::VOID;
+                        rgb[u * 3..u * 3 + 3].copy_from_slice(&[0, 0, 0]);
+                    }
+                }
+            }
+        });
+    frame
+}
+
+/// The nearest primitive each pixel sees (`u32::MAX`: none), row-major:
+/// the rasterised visibility [`render`] shades.
+pub fn visibility(world: &World, spec: &CameraSpec, pose: &Pose) -> Vec<u32> {
+    let info = spec.info();
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    let (o, right, down, fwd) = camera_frame(pose, spec.mount_height);
+    let to_cam = |p: [f32; 3]| -> Cam {
+        let d = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
+        [dot(d, right), dot(d, down), dot(d, fwd)]
+    };
+    // The frustum: the four planes through the eye and the image edges,
+    // and the near plane. Corner rays, world space, z component 1.
+    let ray = |x: f32, y: f32| [0, 1, 2].map(|k| right[k] * x + down[k] * y + fwd[k]);
+    let (x0, x1) = (-info.cx / info.fx, (w as f32 - info.cx) / info.fx);
+    let (y0, y1) = (-info.cy / info.fy, (h as f32 - info.cy) / info.fy);
+    let corners = [ray(x0, y0), ray(x1, y0), ray(x1, y1), ray(x0, y1)];
+    let mut frustum: Frustum = [([0.0; 3], 0.0); 5];
+    for k in 0..4 {
+        let mut n = cross(corners[k], corners[(k + 1) % 4]);
+        if dot(n, fwd) < 0.0 {
+            n = n.map(|v| -v);
+        }
+        frustum[k] = (n, -dot(n, o));
+    }
+    frustum[4] = (fwd, -dot(fwd, o) - NEAR);
+
+    let planes = clip_planes(&info);
+    let mut zbuf = vec![f32::INFINITY; w * h];
+    let mut prim = vec![NONE; w * h];
+    world.visible_triangles(&frustum, o, |k, tri| {
+        let (poly, len) = clip(tri.map(to_cam), &planes);
+        for i in 1..len.saturating_sub(1) {
+            draw(
+                &[poly[0], poly[i], poly[i + 1]],
+                k,
+                &info,
+                w,
+                h,
+                &mut zbuf,
+                &mut prim,
+            );
+        }
+    });
+
+    prim
+}
+
+/// Pixels of margin around the image kept by clipping, so that edges of
+/// triangles cut by the image border are not drawn from clipped vertices
+/// exactly on it.
+const GUARD: f32 = 2.0;
+
+/// The clip planes in camera coordinates, `(a, b, c, d)` with a point
+/// inside when `a·x + b·y + c·z + d >= 0`: the near plane and the image's
+/// four edges widened by [`GUARD`] pixels. Clipping to all of them keeps
+/// projected coordinates within a few pixels of the image, where the edge
+/// functions are exact enough; a triangle that reaches far behind the
+/// camera (a floor) would otherwise project to coordinates of 10⁵ pixels.
+fn clip_planes(info: &mast_msgs::CameraInfo) -> [[f32; 4]; 5] {
+    let (w, h) = (info.width as f32, info.height as f32);
+    [
+        [0.0, 0.0, 1.0, -NEAR],
+        [info.fx, 0.0, info.cx + GUARD, 0.0],
+        [-info.fx, 0.0, w + GUARD - info.cx, 0.0],
+        [0.0, info.fy, info.cy + GUARD, 0.0],
+        [0.0, -info.fy, h + GUARD - info.cy, 0.0],
+    ]
+}
+
+/// Triangle `t` (camera coordinates) clipped to `planes` (Sutherland–
+/// Hodgman), as a convex polygon of up to 8 corners; fewer than 3 when
+/// nothing is left.
+fn clip(t: [Cam; 3], planes: &[[f32; 4]; 5]) -> ([Cam; 8], usize) {
+    let mut poly = [[0.0; 3]; 8];
+    poly[..3].copy_from_slice(&t);
+    let mut len = 3;
+    let side = |p: &[f32; 4], v: Cam| p[0] * v[0] + p[1] * v[1] + p[2] * v[2] + p[3];
+    for plane in planes {
+        if len < 3 {
+            break;
+        }
+        if poly[..len].iter().all(|&v| side(plane, v) >= 0.0) {
+            continue;
+        }
+        let mut out = [[0.0; 3]; 8];
+        let mut n = 0;
+        for i in 0..len {
+            let (a, b) = (poly[i], poly[(i + 1) % len]);
+            let (da, db) = (side(plane, a), side(plane, b));
+            if da >= 0.0 && n < 8 {
+                out[n] = a;
+                n += 1;
+            }
+            if (da >= 0.0) != (db >= 0.0) && n < 8 {
+                let s = da / (da - db);
+                out[n] = [0, 1, 2].map(|k| a[k] + s * (b[k] - a[k]));
+                n += 1;
+            }
+        }
+        poly = out;
+        len = n;
+    }
+    (poly, len)
+}
+
+/// Scans triangle `t` (camera coordinates, clipped by [`clip`])
+/// over the pixel centres it covers, keeping primitive `k` where it is
+/// nearer than what is there.
+fn draw(
+    t: &[Cam; 3],
+    k: u32,
+    info: &mast_msgs::CameraInfo,
+    w: usize,
+    h: usize,
+    zbuf: &mut [f32],
+    prim: &mut [u32],
+) {
+    // Screen position and 1/z of each corner.
+    let s = t.map(|p| {
+        let iz = 1.0 / p[2];
+        [
+            info.fx * p[0] * iz + info.cx,
+            info.fy * p[1] * iz + info.cy,
+            iz,
+        ]
+    });
+    let edge = |a: [f32; 3], b: [f32; 3], x: f32, y: f32| {
+        (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0])
+    };
+    let area = edge(s[0], s[1], s[2][0], s[2][1]);
+    if !area.is_finite() || area.abs() < 1e-12 {
+        return; // seen edge-on
+    }
+    let inv_area = 1.0 / area;
+    let lo_x = s.iter().map(|p| p[0]).fold(f32::INFINITY, f32::min);
+    let hi_x = s.iter().map(|p| p[0]).fold(f32::NEG_INFINITY, f32::max);
+    let lo_y = s.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min);
+    let hi_y = s.iter().map(|p| p[1]).fold(f32::NEG_INFINITY, f32::max);
+    // Pixel u's centre is at u + 0.5.
+    let u0 = (lo_x - 0.5).ceil().max(0.0) as usize;
+    let u1 = ((hi_x - 0.5).floor()).min(w as f32 - 1.0);
+    let v0 = (lo_y - 0.5).ceil().max(0.0) as usize;
+    let v1 = ((hi_y - 0.5).floor()).min(h as f32 - 1.0);
+    if u1 < 0.0 || v1 < 0.0 {
+        return;
+    }
+    let (u1, v1) = (u1 as usize, v1 as usize);
+    for v in v0..=v1 {
+        let y = v as f32 + 0.5;
+        for u in u0..=u1 {
+            let x = u as f32 + 0.5;
+            // Barycentric weights, signed by the triangle's orientation so
+            // that both windings draw (mesh triangles are two-sided).
+            let b0 = edge(s[1], s[2], x, y) * inv_area;
+            let b1 = edge(s[2], s[0], x, y) * inv_area;
+            let b2 = 1.0 - b0 - b1;
+            if b0 < 0.0 || b1 < 0.0 || b2 < 0.0 {
+                continue;
+            }
+            let z = 1.0 / (b0 * s[0][2] + b1 * s[1][2] + b2 * s[2][2]);
+            let i = v * w + u;
+            if z < zbuf[i] {
+                zbuf[i] = z;
+                prim[i] = k;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera;
+    use crate::simulator::House;
+    use crate::task::TaskParams;
+    use mast_scene::house::HouseParams;
+    use mast_scene::split::Split;
+    use mast_scene::Scene;
+
+    /// Poses in val houses: each episode's start, turned four ways.
+    fn poses(house: &House) -> Vec<Pose> {
+        let task = TaskParams::default();
+        (0..3)
+            .flat_map(|k| {
+                let e = house.episode(k, &task).unwrap();
+                (0..4).map(move |turn| Pose {
+                    position: e.start,
+                    yaw: e.start_yaw + turn as f32 * 1.3,
+                })
+            })
+            .collect()
+    }
+
+    /// Compares the rasteriser with the ray caster on every pixel: how many
+    /// agree in class and in depth (to 0.1 %), of how many.
+    fn compare(world: &World, poses: &[Pose], size: u32) -> (usize, usize) {
+        let mut spec = CameraSpec::square(size);
+        spec.max_depth = 100.0;
+        let (mut same, mut all) = (0, 0);
+        for pose in poses {
+            let a = camera::render(world, &spec, pose);
+            let b = render(world, &spec, pose);
+            for i in 0..(size * size) as usize {
+                all += 1;
+                let near = (a.depth[i] - b.depth[i]).abs() <= 1e-3 * a.depth[i].max(1.0);
+                if a.semantic[i] == b.semantic[i] && near {
+                    same += 1;
+                }
+            }
+        }
+        (same, all)
+    }
+
+    #[test]
+    fn rasterised_frames_match_the_ray_caster_in_boxed_and_triangle_houses() {
+        for index in 0..2 {
+            let house = House::generated(
+                Split::Val,
+                index,
+                &HouseParams::default(),
+                &Default::default(),
+            );
+            let poses = poses(&house);
+            // Boxes, as generated.
+            let (same, all) = compare(&house.world, &poses, 64);
+            assert!(
+                same as f64 >= 0.998 * all as f64,
+                "boxes: {same} of {all} pixels agree"
+            );
+            // Triangles, as a scene file brings them.
+            let meshes = Scene {
+                objects: house.scene.objects.iter().map(|o| o.to_mesh()).collect(),
+                ..Default::default()
+            };
+            let world = World::new(&meshes);
+            let (same, all) = compare(&world, &poses, 64);
+            assert!(
+                same as f64 >= 0.998 * all as f64,
+                "triangles: {same} of {all} pixels agree"
+            );
+        }
+    }
+
+    #[test]
+    fn pixels_on_the_same_surface_are_bit_for_bit_the_ray_casters() {
+        let house = House::generated(Split::Val, 3, &HouseParams::default(), &Default::default());
+        let spec = CameraSpec::square(48);
+        let (mut exact, mut all) = (0, 0);
+        for pose in poses(&house) {
+            let a = camera::render(&house.world, &spec, &pose);
+            let b = render(&house.world, &spec, &pose);
+            for i in 0..48 * 48 {
+                if a.semantic[i] != b.semantic[i] {
+                    continue;
+                }
+                all += 1;
+                if a.depth[i].to_bits() == b.depth[i].to_bits()
+                    && a.rgb[3 * i..3 * i + 3] == b.rgb[3 * i..3 * i + 3]
+                {
+                    exact += 1;
+                }
+            }
+        }
+        // Same class but another primitive of it (a box cut in chunks, two
+        // triangles of a face) can give another bit of depth: rare.
+        assert!(exact as f64 >= 0.99 * all as f64, "{exact} of {all}");
+    }
+
+    #[test]
+    fn clipping_keeps_the_part_in_front_and_on_screen() {
+        let info = CameraSpec::square(16).info();
+        let planes = clip_planes(&info);
+        // One corner behind the camera: the near plane leaves a
+        // quadrilateral (the image edges may cut more corners).
+        let (poly, len) = clip(
+            [[0.0, 0.0, -1.0], [0.5, 0.0, 1.0], [0.0, 0.5, 1.0]],
+            &planes,
+        );
+        assert!(len >= 4, "{len}");
+        for p in &poly[..len] {
+            assert!(p[2] >= NEAR - 1e-7, "{p:?}");
+        }
+        // A floor reaching far to the sides and behind: what is left
+        // projects within the guard band.
+        let (poly, len) = clip(
+            [[-100.0, 1.0, -50.0], [100.0, 1.0, -50.0], [0.0, 1.0, 100.0]],
+            &planes,
+        );
+        assert!(len >= 3);
+        for p in &poly[..len] {
+            let (x, y) = (
+                info.fx * p[0] / p[2] + info.cx,
+                info.fy * p[1] / p[2] + info.cy,
+            );
+            assert!((-GUARD - 1e-3..=16.0 + GUARD + 1e-3).contains(&x), "{x}");
+            assert!((-GUARD - 1e-3..=16.0 + GUARD + 1e-3).contains(&y), "{y}");
+        }
+        // Wholly behind: nothing.
+        assert!(clip([[0.0, 0.0, -1.0]; 3], &planes).1 < 3);
+    }
+
+    #[test]
+    fn an_empty_world_and_a_world_behind_the_camera_draw_nothing() {
+        let spec = CameraSpec::square(16);
+        let pose = Pose {
+            position: [0.0; 3],
+            yaw: 0.0,
+        };
+        let f = render(&World::new(&Scene::default()), &spec, &pose);
+        assert!(f.semantic.iter().all(|&s| s == c::VOID));
+        // A wall behind the camera (which looks along −Z).
+        let behind = Scene {
+            objects: vec![mast_scene::SceneObject::boxed(
+                c::WALL,
+                [-5.0, 0.0, 2.0],
+                [5.0, 3.0, 2.2],
+            )],
+            ..Default::default()
+        };
+        let f = render(&World::new(&behind), &spec, &pose);
+        assert!(f.semantic.iter().all(|&s| s == c::VOID));
+        assert!(f.depth.iter().all(|&d| d == spec.max_depth));
+    }
+}
