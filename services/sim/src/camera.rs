@@ -190,30 +190,42 @@ pub fn render_rays(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
                     right[1] * x + down[1] * y + fwd[1],
                     right[2] * x + down[2] * y + fwd[2],
                 ];
-                match world.cast_hinted(o, dir, FAR, hint) {
-                    Some(hit) => {
-                        hint = Some(hit.primitive);
-                        depth[u] = hit.t.min(spec.max_depth);
-                        let class = world.class_of(hit.object);
-                        sem[u] = class;
-                        let p = [
-                            o[0] + dir[0] * hit.t,
-                            o[1] + dir[1] * hit.t,
-                            o[2] + dir[2] * hit.t,
-                        ];
-                        let base = world.base_colour(&hit, p);
-                        let col = shade(class, hit.object, base, p, hit.normal, dir, hit.t);
-                        rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
-                    }
-                    None => {
-                        depth[u] = spec.max_depth;
-                        sem[u] = c::VOID;
-                        rgb[u * 3..u * 3 + 3].copy_from_slice(&[0, 0, 0]);
-                    }
+                let hit = world.cast_hinted(o, dir, FAR, hint);
+                if let Some(hit) = &hit {
+                    hint = Some(hit.primitive);
                 }
+                let (d, s, col) = pixel(world, spec, o, dir, hit);
+                (depth[u], sem[u]) = (d, s);
+                rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
             }
         });
     frame
+}
+
+/// Depth, class and colour of the pixel whose ray `o + t·dir` found `hit`:
+/// what both renderers write once they know the surface.
+#[inline]
+pub(crate) fn pixel(
+    world: &World,
+    spec: &CameraSpec,
+    o: [f32; 3],
+    dir: [f32; 3],
+    hit: Option<crate::world::Hit>,
+) -> (f32, u8, [u8; 3]) {
+    match hit {
+        Some(hit) => {
+            let class = world.class_of(hit.object);
+            let p = [
+                o[0] + dir[0] * hit.t,
+                o[1] + dir[1] * hit.t,
+                o[2] + dir[2] * hit.t,
+            ];
+            let base = world.base_colour(&hit, p);
+            let col = shade(class, hit.object, base, p, hit.normal, dir, hit.t);
+            (hit.t.min(spec.max_depth), class, col)
+        }
+        None => (spec.max_depth, c::VOID, [0, 0, 0]),
+    }
 }
 
 /// Linear-light albedo of a class: what the surface is made of, not its
@@ -268,7 +280,7 @@ fn cell_noise(p: [f32; 3], freq: f32, seed: u32) -> f32 {
 /// base colour from the scene file (`file`), that is the albedo, untinted
 /// and without the procedural texture.
 #[inline]
-pub(crate) fn shade(
+fn shade(
     class: u8,
     object: u32,
     file: Option<[f32; 3]>,

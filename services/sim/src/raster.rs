@@ -14,9 +14,8 @@
 //! differ only where a pixel centre lies on the shared edge of two
 //! surfaces at the same depth (tests below measure how often).
 
-use crate::camera::{camera_frame, shade, CameraSpec, Frame};
+use crate::camera::{camera_frame, pixel, CameraSpec, Frame};
 use crate::world::{Frustum, World};
-use mast_msgs::mpcat40 as c;
 use mast_msgs::Pose;
 use rayon::prelude::*;
 
@@ -69,22 +68,9 @@ pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
                 let dir = ray(x, y);
                 let k = prim[v * w + u];
                 let hit = (k != NONE).then(|| world.hit_on(k, o, dir)).flatten();
-                match hit {
-                    Some(hit) => {
-                        depth[u] = hit.t.min(spec.max_depth);
-                        let class = world.class_of(hit.object);
-                        sem[u] = class;
-                        let p = [0, 1, 2].map(|i| o[i] + dir[i] * hit.t);
-                        let base = world.base_colour(&hit, p);
-                        let col = shade(class, hit.object, base, p, hit.normal, dir, hit.t);
-                        rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
-                    }
-                    None => {
-                        depth[u] = spec.max_depth;
-                        sem[u] = c::VOID;
-                        rgb[u * 3..u * 3 + 3].copy_from_slice(&[0, 0, 0]);
-                    }
-                }
+                let (d, s, col) = pixel(world, spec, o, dir, hit);
+                (depth[u], sem[u]) = (d, s);
+                rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
             }
         });
     frame
@@ -265,6 +251,7 @@ mod tests {
     use crate::camera;
     use crate::simulator::House;
     use crate::task::TaskParams;
+    use mast_msgs::mpcat40 as c;
     use mast_scene::house::HouseParams;
     use mast_scene::split::Split;
     use mast_scene::Scene;
