@@ -164,6 +164,28 @@ pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
 
 /// [`render`] with one ray per pixel through the tree.
 pub fn render_rays(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
+    shade_frame(world, spec, pose, |_row| {
+        // The previous hit of the row is tried first (kept over misses).
+        let mut hint = None;
+        move |_u, o, dir| {
+            let hit = world.cast_hinted(o, dir, FAR, hint);
+            if let Some(hit) = &hit {
+                hint = Some(hit.primitive);
+            }
+            hit
+        }
+    })
+}
+
+/// The frame whose pixel `(u, v)` sees what `row(v)(u, origin, dir)`
+/// finds along its ray (z component 1 in camera axes): rows in parallel,
+/// each with its own finder, which may keep state along the row. Both
+/// renderers are this with another way to find the surface.
+pub(crate) fn shade_frame<R, F>(world: &World, spec: &CameraSpec, pose: &Pose, row: R) -> Frame
+where
+    R: Fn(usize) -> F + Sync,
+    F: FnMut(usize, [f32; 3], [f32; 3]) -> Option<crate::world::Hit>,
+{
     let info = spec.info();
     let (w, h) = (spec.width as usize, spec.height as usize);
     let mut frame = Frame {
@@ -182,7 +204,7 @@ pub fn render_rays(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
         .enumerate()
         .for_each(|(v, ((rgb, depth), sem))| {
             let y = (v as f32 + 0.5 - info.cy) / info.fy;
-            let mut hint = None;
+            let mut find = row(v);
             for u in 0..w {
                 let x = (u as f32 + 0.5 - info.cx) / info.fx;
                 let dir = [
@@ -190,11 +212,7 @@ pub fn render_rays(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
                     right[1] * x + down[1] * y + fwd[1],
                     right[2] * x + down[2] * y + fwd[2],
                 ];
-                let hit = world.cast_hinted(o, dir, FAR, hint);
-                if let Some(hit) = &hit {
-                    hint = Some(hit.primitive);
-                }
-                let (d, s, col) = pixel(world, spec, o, dir, hit);
+                let (d, s, col) = pixel(world, spec, o, dir, find(u, o, dir));
                 (depth[u], sem[u]) = (d, s);
                 rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
             }
@@ -205,7 +223,7 @@ pub fn render_rays(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
 /// Depth, class and colour of the pixel whose ray `o + t·dir` found `hit`:
 /// what both renderers write once they know the surface.
 #[inline]
-pub(crate) fn pixel(
+fn pixel(
     world: &World,
     spec: &CameraSpec,
     o: [f32; 3],

@@ -14,10 +14,9 @@
 //! differ only where a pixel centre lies on the shared edge of two
 //! surfaces at the same depth (tests below measure how often).
 
-use crate::camera::{camera_frame, pixel, CameraSpec, Frame};
+use crate::camera::{camera_frame, shade_frame, CameraSpec, Frame};
 use crate::world::{Frustum, World};
 use mast_msgs::Pose;
-use rayon::prelude::*;
 
 /// Nearest depth drawn, metres: what lies closer is clipped away. The
 /// agent's radius keeps walls farther than this from the camera.
@@ -43,37 +42,15 @@ fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
 /// Renders the view from `pose` as [`camera::render`](crate::camera::render)
 /// does, with rasterised visibility.
 pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
-    let info = spec.info();
-    let (w, h) = (spec.width as usize, spec.height as usize);
-    let (o, right, down, fwd) = camera_frame(pose, spec.mount_height);
-    let ray = |x: f32, y: f32| [0, 1, 2].map(|k| right[k] * x + down[k] * y + fwd[k]);
+    let w = spec.width as usize;
     let prim = visibility(world, spec, pose);
-    let mut frame = Frame {
-        width: spec.width,
-        height: spec.height,
-        rgb: vec![0; w * h * 3],
-        depth: vec![0.0; w * h],
-        semantic: vec![0; w * h],
-    };
-    frame
-        .rgb
-        .par_chunks_mut(w * 3)
-        .zip(frame.depth.par_chunks_mut(w))
-        .zip(frame.semantic.par_chunks_mut(w))
-        .enumerate()
-        .for_each(|(v, ((rgb, depth), sem))| {
-            let y = (v as f32 + 0.5 - info.cy) / info.fy;
-            for u in 0..w {
-                let x = (u as f32 + 0.5 - info.cx) / info.fx;
-                let dir = ray(x, y);
-                let k = prim[v * w + u];
-                let hit = (k != NONE).then(|| world.hit_on(k, o, dir)).flatten();
-                let (d, s, col) = pixel(world, spec, o, dir, hit);
-                (depth[u], sem[u]) = (d, s);
-                rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
-            }
-        });
-    frame
+    let prim = &prim;
+    shade_frame(world, spec, pose, |v| {
+        move |u, o, dir| {
+            let k = prim[v * w + u];
+            (k != NONE).then(|| world.hit_on(k, o, dir)).flatten()
+        }
+    })
 }
 
 /// The nearest primitive each pixel sees (`u32::MAX`: none), row-major:
