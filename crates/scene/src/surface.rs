@@ -11,6 +11,7 @@
 //! would see (docs/scenes-files.md, "Colour").
 
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// Where a mesh object's colour comes from. Each per-vertex list has one
 /// entry per vertex of the object's [`ObjectShape::Mesh`](crate::ObjectShape::Mesh).
@@ -64,8 +65,25 @@ pub struct Texture {
     pub name: String,
     pub width: u32,
     pub height: u32,
-    /// `width × height × 3` bytes.
-    pub srgb: Vec<u8>,
+    /// `width × height × 3` bytes, shared: the sim's world and the scene
+    /// it was built from hold one copy of the texels between them.
+    #[serde(with = "shared_bytes")]
+    pub srgb: Arc<[u8]>,
+}
+
+/// `Arc<[u8]>` (de)serialised as a `Vec<u8>` is, without serde's `rc`
+/// feature.
+mod shared_bytes {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+    use std::sync::Arc;
+
+    pub fn serialize<S: Serializer>(v: &Arc<[u8]>, s: S) -> Result<S::Ok, S::Error> {
+        <[u8]>::serialize(v, s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Arc<[u8]>, D::Error> {
+        Vec::<u8>::deserialize(d).map(Arc::from)
+    }
 }
 
 /// 8-bit sRGB to linear light (the sRGB transfer function).
@@ -90,6 +108,9 @@ impl Wrap {
     #[inline]
     fn fold(self, i: i64, n: u32) -> usize {
         let n = n as i64;
+        if (0..n).contains(&i) {
+            return i as usize; // in range: every mode leaves it, and no division
+        }
         (match self {
             Wrap::Repeat => i.rem_euclid(n),
             Wrap::Clamp => i.clamp(0, n - 1),
@@ -106,16 +127,13 @@ impl Wrap {
 }
 
 impl Texture {
-    /// Linear RGB of texel `(x, y)` (already folded into range).
+    /// Linear RGB of texel `(x, y)` (already folded into range), through
+    /// the sRGB table `t`.
     #[inline]
-    fn texel(&self, x: usize, y: usize) -> [f32; 3] {
-        let t = srgb_to_linear_table();
+    fn texel(&self, t: &[f32; 256], x: usize, y: usize) -> [f32; 3] {
         let k = (y * self.width as usize + x) * 3;
-        [
-            t[self.srgb[k] as usize],
-            t[self.srgb[k + 1] as usize],
-            t[self.srgb[k + 2] as usize],
-        ]
+        let px = &self.srgb[k..k + 3];
+        [t[px[0] as usize], t[px[1] as usize], t[px[2] as usize]]
     }
 
     /// Linear RGB at `uv`. Texel centres sit at `(x + ½) / width`, so
@@ -124,10 +142,12 @@ impl Texture {
         if self.width == 0 || self.height == 0 || !(uv[0].is_finite() && uv[1].is_finite()) {
             return [0.0; 3];
         }
+        let t = srgb_to_linear_table();
         let fx = uv[0] * self.width as f32;
         let fy = uv[1] * self.height as f32;
         match filter {
             Filter::Nearest => self.texel(
+                t,
                 wrap[0].fold(fx.floor() as i64, self.width),
                 wrap[1].fold(fy.floor() as i64, self.height),
             ),
@@ -144,8 +164,8 @@ impl Texture {
                     wrap[1].fold(y0, self.height),
                     wrap[1].fold(y0 + 1, self.height),
                 ];
-                let (a, b) = (self.texel(xs[0], ys[0]), self.texel(xs[1], ys[0]));
-                let (c, d) = (self.texel(xs[0], ys[1]), self.texel(xs[1], ys[1]));
+                let (a, b) = (self.texel(t, xs[0], ys[0]), self.texel(t, xs[1], ys[0]));
+                let (c, d) = (self.texel(t, xs[0], ys[1]), self.texel(t, xs[1], ys[1]));
                 std::array::from_fn(|k| {
                     let top = a[k] + (b[k] - a[k]) * ax;
                     let bottom = c[k] + (d[k] - c[k]) * ax;
@@ -190,7 +210,7 @@ mod tests {
             name: "checker".into(),
             width: 2,
             height: 2,
-            srgb: vec![0, 0, 0, 255, 255, 255, 255, 0, 0, 188, 188, 188],
+            srgb: vec![0, 0, 0, 255, 255, 255, 255, 0, 0, 188, 188, 188].into(),
         }
     }
 

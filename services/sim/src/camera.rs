@@ -196,6 +196,10 @@ where
         semantic: vec![0; w * h],
     };
     let (o, right, down, fwd) = camera_frame(pose, spec.mount_height);
+    // The columns' x in camera axes, once for all rows.
+    let xs: Vec<f32> = (0..w)
+        .map(|u| (u as f32 + 0.5 - info.cx) / info.fx)
+        .collect();
     frame
         .rgb
         .par_chunks_mut(w * 3)
@@ -205,44 +209,83 @@ where
         .for_each(|(v, ((rgb, depth), sem))| {
             let y = (v as f32 + 0.5 - info.cy) / info.fy;
             let mut find = row(v);
-            for u in 0..w {
-                let x = (u as f32 + 0.5 - info.cx) / info.fx;
+            let mut surface = Surface::NONE;
+            let srgb: &[u8; SRGB_STEPS] = &SRGB;
+            for (u, (col, &x)) in rgb.chunks_exact_mut(3).zip(&xs).enumerate() {
                 let dir = [
                     right[0] * x + down[0] * y + fwd[0],
                     right[1] * x + down[1] * y + fwd[1],
                     right[2] * x + down[2] * y + fwd[2],
                 ];
-                let (d, s, col) = pixel(world, spec, o, dir, find(u, o, dir));
+                let (d, s, c) = pixel(world, spec, srgb, &mut surface, o, dir, find(u, o, dir));
                 (depth[u], sem[u]) = (d, s);
-                rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
+                col.copy_from_slice(&c);
             }
         });
     frame
 }
 
 /// Depth, class and colour of the pixel whose ray `o + t·dir` found `hit`:
-/// what both renderers write once they know the surface.
-#[inline]
+/// what both renderers write once they know the surface. `surface` is the
+/// row's last object, kept while the next pixels see it too.
+#[inline(always)]
 fn pixel(
     world: &World,
     spec: &CameraSpec,
+    srgb: &[u8; SRGB_STEPS],
+    surface: &mut Surface,
     o: [f32; 3],
     dir: [f32; 3],
     hit: Option<crate::world::Hit>,
 ) -> (f32, u8, [u8; 3]) {
     match hit {
         Some(hit) => {
-            let class = world.class_of(hit.object);
+            if surface.object != hit.object {
+                *surface = Surface::of(world.class_of(hit.object), hit.object);
+            }
             let p = [
                 o[0] + dir[0] * hit.t,
                 o[1] + dir[1] * hit.t,
                 o[2] + dir[2] * hit.t,
             ];
             let base = world.base_colour(&hit, p);
-            let col = shade(class, hit.object, base, p, hit.normal, dir, hit.t);
-            (hit.t.min(spec.max_depth), class, col)
+            let col = shade(surface, base, p, hit.normal, dir, hit.t, srgb);
+            (hit.t.min(spec.max_depth), surface.class, col)
         }
         None => (spec.max_depth, c::VOID, [0, 0, 0]),
+    }
+}
+
+/// What shading needs of an object, apart from the point on it: worked
+/// out once for each run of pixels that see the same object.
+#[derive(Debug, Clone, Copy)]
+struct Surface {
+    /// `u32::MAX`: none yet.
+    object: u32,
+    class: u8,
+    /// The class material's albedo × the object's tint, per channel.
+    base_tint: [f32; 3],
+    /// Lamps and windows: lit by themselves.
+    emissive: bool,
+}
+
+impl Surface {
+    const NONE: Surface = Surface {
+        object: u32::MAX,
+        class: c::VOID,
+        base_tint: [0.0; 3],
+        emissive: false,
+    };
+
+    fn of(class: u8, object: u32) -> Surface {
+        let base = albedo(class);
+        let tint = tint(class, object);
+        Surface {
+            object,
+            class,
+            base_tint: [0, 1, 2].map(|k| base[k] * tint[k]),
+            emissive: matches!(class, c::LIGHTING | c::WINDOW),
+        }
     }
 }
 
@@ -278,7 +321,7 @@ fn albedo(class: u8) -> [f32; 3] {
 }
 
 /// 32-bit integer hash (for tints and textures).
-#[inline]
+#[inline(always)]
 fn hash(mut x: u32) -> u32 {
     x ^= x >> 16;
     x = x.wrapping_mul(0x7feb_352d);
@@ -287,32 +330,52 @@ fn hash(mut x: u32) -> u32 {
     x ^ (x >> 16)
 }
 
-#[inline]
+#[inline(always)]
 fn cell_noise(p: [f32; 3], freq: f32, seed: u32) -> f32 {
-    let q = p.map(|v| (v * freq).floor() as i32 as u32);
+    let q = p.map(|v| floor_i32(v * freq) as u32);
     let h = hash(q[0] ^ hash(q[1] ^ hash(q[2] ^ seed)));
-    (h & 0xffff) as f32 / 65535.0
+    unit_of(h & 0xffff)
 }
 
-/// Shades one hit: albedo × tint × texture × lighting, then sRGB. With a
-/// base colour from the scene file (`file`), that is the albedo, untinted
-/// and without the procedural texture.
+/// `h as f32 / 65535.0` for `h` in `0..=0xffff`, to the bit (a test checks
+/// all of them), by a multiply in f64 instead of a division.
 #[inline]
+fn unit_of(h: u32) -> f32 {
+    (h as f64 * (1.0 / 65535.0)) as f32
+}
+
+/// `x.floor() as i32`, the same for every `x` (NaN and out of range
+/// included), without the call to libm's `floorf` that `f32::floor`
+/// becomes on the baseline x86-64 target (no SSE4.1 `roundss`).
+#[inline]
+pub(crate) fn floor_i32(x: f32) -> i32 {
+    let i = x as i32; // toward zero, saturating; NaN is 0
+    if (i as f32) > x {
+        i.saturating_sub(1)
+    } else {
+        i
+    }
+}
+
+/// Shades one hit: albedo × tint × texture × lighting, then sRGB (through
+/// `srgb`, the [`SRGB`] table). With a base colour from the scene file
+/// (`file`), that is the albedo, untinted and without the procedural
+/// texture.
+#[inline(always)]
 fn shade(
-    class: u8,
-    object: u32,
+    surface: &Surface,
     file: Option<[f32; 3]>,
     p: [f32; 3],
     n: [f32; 3],
     dir: [f32; 3],
     t: f32,
+    srgb: &[u8; SRGB_STEPS],
 ) -> [u8; 3] {
-    let (base, tint, texture) = match file {
-        Some(colour) => (colour, [1.0; 3], 1.0),
-        None => material(class, object, p),
+    let (base_tint, texture) = match file {
+        Some(colour) => (colour, 1.0),
+        None => (surface.base_tint, texture(surface.class, p)),
     };
-    let emissive = matches!(class, c::LIGHTING | c::WINDOW);
-    let light = if emissive {
+    let light = if surface.emissive {
         1.0
     } else {
         const KEY: [f32; 3] = [0.371, 0.743, 0.557];
@@ -323,20 +386,27 @@ fn shade(
     };
     let mut out = [0u8; 3];
     for k in 0..3 {
-        let lin = (base[k] * tint[k] * texture * light).clamp(0.0, 1.0);
-        out[k] = SRGB[(lin * (SRGB_STEPS - 1) as f32 + 0.5) as usize];
+        let lin = (base_tint[k] * texture * light).clamp(0.0, 1.0);
+        // In 0..SRGB_STEPS (NaN gives 0); `as i32` converts in one step.
+        let i = (lin * (SRGB_STEPS - 1) as f32 + 0.5) as i32 as usize;
+        out[k] = srgb[i.min(SRGB_STEPS - 1)];
     }
     out
 }
 
-/// The class material at `p`: albedo, the object's tint and the procedural
-/// surface texture.
+/// An object's tint: each channel scaled by 0.85–1.15 from a hash of the
+/// object and its class, so that two chairs are not the same brown.
 #[inline]
-fn material(class: u8, object: u32, p: [f32; 3]) -> ([f32; 3], [f32; 3], f32) {
-    let base = albedo(class);
+fn tint(class: u8, object: u32) -> [f32; 3] {
     let th = hash(object.wrapping_mul(2654435761).wrapping_add(class as u32));
-    let tint = [0, 8, 16].map(|s| 0.85 + 0.3 * ((th >> s) & 0xff) as f32 / 255.0);
-    let texture = match class {
+    [0, 8, 16].map(|s| 0.85 + 0.3 * ((th >> s) & 0xff) as f32 / 255.0)
+}
+
+/// The class material's procedural surface texture at `p`: a brightness
+/// factor around 1.
+#[inline(always)]
+fn texture(class: u8, p: [f32; 3]) -> f32 {
+    match class {
         // Planks along x, each with its own shade.
         c::FLOOR => 0.8 + 0.35 * cell_noise([p[0] * 0.25, 0.0, p[2]], 6.7, 11),
         c::TABLE | c::CHAIR | c::DOOR | c::CHEST_OF_DRAWERS | c::SHELVING => {
@@ -347,8 +417,7 @@ fn material(class: u8, object: u32, p: [f32; 3]) -> ([f32; 3], [f32; 3], f32) {
         }
         c::WALL | c::CEILING => 0.93 + 0.1 * cell_noise(p, 2.0, 3),
         _ => 0.92 + 0.16 * cell_noise(p, 10.0, 13),
-    };
-    (base, tint, texture)
+    }
 }
 
 /// Entries of the linear-to-sRGB table: fine enough that neighbouring
@@ -368,6 +437,50 @@ static SRGB: std::sync::LazyLock<[u8; SRGB_STEPS]> = std::sync::LazyLock::new(||
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unit_of_is_the_division_for_every_16_bit_value() {
+        for h in 0..=0xffffu32 {
+            assert_eq!(unit_of(h).to_bits(), (h as f32 / 65535.0).to_bits(), "{h}");
+        }
+    }
+
+    #[test]
+    fn floor_i32_is_floor_then_cast() {
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.5,
+            -2.5,
+            1e-30,
+            -1e-30,
+            8388607.5,
+            -8388607.5,
+            2147483520.0,
+            2147483648.0,
+            -2147483648.0,
+            -2147483904.0,
+            3e9,
+            -3e9,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+        ];
+        let mut r = 0x1234_5678u32;
+        for _ in 0..100_000 {
+            r = hash(r);
+            xs.push(f32::from_bits(r));
+        }
+        for x in xs {
+            assert_eq!(floor_i32(x), x.floor() as i32, "{x:e}");
+        }
+    }
     use mast_scene::{
         BaseColour, Filter, ObjectShape, Scene, SceneObject, Texture, TextureMap, Wrap,
     };
@@ -431,7 +544,7 @@ mod tests {
             name: "red-blue".into(),
             width: 2,
             height: 1,
-            srgb: vec![255, 0, 0, 0, 0, 255],
+            srgb: vec![255, 0, 0, 0, 0, 255].into(),
         };
         let map = |filter| BaseColour {
             factor: [1.0, 1.0, 1.0],
@@ -496,7 +609,7 @@ mod tests {
             name: "red".into(),
             width: 1,
             height: 1,
-            srgb: vec![255, 0, 0],
+            srgb: vec![255, 0, 0].into(),
         };
         let full = render(
             &World::new(&wall_quad(map(Filter::Nearest), vec![texture.clone()])),

@@ -92,6 +92,9 @@ enum Command {
         /// Seconds per measurement.
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
+        /// Measure only the rows whose name contains this (e.g. "raster").
+        #[arg(long)]
+        only: Option<String>,
         /// Also write the rows as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -169,8 +172,9 @@ fn main() -> ExitCode {
             houses,
             sizes,
             seconds,
+            only,
             json,
-        } => tools::bench(&cfg.sim, houses, &sizes, seconds)
+        } => tools::bench(&cfg.sim, houses, &sizes, seconds, only.as_deref())
             .map_err(|e| e.to_string())
             .and_then(|rows| {
                 tools::print_bench(&rows);

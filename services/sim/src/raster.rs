@@ -14,7 +14,7 @@
 //! differ only where a pixel centre lies on the shared edge of two
 //! surfaces at the same depth (tests below measure how often).
 
-use crate::camera::{camera_frame, shade_frame, CameraSpec, Frame};
+use crate::camera::{camera_frame, floor_i32, shade_frame, CameraSpec, Frame};
 use crate::world::{Frustum, World};
 use mast_msgs::Pose;
 
@@ -45,10 +45,12 @@ pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
     let w = spec.width as usize;
     let prim = visibility(world, spec, pose);
     let prim = &prim;
+    let eye = camera_frame(pose, spec.mount_height).0;
     shade_frame(world, spec, pose, |v| {
-        move |u, o, dir| {
+        let mut rays = world.eye_rays(eye);
+        move |u, _o, dir| {
             let k = prim[v * w + u];
-            (k != NONE).then(|| world.hit_on(k, o, dir)).flatten()
+            (k != NONE).then(|| rays.hit(k, dir)).flatten()
         }
     })
 }
@@ -80,7 +82,8 @@ pub fn visibility(world: &World, spec: &CameraSpec, pose: &Pose) -> Vec<u32> {
     frustum[4] = (fwd, -dot(fwd, o) - NEAR);
 
     let planes = clip_planes(&info);
-    let mut zbuf = vec![f32::INFINITY; w * h];
+    // 1/z of what each pixel sees so far (0: nothing), and its primitive.
+    let mut izbuf = vec![0.0f32; w * h];
     let mut prim = vec![NONE; w * h];
     world.visible_triangles(&frustum, o, |k, tri| {
         let (poly, len) = clip(tri.map(to_cam), &planes);
@@ -91,13 +94,19 @@ pub fn visibility(world: &World, spec: &CameraSpec, pose: &Pose) -> Vec<u32> {
                 &info,
                 w,
                 h,
-                &mut zbuf,
+                &mut izbuf,
                 &mut prim,
             );
         }
     });
 
     prim
+}
+
+/// `x.ceil() as i32` (see [`floor_i32`]).
+#[inline]
+fn ceil_i32(x: f32) -> i32 {
+    floor_i32(-x).saturating_neg()
 }
 
 /// Pixels of margin around the image kept by clipping, so that edges of
@@ -158,16 +167,21 @@ fn clip(t: [Cam; 3], planes: &[[f32; 4]; 5]) -> ([Cam; 8], usize) {
     (poly, len)
 }
 
-/// Scans triangle `t` (camera coordinates, clipped by [`clip`])
-/// over the pixel centres it covers, keeping primitive `k` where it is
-/// nearer than what is there.
+/// Scans triangle `t` (camera coordinates, clipped by [`clip`]) over the
+/// pixel centres it covers, keeping primitive `k` where it is nearer than
+/// what is there (`izbuf` holds 1/z: larger is nearer).
+///
+/// The barycentric weights and 1/z are affine in screen space, so each row
+/// is solved for the span of pixel centres where all three weights are
+/// non-negative, and only that span is visited: one multiply-add and a
+/// compare per pixel, no tests outside the triangle and no division.
 fn draw(
     t: &[Cam; 3],
     k: u32,
     info: &mast_msgs::CameraInfo,
     w: usize,
     h: usize,
-    zbuf: &mut [f32],
+    izbuf: &mut [f32],
     prim: &mut [u32],
 ) {
     // Screen position and 1/z of each corner.
@@ -179,44 +193,66 @@ fn draw(
             iz,
         ]
     });
-    let edge = |a: [f32; 3], b: [f32; 3], x: f32, y: f32| {
-        (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0])
-    };
-    let area = edge(s[0], s[1], s[2][0], s[2][1]);
+    // Twice the signed area; its sign is the winding, and both windings
+    // draw (mesh triangles are two-sided).
+    let area =
+        (s[1][0] - s[0][0]) * (s[2][1] - s[0][1]) - (s[1][1] - s[0][1]) * (s[2][0] - s[0][0]);
     if !area.is_finite() || area.abs() < 1e-12 {
         return; // seen edge-on
     }
     let inv_area = 1.0 / area;
-    let lo_x = s.iter().map(|p| p[0]).fold(f32::INFINITY, f32::min);
-    let hi_x = s.iter().map(|p| p[0]).fold(f32::NEG_INFINITY, f32::max);
+    // Weight i as `a·x + b·y + c`: the edge function of the edge opposite
+    // corner i, over the area.
+    let weight = |i: usize| {
+        let (p, q) = (s[(i + 1) % 3], s[(i + 2) % 3]);
+        let a = (p[1] - q[1]) * inv_area;
+        let b = (q[0] - p[0]) * inv_area;
+        let c = (p[0] * q[1] - q[0] * p[1]) * inv_area;
+        [a, b, c]
+    };
+    let wts = [weight(0), weight(1), weight(2)];
+    // 1/z = Σ weight_i · iz_i, affine too.
+    let iz = [0, 1, 2].map(|j| (0..3).map(|i| wts[i][j] * s[i][2]).sum::<f32>());
+    let inv_a = wts.map(|[a, _, _]| 1.0 / a); // ±∞ where a is 0: not used
+
     let lo_y = s.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min);
     let hi_y = s.iter().map(|p| p[1]).fold(f32::NEG_INFINITY, f32::max);
-    // Pixel u's centre is at u + 0.5.
-    let u0 = (lo_x - 0.5).ceil().max(0.0) as usize;
-    let u1 = ((hi_x - 0.5).floor()).min(w as f32 - 1.0);
-    let v0 = (lo_y - 0.5).ceil().max(0.0) as usize;
-    let v1 = ((hi_y - 0.5).floor()).min(h as f32 - 1.0);
-    if u1 < 0.0 || v1 < 0.0 {
+    // Pixel v's centre is at v + 0.5.
+    let v0 = ceil_i32(lo_y - 0.5).max(0);
+    let v1 = floor_i32(hi_y - 0.5).min(h as i32 - 1);
+    if v1 < v0 {
         return;
     }
-    let (u1, v1) = (u1 as usize, v1 as usize);
-    for v in v0..=v1 {
+    for v in v0 as usize..=v1 as usize {
         let y = v as f32 + 0.5;
-        for u in u0..=u1 {
-            let x = u as f32 + 0.5;
-            // Barycentric weights, signed by the triangle's orientation so
-            // that both windings draw (mesh triangles are two-sided).
-            let b0 = edge(s[1], s[2], x, y) * inv_area;
-            let b1 = edge(s[2], s[0], x, y) * inv_area;
-            let b2 = 1.0 - b0 - b1;
-            if b0 < 0.0 || b1 < 0.0 || b2 < 0.0 {
-                continue;
+        // The span of x where every weight is >= 0.
+        let (mut xl, mut xr) = (0.0f32, w as f32);
+        for ([a, b, c], inv_a) in wts.iter().zip(inv_a) {
+            let rest = b * y + c;
+            if *a > 0.0 {
+                xl = xl.max(-rest * inv_a);
+            } else if *a < 0.0 {
+                xr = xr.min(-rest * inv_a);
+            } else if rest < 0.0 {
+                xr = -1.0;
             }
-            let z = 1.0 / (b0 * s[0][2] + b1 * s[1][2] + b2 * s[2][2]);
-            let i = v * w + u;
-            if z < zbuf[i] {
-                zbuf[i] = z;
-                prim[i] = k;
+        }
+        let u0 = ceil_i32(xl - 0.5).max(0);
+        let u1 = floor_i32(xr - 0.5).min(w as i32 - 1);
+        if u0 > u1 {
+            continue;
+        }
+        let (u0, u1) = (u0 as usize, u1 as usize);
+        let row = iz[1] * y + iz[2];
+        let at = v * w;
+        let span = izbuf[at + u0..=at + u1]
+            .iter_mut()
+            .zip(&mut prim[at + u0..=at + u1]);
+        for (u, (z, p)) in (u0..).zip(span) {
+            let here = iz[0] * (u as f32 + 0.5) + row;
+            if here > *z {
+                *z = here;
+                *p = k;
             }
         }
     }

@@ -400,13 +400,16 @@ pub struct BenchRow {
 
 /// `bench`: rays/s and frames/s on `houses` val houses, at each size, on 1
 /// thread and on all cores; plus a plain parry `TriMesh` ray loop over the
-/// same houses as the reference.
+/// same houses as the reference. With `only`, just the rows whose name
+/// contains it.
 pub fn bench(
     cfg: &SimConfig,
     houses: u32,
     sizes: &[u32],
     seconds: f64,
+    only: Option<&str>,
 ) -> Result<Vec<BenchRow>, ToolError> {
+    let wanted = |what: &str| only.is_none_or(|o| what.contains(o));
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
@@ -478,6 +481,9 @@ pub fn bench(
                 false,
             ),
         ] {
+            if !wanted(what) {
+                continue;
+            }
             let spec = CameraSpec {
                 renderer,
                 ..spec.clone()
@@ -520,6 +526,9 @@ pub fn bench(
             ("raster visibility only (primitive per pixel)", &boxes),
             ("raster visibility only, triangles", &meshes),
         ] {
+            if !wanted(what) {
+                continue;
+            }
             let start = Instant::now();
             let mut frames = 0usize;
             while start.elapsed().as_secs_f64() < seconds {
@@ -541,32 +550,40 @@ pub fn bench(
         }
         // The ray walk alone (hit, class, normal; no shading), one core.
         let mut hint = None;
-        rows.push(single_core(
-            &poses,
-            &spec,
-            seconds,
-            "ray walk only (hit, class, normal)",
-            |h, o, dir, first| {
-                if first {
-                    hint = None;
-                }
-                let hit = built[h].world.cast_hinted(o, dir, 1000.0, hint);
-                hint = hit.map(|h| h.primitive);
-                std::hint::black_box(hit);
-            },
-        ));
+        let walk = "ray walk only (hit, class, normal)";
+        if wanted(walk) {
+            rows.push(single_core(
+                &poses,
+                &spec,
+                seconds,
+                walk,
+                |h, o, dir, first| {
+                    if first {
+                        hint = None;
+                    }
+                    let hit = built[h].world.cast_hinted(o, dir, 1000.0, hint);
+                    hint = hit.map(|h| h.primitive);
+                    std::hint::black_box(hit);
+                },
+            ));
+        }
         // Reference: parry's TriMesh ray cast, one core, same rays.
-        let meshes: Vec<TriMesh> = built.iter().map(trimesh_of).collect();
-        rows.push(single_core(
-            &poses,
-            &spec,
-            seconds,
-            "reference: parry TriMesh cast_local_ray",
-            |h, o, dir, _| {
-                let ray = Ray::new(Point::from(o), Vector::from(dir));
-                std::hint::black_box(meshes[h].cast_local_ray_and_get_normal(&ray, 1000.0, false));
-            },
-        ));
+        let reference = "reference: parry TriMesh cast_local_ray";
+        if wanted(reference) {
+            let meshes: Vec<TriMesh> = built.iter().map(trimesh_of).collect();
+            rows.push(single_core(
+                &poses,
+                &spec,
+                seconds,
+                reference,
+                |h, o, dir, _| {
+                    let ray = Ray::new(Point::from(o), Vector::from(dir));
+                    std::hint::black_box(
+                        meshes[h].cast_local_ray_and_get_normal(&ray, 1000.0, false),
+                    );
+                },
+            ));
+        }
     }
     Ok(rows)
 }
@@ -588,7 +605,7 @@ fn with_bench_texture(scene: &Scene) -> Scene {
         name: "bench".into(),
         width: SIZE,
         height: SIZE,
-        srgb,
+        srgb: srgb.into(),
     }];
     for o in &mut out.objects {
         if let ObjectShape::Mesh { vertices, .. } = &o.shape {

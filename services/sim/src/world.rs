@@ -68,6 +68,8 @@ struct TriangleColour {
     corners: [[f32; 3]; 3],
     /// Texture, filter, wrap and the corners' UVs.
     texture: Option<(u32, Filter, [Wrap; 2], [[f32; 2]; 3])>,
+    /// The triangle's constants for [`Barycentric::weights`].
+    bary: Barycentric,
 }
 
 /// One node of the tree, flattened from parry's [`Qbvh`] into plain arrays
@@ -161,7 +163,7 @@ impl World {
                             if let Some(colour) = colour {
                                 colour_of.resize(prims.len(), EMPTY);
                                 colour_of.push(colours.len() as u32);
-                                colours.push(TriangleColour::of(colour, *t));
+                                colours.push(TriangleColour::of(colour, *t, e1, e2));
                             }
                             prims.push(Primitive::Triangle {
                                 a,
@@ -191,7 +193,7 @@ impl World {
             colour_of,
             colours,
             textures: if colours_used(&scene.objects) {
-                scene.textures.clone()
+                scene.textures.clone() // shares the texels (`Arc`)
             } else {
                 Vec::new()
             },
@@ -200,13 +202,21 @@ impl World {
 
     /// The linear-RGB base colour a scene file gives the surface `hit` hit,
     /// at world point `p` on it; `None` where the class material applies.
+    #[inline(always)]
     pub fn base_colour(&self, hit: &Hit, p: [f32; 3]) -> Option<[f32; 3]> {
+        if self.colour_of.is_empty() {
+            return None; // no file colours: the common case, decided inline
+        }
+        self.file_colour(hit, p)
+    }
+
+    fn file_colour(&self, hit: &Hit, p: [f32; 3]) -> Option<[f32; 3]> {
         let k = *self.colour_of.get(hit.primitive as usize)?;
         let c = self.colours.get(k as usize)?;
         let Primitive::Triangle { a, e1, e2, .. } = self.prims[hit.primitive as usize] else {
             return None;
         };
-        let [w0, w1, w2] = barycentric(a, e1, e2, p);
+        let [w0, w1, w2] = c.bary.weights(a, e1, e2, p);
         let mix3 =
             |v: [[f32; 3]; 3]| std::array::from_fn(|i| w0 * v[0][i] + w1 * v[1][i] + w2 * v[2][i]);
         let vertex: [f32; 3] = mix3(c.corners);
@@ -428,6 +438,17 @@ impl World {
         }
     }
 
+    /// Exact hits on known primitives for rays that all start at `origin`
+    /// (a pinhole camera's): see [`EyeRays`].
+    pub(crate) fn eye_rays(&self, origin: [f32; 3]) -> EyeRays<'_> {
+        EyeRays {
+            world: self,
+            origin,
+            last: EMPTY,
+            facet: None,
+        }
+    }
+
     /// The hit of the ray `origin + t·dir` on primitive `primitive` alone,
     /// computed as [`World::cast`] computes the winner's (so a rasteriser
     /// that found the primitive gets the ray caster's depth and normal);
@@ -447,13 +468,90 @@ impl World {
     }
 }
 
+/// [`World::hit_on`] for rays that share one origin, as a rasteriser
+/// shades them: the parts of the exact triangle test that depend on the
+/// origin alone are worked out once per primitive (pixels in a row mostly
+/// see the one they saw before), and the hit's depth and normal are still
+/// the ray caster's bit for bit. The rasteriser has already decided that
+/// the pixel sees the primitive, so a triangle's edge tests are skipped: a
+/// pixel centre on a shared edge gets a surface, not a hole.
+pub(crate) struct EyeRays<'w> {
+    world: &'w World,
+    origin: [f32; 3],
+    /// The primitive `facet` was worked out for.
+    last: u32,
+    /// `None`: a box (its slab test is cheap as it is).
+    facet: Option<Facet>,
+}
+
+/// A triangle's constants for one origin: with `q = (origin − a) × e1`,
+/// the Möller–Trumbore depth is `(e2 · q) / det(dir)`.
+#[derive(Clone, Copy)]
+struct Facet {
+    e1: [f32; 3],
+    e2: [f32; 3],
+    e2_q: f32,
+    normal: [f32; 3],
+    object: u32,
+}
+
+impl EyeRays<'_> {
+    /// The hit of the ray `origin + t·dir` on `primitive`; `None` when the
+    /// ray runs along its plane or meets it behind the origin.
+    #[inline]
+    pub(crate) fn hit(&mut self, primitive: u32, dir: [f32; 3]) -> Option<Hit> {
+        if primitive != self.last {
+            let prim = self.world.prims.get(primitive as usize)?;
+            self.last = primitive;
+            self.facet = match *prim {
+                Primitive::Triangle {
+                    a,
+                    e1,
+                    e2,
+                    normal,
+                    object,
+                } => Some(Facet {
+                    e1,
+                    e2,
+                    e2_q: dot(e2, cross(sub(self.origin, a), e1)),
+                    normal,
+                    object,
+                }),
+                Primitive::Box { .. } => None,
+            };
+        }
+        let Some(f) = self.facet else {
+            return self.world.hit_on(primitive, self.origin, dir);
+        };
+        // As `intersect` computes it, with the same operations in the same
+        // order, so the same bits.
+        let dir = dir.map(|d| if d == 0.0 { 1e-20 } else { d });
+        let det = dot(f.e1, cross(dir, f.e2));
+        if det.abs() < 1e-12 {
+            return None;
+        }
+        let t = f.e2_q * (1.0 / det);
+        if !(t >= 0.0 && t.is_finite()) {
+            return None;
+        }
+        let n = f.normal;
+        let normal = if dot(n, dir) > 0.0 { n.map(|c| -c) } else { n };
+        Some(Hit {
+            t,
+            normal,
+            object: f.object,
+            primitive,
+        })
+    }
+}
+
 /// Whether any object carries a file colour.
 fn colours_used(objects: &[mast_scene::SceneObject]) -> bool {
     objects.iter().any(|o| o.colour.is_some())
 }
 
 impl TriangleColour {
-    fn of(c: &BaseColour, t: [u32; 3]) -> TriangleColour {
+    fn of(c: &BaseColour, t: [u32; 3], e1: [f32; 3], e2: [f32; 3]) -> TriangleColour {
         let corners = match &c.vertex_colours {
             Some(v) => t.map(|k| v[k as usize]),
             None => [[1.0; 3]; 3],
@@ -465,25 +563,48 @@ impl TriangleColour {
                 .texture
                 .as_ref()
                 .map(|m| (m.texture, m.filter, m.wrap, t.map(|k| m.uvs[k as usize]))),
+            bary: Barycentric::new(e1, e2),
         }
     }
 }
 
-/// Barycentric weights of `p` in the triangle `a, a + e1, a + e2` (p is
-/// taken as on its plane), each clamped to `[0, 1]` against rounding at
-/// the edges.
-#[inline]
-fn barycentric(a: [f32; 3], e1: [f32; 3], e2: [f32; 3], p: [f32; 3]) -> [f32; 3] {
-    let d = sub(p, a);
-    let (d00, d01, d11) = (dot(e1, e1), dot(e1, e2), dot(e2, e2));
-    let (d20, d21) = (dot(d, e1), dot(d, e2));
-    let denom = d00 * d11 - d01 * d01;
-    if denom.abs() < 1e-30 {
-        return [1.0, 0.0, 0.0];
+/// What barycentric weights on triangle `a, a + e1, a + e2` need of its
+/// edges alone, worked out once: the Gram matrix and its inverse
+/// determinant.
+#[derive(Debug, Clone, Copy)]
+struct Barycentric {
+    d00: f32,
+    d01: f32,
+    d11: f32,
+    /// `1 / (d00·d11 − d01²)`, 0 for a degenerate triangle.
+    inv_det: f32,
+}
+
+impl Barycentric {
+    fn new(e1: [f32; 3], e2: [f32; 3]) -> Barycentric {
+        let (d00, d01, d11) = (dot(e1, e1), dot(e1, e2), dot(e2, e2));
+        let det = d00 * d11 - d01 * d01;
+        Barycentric {
+            d00,
+            d01,
+            d11,
+            inv_det: if det.abs() < 1e-30 { 0.0 } else { 1.0 / det },
+        }
     }
-    let w1 = ((d11 * d20 - d01 * d21) / denom).clamp(0.0, 1.0);
-    let w2 = ((d00 * d21 - d01 * d20) / denom).clamp(0.0, 1.0 - w1);
-    [1.0 - w1 - w2, w1, w2]
+
+    /// Barycentric weights of `p` (taken as on the plane), each clamped to
+    /// `[0, 1]` against rounding at the edges.
+    #[inline]
+    fn weights(&self, a: [f32; 3], e1: [f32; 3], e2: [f32; 3], p: [f32; 3]) -> [f32; 3] {
+        if self.inv_det == 0.0 {
+            return [1.0, 0.0, 0.0];
+        }
+        let d = sub(p, a);
+        let (d20, d21) = (dot(d, e1), dot(d, e2));
+        let w1 = ((self.d11 * d20 - self.d01 * d21) * self.inv_det).clamp(0.0, 1.0);
+        let w2 = ((self.d00 * d21 - self.d01 * d20) * self.inv_det).clamp(0.0, 1.0 - w1);
+        [1.0 - w1 - w2, w1, w2]
+    }
 }
 
 fn object_of(p: &Primitive) -> u32 {

@@ -493,7 +493,7 @@ impl Images<'_> {
             name,
             width: decoded.width(),
             height: decoded.height(),
-            srgb: decoded.into_raw(),
+            srgb: decoded.into_raw().into(),
         });
         self.of_image.insert(i, k);
         Ok(k)
@@ -990,7 +990,7 @@ mod tests {
         assert_eq!(scene.textures.len(), 1);
         let t = &scene.textures[0];
         assert_eq!((t.width, t.height), (2, 2));
-        assert_eq!(t.srgb, vec![255, 0, 0, 0, 255, 0, 0, 0, 255, 255, 255, 255]);
+        assert_eq!(*t.srgb, [255, 0, 0, 0, 255, 0, 0, 0, 255, 255, 255, 255]);
         // Kept vertices come in order of first use: file vertices 3, 0, 1, 2.
         let order = [3usize, 0, 1, 2];
         let wall = scene.objects[0]
