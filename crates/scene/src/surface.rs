@@ -103,6 +103,24 @@ fn srgb_to_linear_table() -> &'static [f32; 256] {
     })
 }
 
+/// `x.floor()` without the call to libm's `floorf` that `f32::floor`
+/// becomes on the baseline x86-64 target (no SSE4.1): the same value for
+/// every `x`, but for the sign of a zero.
+#[inline(always)]
+fn floor(x: f32) -> f32 {
+    if x.abs() < 8_388_608.0 {
+        // Below 2^23 the truncation is exact in i32 and back.
+        let i = x as i32 as f32;
+        if i > x {
+            i - 1.0
+        } else {
+            i
+        }
+    } else {
+        x.floor() // already an integer, or NaN
+    }
+}
+
 impl Wrap {
     /// Texel index `i` (any integer) folded into `0..n`.
     #[inline]
@@ -112,6 +130,8 @@ impl Wrap {
             return i as usize; // in range: every mode leaves it, and no division
         }
         (match self {
+            // Power-of-two sizes (most textures) need no division.
+            Wrap::Repeat if n & (n - 1) == 0 => i & (n - 1),
             Wrap::Repeat => i.rem_euclid(n),
             Wrap::Clamp => i.clamp(0, n - 1),
             Wrap::Mirror => {
@@ -123,6 +143,20 @@ impl Wrap {
                 }
             }
         }) as usize
+    }
+}
+
+impl Wrap {
+    /// Texels `i` and `i + 1` folded into `0..n`.
+    #[inline]
+    fn fold_pair(self, i: i64, n: u32) -> [usize; 2] {
+        let a = self.fold(i, n);
+        let b = match self {
+            Wrap::Repeat if a + 1 == n as usize => 0,
+            Wrap::Repeat => a + 1,
+            _ => self.fold(i + 1, n),
+        };
+        [a, b]
     }
 }
 
@@ -138,6 +172,7 @@ impl Texture {
 
     /// Linear RGB at `uv`. Texel centres sit at `(x + ½) / width`, so
     /// bilinear filtering returns a texel's own colour at its centre.
+    #[inline]
     pub fn sample(&self, uv: [f32; 2], filter: Filter, wrap: [Wrap; 2]) -> [f32; 3] {
         if self.width == 0 || self.height == 0 || !(uv[0].is_finite() && uv[1].is_finite()) {
             return [0.0; 3];
@@ -148,22 +183,16 @@ impl Texture {
         match filter {
             Filter::Nearest => self.texel(
                 t,
-                wrap[0].fold(fx.floor() as i64, self.width),
-                wrap[1].fold(fy.floor() as i64, self.height),
+                wrap[0].fold(floor(fx) as i64, self.width),
+                wrap[1].fold(floor(fy) as i64, self.height),
             ),
             Filter::Bilinear => {
                 let (x, y) = (fx - 0.5, fy - 0.5);
-                let (x0, y0) = (x.floor(), y.floor());
+                let (x0, y0) = (floor(x), floor(y));
                 let (ax, ay) = (x - x0, y - y0);
                 let (x0, y0) = (x0 as i64, y0 as i64);
-                let xs = [
-                    wrap[0].fold(x0, self.width),
-                    wrap[0].fold(x0 + 1, self.width),
-                ];
-                let ys = [
-                    wrap[1].fold(y0, self.height),
-                    wrap[1].fold(y0 + 1, self.height),
-                ];
+                let xs = wrap[0].fold_pair(x0, self.width);
+                let ys = wrap[1].fold_pair(y0, self.height);
                 let (a, b) = (self.texel(t, xs[0], ys[0]), self.texel(t, xs[1], ys[0]));
                 let (c, d) = (self.texel(t, xs[0], ys[1]), self.texel(t, xs[1], ys[1]));
                 std::array::from_fn(|k| {
@@ -205,6 +234,23 @@ mod tests {
     use super::*;
 
     /// 2 × 2: black, white / red, 50 % grey (sRGB 188 ≈ linear 0.5).
+    #[test]
+    fn floor_is_f32_floor() {
+        let mut xs = vec![
+            0.5, -0.5, 1.0, -1.0, 2.75, -2.75, 8388607.5, -8388607.5, 8388608.0, 1e20, -1e20,
+        ];
+        let mut r = 0x9e37_79b9u32;
+        for _ in 0..100_000 {
+            r ^= r << 13;
+            r ^= r >> 17;
+            r ^= r << 5;
+            xs.push(f32::from_bits(r));
+        }
+        for x in xs.into_iter().filter(|x: &f32| x.is_finite() && *x != 0.0) {
+            assert_eq!(floor(x), x.floor(), "{x:e}");
+        }
+    }
+
     fn checker() -> Texture {
         Texture {
             name: "checker".into(),
@@ -246,6 +292,22 @@ mod tests {
 
     #[test]
     fn wrap_modes_fold_coordinates_as_gltf_says() {
+        // The shortcuts (in range, power-of-two sizes, pairs) against the
+        // definitions.
+        for n in [1u32, 3, 4, 5, 8, 256] {
+            for i in -600i64..600 {
+                let n64 = n as i64;
+                assert_eq!(Wrap::Repeat.fold(i, n), i.rem_euclid(n64) as usize);
+                assert_eq!(Wrap::Clamp.fold(i, n), i.clamp(0, n64 - 1) as usize);
+                for w in [Wrap::Repeat, Wrap::Clamp, Wrap::Mirror] {
+                    assert_eq!(
+                        w.fold_pair(i, n),
+                        [w.fold(i, n), w.fold(i + 1, n)],
+                        "{w:?} {i} {n}"
+                    );
+                }
+            }
+        }
         assert_eq!(Wrap::Repeat.fold(-1, 4), 3);
         assert_eq!(Wrap::Repeat.fold(9, 4), 1);
         assert_eq!(Wrap::Clamp.fold(-5, 4), 0);

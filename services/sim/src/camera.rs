@@ -8,7 +8,7 @@
 //! surface texture and two lights, so it is informative without being a copy
 //! of the labels (porcelain, wood and fabric classes share colours).
 
-use crate::world::World;
+use crate::world::{Facet, World};
 use mast_msgs::mpcat40 as c;
 use mast_msgs::{CameraInfo, Pose};
 use rayon::prelude::*;
@@ -164,27 +164,27 @@ pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
 
 /// [`render`] with one ray per pixel through the tree.
 pub fn render_rays(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
-    shade_frame(world, spec, pose, |_row| {
+    shade_frame(world, spec, pose, |row| {
         // The previous hit of the row is tried first (kept over misses).
         let mut hint = None;
-        move |_u, o, dir| {
-            let hit = world.cast_hinted(o, dir, FAR, hint);
+        for u in 0..row.width() {
+            let dir = row.dir(u);
+            let hit = world.cast_hinted(row.origin(), dir, FAR, hint);
             if let Some(hit) = &hit {
                 hint = Some(hit.primitive);
             }
-            hit
+            row.put(u, dir, hit);
         }
     })
 }
 
-/// The frame whose pixel `(u, v)` sees what `row(v)(u, origin, dir)`
-/// finds along its ray (z component 1 in camera axes): rows in parallel,
-/// each with its own finder, which may keep state along the row. Both
-/// renderers are this with another way to find the surface.
-pub(crate) fn shade_frame<R, F>(world: &World, spec: &CameraSpec, pose: &Pose, row: R) -> Frame
+/// The frame whose rows `paint` fills, rows in parallel: for each pixel it
+/// finds the surface its ray sees and hands it to [`Row::put`] (or a run
+/// of pixels on one triangle to [`Row::put_span`]). Both renderers are
+/// this with another way to find the surface.
+pub(crate) fn shade_frame<P>(world: &World, spec: &CameraSpec, pose: &Pose, paint: P) -> Frame
 where
-    R: Fn(usize) -> F + Sync,
-    F: FnMut(usize, [f32; 3], [f32; 3]) -> Option<crate::world::Hit>,
+    P: Fn(&mut Row<'_>) + Sync,
 {
     let info = spec.info();
     let (w, h) = (spec.width as usize, spec.height as usize);
@@ -206,53 +206,186 @@ where
         .zip(frame.depth.par_chunks_mut(w))
         .zip(frame.semantic.par_chunks_mut(w))
         .enumerate()
-        .for_each(|(v, ((rgb, depth), sem))| {
-            let y = (v as f32 + 0.5 - info.cy) / info.fy;
-            let mut find = row(v);
-            let mut surface = Surface::NONE;
-            let srgb: &[u8; SRGB_STEPS] = &SRGB;
-            for (u, (col, &x)) in rgb.chunks_exact_mut(3).zip(&xs).enumerate() {
-                let dir = [
-                    right[0] * x + down[0] * y + fwd[0],
-                    right[1] * x + down[1] * y + fwd[1],
-                    right[2] * x + down[2] * y + fwd[2],
-                ];
-                let (d, s, c) = pixel(world, spec, srgb, &mut surface, o, dir, find(u, o, dir));
-                (depth[u], sem[u]) = (d, s);
-                col.copy_from_slice(&c);
-            }
+        .for_each(|(v, ((rgb, depth), semantic))| {
+            paint(&mut Row {
+                world,
+                max_depth: spec.max_depth,
+                srgb: &SRGB,
+                axes: [o, right, down, fwd],
+                xs: &xs,
+                v,
+                y: (v as f32 + 0.5 - info.cy) / info.fy,
+                rgb,
+                depth,
+                semantic,
+                surface: Surface::NONE,
+            })
         });
     frame
 }
 
-/// Depth, class and colour of the pixel whose ray `o + t·dir` found `hit`:
-/// what both renderers write once they know the surface. `surface` is the
-/// row's last object, kept while the next pixels see it too.
-#[inline(always)]
-fn pixel(
-    world: &World,
-    spec: &CameraSpec,
-    srgb: &[u8; SRGB_STEPS],
-    surface: &mut Surface,
-    o: [f32; 3],
-    dir: [f32; 3],
-    hit: Option<crate::world::Hit>,
-) -> (f32, u8, [u8; 3]) {
-    match hit {
-        Some(hit) => {
-            if surface.object != hit.object {
-                *surface = Surface::of(world.class_of(hit.object), hit.object);
-            }
-            let p = [
-                o[0] + dir[0] * hit.t,
-                o[1] + dir[1] * hit.t,
-                o[2] + dir[2] * hit.t,
-            ];
-            let base = world.base_colour(&hit, p);
-            let col = shade(surface, base, p, hit.normal, dir, hit.t, srgb);
-            (hit.t.min(spec.max_depth), surface.class, col)
+/// One image row being shaded: where its rays start and point, and its
+/// pixels. A renderer finds what each pixel sees and puts it here.
+pub(crate) struct Row<'a> {
+    world: &'a World,
+    max_depth: f32,
+    srgb: &'static [u8; SRGB_STEPS],
+    /// The camera's centre, right, down and forward axes.
+    axes: [[f32; 3]; 4],
+    xs: &'a [f32],
+    /// The row's index and its y in camera axes.
+    pub v: usize,
+    y: f32,
+    rgb: &'a mut [u8],
+    depth: &'a mut [f32],
+    semantic: &'a mut [u8],
+    /// The object the last pixel saw.
+    surface: Surface,
+}
+
+impl Row<'_> {
+    pub(crate) fn width(&self) -> usize {
+        self.xs.len()
+    }
+
+    /// Where every ray of the image starts.
+    pub(crate) fn origin(&self) -> [f32; 3] {
+        self.axes[0]
+    }
+
+    /// Pixel `u`'s ray direction, world axes, z component 1 in camera axes.
+    #[inline]
+    pub(crate) fn dir(&self, u: usize) -> [f32; 3] {
+        let [_, right, down, fwd] = self.axes;
+        let (x, y) = (self.xs[u], self.y);
+        [
+            right[0] * x + down[0] * y + fwd[0],
+            right[1] * x + down[1] * y + fwd[1],
+            right[2] * x + down[2] * y + fwd[2],
+        ]
+    }
+
+    /// Writes pixel `u`, whose ray along `dir` found `hit`: depth, class
+    /// and colour.
+    #[inline]
+    pub(crate) fn put(&mut self, u: usize, dir: [f32; 3], hit: Option<crate::world::Hit>) {
+        let Some(hit) = hit else {
+            self.depth[u] = self.max_depth;
+            self.semantic[u] = c::VOID;
+            self.rgb[u * 3..u * 3 + 3].fill(0);
+            return;
+        };
+        self.meet(hit.object);
+        let o = self.origin();
+        let p = [
+            o[0] + dir[0] * hit.t,
+            o[1] + dir[1] * hit.t,
+            o[2] + dir[2] * hit.t,
+        ];
+        let base = self.world.base_colour(&hit, p);
+        let col = shade(&self.surface, base, p, hit.normal, dir, hit.t, self.srgb);
+        self.depth[u] = hit.t.min(self.max_depth);
+        self.semantic[u] = self.surface.class;
+        self.rgb[u * 3..u * 3 + 3].copy_from_slice(&col);
+    }
+
+    /// Keeps `object`'s [`Surface`] for the pixels that see it.
+    #[inline]
+    fn meet(&mut self, object: u32) {
+        if self.surface.object != object {
+            self.surface = Surface::of(self.world.class_of(object), object);
         }
-        None => (spec.max_depth, c::VOID, [0, 0, 0]),
+    }
+
+    /// Writes pixels `us` of the row, which all see triangle `primitive`
+    /// (`facet`, for this row's origin): what [`Row::put`] writes of each,
+    /// to the bit, four pixels at a time. The per-triangle and per-object
+    /// work is done once for the run, and the rest is the same arithmetic
+    /// in four lanes, which the compiler turns into vector instructions.
+    pub(crate) fn put_span(&mut self, us: std::ops::Range<usize>, primitive: u32, facet: &Facet) {
+        const L: usize = 4;
+        self.meet(facet.object);
+        let s = self.surface;
+        let grain = Grain::of(s.class);
+        let files = self.world.has_file_colours();
+        let o = self.origin();
+        let n = facet.normal;
+        let (e1, e2) = (facet.e1, facet.e2);
+        let mut u = us.start;
+        while u < us.end {
+            let m = (us.end - u).min(L);
+            // Lanes past the run repeat its last pixel and are not written.
+            let lane = |l: usize| u + l.min(m - 1);
+            let dir: [[f32; 3]; L] = std::array::from_fn(|l| self.dir(lane(l)));
+            // The hit, as `EyeRays::hit` computes it.
+            let mut t = [0.0f32; L];
+            let mut nn = [[0.0f32; 3]; L];
+            let mut ok = true;
+            for l in 0..L {
+                let d = dir[l].map(|d| if d == 0.0 { 1e-20 } else { d });
+                let pv = [
+                    d[1] * e2[2] - d[2] * e2[1],
+                    d[2] * e2[0] - d[0] * e2[2],
+                    d[0] * e2[1] - d[1] * e2[0],
+                ];
+                let det = e1[0] * pv[0] + e1[1] * pv[1] + e1[2] * pv[2];
+                t[l] = facet.e2_q * (1.0 / det);
+                ok &= det.abs() >= 1e-12 && t[l] >= 0.0 && t[l].is_finite();
+                let facing = n[0] * d[0] + n[1] * d[1] + n[2] * d[2] > 0.0;
+                nn[l] = if facing { n.map(|c| -c) } else { n };
+            }
+            if !ok {
+                // A grazing or degenerate ray among them: one at a time.
+                let mut rays = self.world.eye_rays(o);
+                for k in u..u + m {
+                    let d = self.dir(k);
+                    self.put(k, d, rays.hit(primitive, d));
+                }
+                u += m;
+                continue;
+            }
+            let p: [[f32; 3]; L] = std::array::from_fn(|l| {
+                [
+                    o[0] + dir[l][0] * t[l],
+                    o[1] + dir[l][1] * t[l],
+                    o[2] + dir[l][2] * t[l],
+                ]
+            });
+            // Albedo (× tint) and texture, per lane: the class material,
+            // or the scene file's colour.
+            let mut base = [s.base_tint; L];
+            let mut tex = [1.0f32; L];
+            for l in 0..L {
+                tex[l] = grain.at(p[l]);
+            }
+            if files {
+                for l in 0..L {
+                    let hit = crate::world::Hit {
+                        t: t[l],
+                        normal: nn[l],
+                        object: facet.object,
+                        primitive,
+                    };
+                    if let Some(c) = self.world.base_colour(&hit, p[l]) {
+                        (base[l], tex[l]) = (c, 1.0);
+                    }
+                }
+            }
+            let mut light = [1.0f32; L];
+            if !s.emissive {
+                for l in 0..L {
+                    light[l] = lighting(nn[l], dir[l], t[l]);
+                }
+            }
+            for l in 0..m {
+                let k = u + l;
+                let col = to_srgb(base[l], tex[l], light[l], self.srgb);
+                self.depth[k] = t[l].min(self.max_depth);
+                self.semantic[k] = s.class;
+                self.rgb[k * 3..k * 3 + 3].copy_from_slice(&col);
+            }
+            u += m;
+        }
     }
 }
 
@@ -373,20 +506,34 @@ fn shade(
 ) -> [u8; 3] {
     let (base_tint, texture) = match file {
         Some(colour) => (colour, 1.0),
-        None => (surface.base_tint, texture(surface.class, p)),
+        None => (surface.base_tint, Grain::of(surface.class).at(p)),
     };
     let light = if surface.emissive {
         1.0
     } else {
-        const KEY: [f32; 3] = [0.371, 0.743, 0.557];
-        let len = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
-        let head = -(n[0] * dir[0] + n[1] * dir[1] + n[2] * dir[2]) / len;
-        let key = (n[0] * KEY[0] + n[1] * KEY[1] + n[2] * KEY[2]).max(0.0);
-        (0.30 + 0.45 * key + 0.35 * head.max(0.0)) / (1.0 + 0.04 * t)
+        lighting(n, dir, t)
     };
+    to_srgb(base_tint, texture, light, srgb)
+}
+
+/// The light on a surface of normal `n` (facing the camera) seen along
+/// `dir` at ray parameter `t`: ambient, a key light from above and a head
+/// light, dimmed with distance.
+#[inline(always)]
+fn lighting(n: [f32; 3], dir: [f32; 3], t: f32) -> f32 {
+    const KEY: [f32; 3] = [0.371, 0.743, 0.557];
+    let len = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+    let head = -(n[0] * dir[0] + n[1] * dir[1] + n[2] * dir[2]) / len;
+    let key = (n[0] * KEY[0] + n[1] * KEY[1] + n[2] * KEY[2]).max(0.0);
+    (0.30 + 0.45 * key + 0.35 * head.max(0.0)) / (1.0 + 0.04 * t)
+}
+
+/// `base × texture × light` per channel, clamped, through the sRGB table.
+#[inline(always)]
+fn to_srgb(base: [f32; 3], texture: f32, light: f32, srgb: &[u8; SRGB_STEPS]) -> [u8; 3] {
     let mut out = [0u8; 3];
     for k in 0..3 {
-        let lin = (base_tint[k] * texture * light).clamp(0.0, 1.0);
+        let lin = (base[k] * texture * light).clamp(0.0, 1.0);
         // In 0..SRGB_STEPS (NaN gives 0); `as i32` converts in one step.
         let i = (lin * (SRGB_STEPS - 1) as f32 + 0.5) as i32 as usize;
         out[k] = srgb[i.min(SRGB_STEPS - 1)];
@@ -402,21 +549,46 @@ fn tint(class: u8, object: u32) -> [f32; 3] {
     [0, 8, 16].map(|s| 0.85 + 0.3 * ((th >> s) & 0xff) as f32 / 255.0)
 }
 
-/// The class material's procedural surface texture at `p`: a brightness
-/// factor around 1.
-#[inline(always)]
-fn texture(class: u8, p: [f32; 3]) -> f32 {
-    match class {
-        // Planks along x, each with its own shade.
-        c::FLOOR => 0.8 + 0.35 * cell_noise([p[0] * 0.25, 0.0, p[2]], 6.7, 11),
-        c::TABLE | c::CHAIR | c::DOOR | c::CHEST_OF_DRAWERS | c::SHELVING => {
-            0.85 + 0.25 * cell_noise([p[0], p[1] * 8.0, p[2]], 3.0, 5)
+/// A class material's procedural surface texture: a brightness factor
+/// around 1, `base + amp × noise`, the noise constant over cells of
+/// `1/freq` metres of the point scaled by `scale` in x and y.
+#[derive(Debug, Clone, Copy)]
+struct Grain {
+    scale: [f32; 2],
+    freq: f32,
+    seed: u32,
+    base: f32,
+    amp: f32,
+}
+
+impl Grain {
+    fn of(class: u8) -> Grain {
+        let g = |scale, freq, seed, base, amp| Grain {
+            scale,
+            freq,
+            seed,
+            base,
+            amp,
+        };
+        match class {
+            // Planks along x, each with its own shade.
+            c::FLOOR => g([0.25, 0.0], 6.7, 11, 0.8, 0.35),
+            c::TABLE | c::CHAIR | c::DOOR | c::CHEST_OF_DRAWERS | c::SHELVING => {
+                g([1.0, 8.0], 3.0, 5, 0.85, 0.25)
+            }
+            c::SOFA | c::CUSHION | c::CURTAIN | c::TOWEL | c::BED => {
+                g([1.0, 1.0], 40.0, 7, 0.85, 0.3)
+            }
+            c::WALL | c::CEILING => g([1.0, 1.0], 2.0, 3, 0.93, 0.1),
+            _ => g([1.0, 1.0], 10.0, 13, 0.92, 0.16),
         }
-        c::SOFA | c::CUSHION | c::CURTAIN | c::TOWEL | c::BED => {
-            0.85 + 0.3 * cell_noise(p, 40.0, 7)
-        }
-        c::WALL | c::CEILING => 0.93 + 0.1 * cell_noise(p, 2.0, 3),
-        _ => 0.92 + 0.16 * cell_noise(p, 10.0, 13),
+    }
+
+    /// The factor at `p`.
+    #[inline(always)]
+    fn at(&self, p: [f32; 3]) -> f32 {
+        let q = [p[0] * self.scale[0], p[1] * self.scale[1], p[2]];
+        self.base + self.amp * cell_noise(q, self.freq, self.seed)
     }
 }
 

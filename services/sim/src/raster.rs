@@ -14,7 +14,7 @@
 //! differ only where a pixel centre lies on the shared edge of two
 //! surfaces at the same depth (tests below measure how often).
 
-use crate::camera::{camera_frame, floor_i32, shade_frame, CameraSpec, Frame};
+use crate::camera::{camera_frame, floor_i32, shade_frame, CameraSpec, Frame, Row};
 use crate::world::{Frustum, World};
 use mast_msgs::Pose;
 
@@ -40,17 +40,34 @@ fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
 }
 
 /// Renders the view from `pose` as [`camera::render`](crate::camera::render)
-/// does, with rasterised visibility.
+/// does, with rasterised visibility. Pixels are shaded by runs: the
+/// pixels of a row that see one triangle go to [`Row::put_span`] together.
 pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
     let w = spec.width as usize;
     let prim = visibility(world, spec, pose);
-    let prim = &prim;
-    let eye = camera_frame(pose, spec.mount_height).0;
-    shade_frame(world, spec, pose, |v| {
-        let mut rays = world.eye_rays(eye);
-        move |u, _o, dir| {
-            let k = prim[v * w + u];
-            (k != NONE).then(|| rays.hit(k, dir)).flatten()
+    shade_frame(world, spec, pose, |row: &mut Row<'_>| {
+        let seen = &prim[row.v * w..(row.v + 1) * w];
+        let mut rays = world.eye_rays(row.origin());
+        let mut u = 0;
+        while u < w {
+            let k = seen[u];
+            let end = u + seen[u..].iter().take_while(|&&j| j == k).count();
+            match (k != NONE).then(|| rays.facet(k)) {
+                Some(Some(facet)) => row.put_span(u..end, k, &facet),
+                Some(None) => {
+                    // A box: its exact test per pixel.
+                    for p in u..end {
+                        let dir = row.dir(p);
+                        row.put(p, dir, rays.hit(k, dir));
+                    }
+                }
+                None => {
+                    for p in u..end {
+                        row.put(p, row.dir(p), None);
+                    }
+                }
+            }
+            u = end;
         }
     })
 }
@@ -330,6 +347,49 @@ mod tests {
                 same as f64 >= 0.998 * all as f64,
                 "triangles: {same} of {all} pixels agree"
             );
+        }
+    }
+
+    /// [`render`] with every pixel shaded alone through [`Row::put`]: what
+    /// the runs of [`Row::put_span`] must reproduce.
+    fn render_pixel_by_pixel(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
+        let w = spec.width as usize;
+        let prim = visibility(world, spec, pose);
+        shade_frame(world, spec, pose, |row: &mut Row<'_>| {
+            let mut rays = world.eye_rays(row.origin());
+            for u in 0..w {
+                let k = prim[row.v * w + u];
+                let dir = row.dir(u);
+                row.put(u, dir, (k != NONE).then(|| rays.hit(k, dir)).flatten());
+            }
+        })
+    }
+
+    #[test]
+    fn runs_shade_to_the_bit_what_pixels_shaded_alone_give() {
+        let house = House::generated(Split::Val, 1, &HouseParams::default(), &Default::default());
+        let meshes = Scene {
+            objects: house.scene.objects.iter().map(|o| o.to_mesh()).collect(),
+            ..Default::default()
+        };
+        let textured = crate::tools::with_bench_texture(&meshes);
+        let worlds = [
+            ("boxes", &house.world),
+            ("triangles", &World::new(&meshes)),
+            ("textured", &World::new(&textured)),
+        ];
+        for (what, world) in worlds {
+            for size in [37, 64] {
+                let spec = CameraSpec::square(size);
+                for pose in poses(&house) {
+                    let a = render(world, &spec, &pose);
+                    let b = render_pixel_by_pixel(world, &spec, &pose);
+                    assert_eq!(a.semantic, b.semantic, "{what} {size}");
+                    assert_eq!(a.rgb, b.rgb, "{what} {size}");
+                    let bits = |d: &[f32]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&a.depth), bits(&b.depth), "{what} {size}");
+                }
+            }
         }
     }
 

@@ -591,7 +591,7 @@ pub fn bench(
 /// `scene` with a 256² texture on every object, its UVs a planar
 /// projection (1 m of wall or floor spans half the texture, repeated), for
 /// the bench's textured rows: every hit samples it bilinearly.
-fn with_bench_texture(scene: &Scene) -> Scene {
+pub(crate) fn with_bench_texture(scene: &Scene) -> Scene {
     const SIZE: u32 = 256;
     let mut srgb = Vec::with_capacity((SIZE * SIZE * 3) as usize);
     for y in 0..SIZE {

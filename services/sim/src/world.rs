@@ -64,8 +64,8 @@ pub struct World {
 #[derive(Debug, Clone)]
 struct TriangleColour {
     factor: [f32; 3],
-    /// Linear RGB at the corners (white without `COLOR_0`).
-    corners: [[f32; 3]; 3],
+    /// Linear RGB at the corners; `None` without `COLOR_0` (white).
+    corners: Option<[[f32; 3]; 3]>,
     /// Texture, filter, wrap and the corners' UVs.
     texture: Option<(u32, Filter, [Wrap; 2], [[f32; 2]; 3])>,
     /// The triangle's constants for [`Barycentric::weights`].
@@ -219,7 +219,7 @@ impl World {
         let [w0, w1, w2] = c.bary.weights(a, e1, e2, p);
         let mix3 =
             |v: [[f32; 3]; 3]| std::array::from_fn(|i| w0 * v[0][i] + w1 * v[1][i] + w2 * v[2][i]);
-        let vertex: [f32; 3] = mix3(c.corners);
+        let vertex: [f32; 3] = c.corners.map_or([1.0; 3], mix3);
         let texel = match &c.texture {
             Some((t, filter, wrap, uv)) => {
                 let at = [
@@ -231,6 +231,11 @@ impl World {
             None => [1.0; 3],
         };
         Some(std::array::from_fn(|i| c.factor[i] * vertex[i] * texel[i]))
+    }
+
+    /// Whether some surface takes its colour from the scene file.
+    pub(crate) fn has_file_colours(&self) -> bool {
+        !self.colour_of.is_empty()
     }
 
     /// Number of leaf primitives (boxes and triangles).
@@ -485,21 +490,23 @@ pub(crate) struct EyeRays<'w> {
 }
 
 /// A triangle's constants for one origin: with `q = (origin − a) × e1`,
-/// the Möller–Trumbore depth is `(e2 · q) / det(dir)`.
-#[derive(Clone, Copy)]
-struct Facet {
-    e1: [f32; 3],
-    e2: [f32; 3],
-    e2_q: f32,
-    normal: [f32; 3],
-    object: u32,
+/// the Möller–Trumbore depth is `(e2 · q) / det(dir)`, where
+/// `det(dir) = e1 · (dir × e2)`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Facet {
+    pub e1: [f32; 3],
+    pub e2: [f32; 3],
+    pub e2_q: f32,
+    /// Unit normal, not yet turned to face the origin.
+    pub normal: [f32; 3],
+    pub object: u32,
 }
 
 impl EyeRays<'_> {
-    /// The hit of the ray `origin + t·dir` on `primitive`; `None` when the
-    /// ray runs along its plane or meets it behind the origin.
+    /// The constants of `primitive` for this origin; `None` for a box or
+    /// an index out of range.
     #[inline]
-    pub(crate) fn hit(&mut self, primitive: u32, dir: [f32; 3]) -> Option<Hit> {
+    pub(crate) fn facet(&mut self, primitive: u32) -> Option<Facet> {
         if primitive != self.last {
             let prim = self.world.prims.get(primitive as usize)?;
             self.last = primitive;
@@ -520,7 +527,14 @@ impl EyeRays<'_> {
                 Primitive::Box { .. } => None,
             };
         }
-        let Some(f) = self.facet else {
+        self.facet
+    }
+
+    /// The hit of the ray `origin + t·dir` on `primitive`; `None` when the
+    /// ray runs along its plane or meets it behind the origin.
+    #[inline]
+    pub(crate) fn hit(&mut self, primitive: u32, dir: [f32; 3]) -> Option<Hit> {
+        let Some(f) = self.facet(primitive) else {
             return self.world.hit_on(primitive, self.origin, dir);
         };
         // As `intersect` computes it, with the same operations in the same
@@ -552,10 +566,7 @@ fn colours_used(objects: &[mast_scene::SceneObject]) -> bool {
 
 impl TriangleColour {
     fn of(c: &BaseColour, t: [u32; 3], e1: [f32; 3], e2: [f32; 3]) -> TriangleColour {
-        let corners = match &c.vertex_colours {
-            Some(v) => t.map(|k| v[k as usize]),
-            None => [[1.0; 3]; 3],
-        };
+        let corners = c.vertex_colours.as_ref().map(|v| t.map(|k| v[k as usize]));
         TriangleColour {
             factor: c.factor,
             corners,
