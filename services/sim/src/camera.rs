@@ -359,16 +359,8 @@ impl Row<'_> {
                 tex[l] = grain.at(p[l]);
             }
             if files {
-                for l in 0..L {
-                    let hit = crate::world::Hit {
-                        t: t[l],
-                        normal: nn[l],
-                        object: facet.object,
-                        primitive,
-                    };
-                    if let Some(c) = self.world.base_colour(&hit, p[l]) {
-                        (base[l], tex[l]) = (c, 1.0);
-                    }
+                if let Some(c) = self.world.file_colours(primitive, p) {
+                    (base, tex) = (c, [1.0; L]);
                 }
             }
             let mut light = [1.0f32; L];

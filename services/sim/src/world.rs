@@ -211,26 +211,40 @@ impl World {
     }
 
     fn file_colour(&self, hit: &Hit, p: [f32; 3]) -> Option<[f32; 3]> {
-        let k = *self.colour_of.get(hit.primitive as usize)?;
+        self.file_colours(hit.primitive, [p]).map(|[c]| c)
+    }
+
+    /// [`World::base_colour`] of points `p` on triangle `primitive`,
+    /// looked up once for all of them (a rasteriser's run of pixels).
+    #[inline]
+    pub(crate) fn file_colours<const N: usize>(
+        &self,
+        primitive: u32,
+        p: [[f32; 3]; N],
+    ) -> Option<[[f32; 3]; N]> {
+        let k = *self.colour_of.get(primitive as usize)?;
         let c = self.colours.get(k as usize)?;
-        let Primitive::Triangle { a, e1, e2, .. } = self.prims[hit.primitive as usize] else {
+        let Primitive::Triangle { a, e1, e2, .. } = self.prims[primitive as usize] else {
             return None;
         };
-        let [w0, w1, w2] = c.bary.weights(a, e1, e2, p);
-        let mix3 =
-            |v: [[f32; 3]; 3]| std::array::from_fn(|i| w0 * v[0][i] + w1 * v[1][i] + w2 * v[2][i]);
-        let vertex: [f32; 3] = c.corners.map_or([1.0; 3], mix3);
-        let texel = match &c.texture {
-            Some((t, filter, wrap, uv)) => {
-                let at = [
-                    w0 * uv[0][0] + w1 * uv[1][0] + w2 * uv[2][0],
-                    w0 * uv[0][1] + w1 * uv[1][1] + w2 * uv[2][1],
-                ];
-                self.textures[*t as usize].sample(at, *filter, *wrap)
-            }
-            None => [1.0; 3],
-        };
-        Some(std::array::from_fn(|i| c.factor[i] * vertex[i] * texel[i]))
+        Some(p.map(|p| {
+            let [w0, w1, w2] = c.bary.weights(a, e1, e2, p);
+            let mix3 = |v: [[f32; 3]; 3]| {
+                std::array::from_fn(|i| w0 * v[0][i] + w1 * v[1][i] + w2 * v[2][i])
+            };
+            let vertex: [f32; 3] = c.corners.map_or([1.0; 3], mix3);
+            let texel = match &c.texture {
+                Some((t, filter, wrap, uv)) => {
+                    let at = [
+                        w0 * uv[0][0] + w1 * uv[1][0] + w2 * uv[2][0],
+                        w0 * uv[0][1] + w1 * uv[1][1] + w2 * uv[2][1],
+                    ];
+                    self.textures[*t as usize].sample(at, *filter, *wrap)
+                }
+                None => [1.0; 3],
+            };
+            std::array::from_fn(|i| c.factor[i] * vertex[i] * texel[i])
+        }))
     }
 
     /// Whether some surface takes its colour from the scene file.
