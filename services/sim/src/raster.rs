@@ -321,6 +321,35 @@ mod tests {
     }
 
     #[test]
+    fn a_wide_camera_with_another_field_of_view_matches_too() {
+        // Rows and columns differ in number and in angle: a mix-up of width
+        // and height or of fx and fy shows here, not in square images.
+        let house = House::generated(Split::Val, 2, &HouseParams::default(), &Default::default());
+        let spec = CameraSpec {
+            width: 80,
+            height: 45,
+            hfov_deg: 70.0,
+            max_depth: 100.0,
+            ..Default::default()
+        };
+        let (mut same, mut all) = (0, 0);
+        for pose in poses(&house) {
+            let a = camera::render(&house.world, &spec, &pose);
+            let b = render(&house.world, &spec, &pose);
+            assert_eq!(b.depth.len(), 80 * 45);
+            for i in 0..80 * 45 {
+                all += 1;
+                let near = (a.depth[i] - b.depth[i]).abs() <= 1e-3 * a.depth[i].max(1.0);
+                same += usize::from(a.semantic[i] == b.semantic[i] && near);
+            }
+        }
+        assert!(
+            same as f64 >= 0.998 * all as f64,
+            "{same} of {all} pixels agree"
+        );
+    }
+
+    #[test]
     fn rasterised_frames_match_the_ray_caster_in_boxed_and_triangle_houses() {
         for index in 0..2 {
             let house = House::generated(
