@@ -99,7 +99,23 @@ struct Project {
     overlays: Vec<PathBuf>,
 }
 
+/// A multi-threaded runtime for a test's bus clients.
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
 impl Project {
+    /// The host port that the router's 7447 (`"tcp"` or `"udp"`) is
+    /// published on.
+    fn router_port(&self, protocol: &str) -> String {
+        let at = self.stdout(&["port", "--protocol", protocol, "router", "7447"]);
+        at.rsplit(':').next().expect("HOST:PORT").to_string()
+    }
+
     /// A project of a fresh name with these environment settings and overlays.
     fn new(tool: Vec<String>, env: &[(&str, String)], overlays: Vec<PathBuf>) -> Project {
         Project {
@@ -377,16 +393,11 @@ fn compose_up_swap_policy_for_oracle() {
     let t_up = Instant::now();
     project.run(&["up", "-d", "router", "sim", "mapper", "policy", "recorder"]);
     let up_s = t_up.elapsed().as_secs_f32();
-    let port = project.stdout(&["port", "router", "7447"]);
-    let port = port.rsplit(':').next().expect("HOST:PORT").to_string();
+    let port = project.router_port("tcp");
     let endpoint = format!("tcp/127.0.0.1:{port}");
     println!("compose up: {up_s:.1} s; router published on {endpoint}");
 
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = runtime();
     let keys = Keys::new("mast").unwrap();
     let session = rt.block_on(client(&endpoint, None));
     let episodes = rt
@@ -591,17 +602,9 @@ fn compose_kill_and_restart_each_service() {
     ];
     let project = Project::new(tool, &env, vec![]);
     project.run(&["up", "-d"]);
-    let port = project.stdout(&["port", "router", "7447"]);
-    let endpoint = format!(
-        "tcp/127.0.0.1:{}",
-        port.rsplit(':').next().expect("HOST:PORT")
-    );
+    let endpoint = format!("tcp/127.0.0.1:{}", project.router_port("tcp"));
 
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = runtime();
     let keys = Keys::new("mast").unwrap();
     let session = rt.block_on(client(&endpoint, None));
     let trainer_status = rt
@@ -847,16 +850,8 @@ fn compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each() {
     project.run(&[
         "up", "-d", "--scale", "sim=3", "--scale", "mapper=3", "--scale", "policy=3",
     ]);
-    let port = project.stdout(&["port", "router", "7447"]);
-    let endpoint = format!(
-        "tcp/127.0.0.1:{}",
-        port.rsplit(':').next().expect("HOST:PORT")
-    );
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", project.router_port("tcp"));
+    let rt = runtime();
     let keys = Keys::new("mast").unwrap();
     let session = rt.block_on(client(&endpoint, None));
     let trainer_status = rt
@@ -1017,19 +1012,10 @@ fn compose_secured_bus_trains_and_refuses_intruders() {
     project.run(&["up", "-d"]);
     // The secured router takes QUIC (UDP); compose.yaml's TCP port stays
     // published but nothing inside answers on it.
-    let udp = project.stdout(&["port", "--protocol", "udp", "router", "7447"]);
-    let endpoint = format!(
-        "quic/127.0.0.1:{}",
-        udp.rsplit(':').next().expect("HOST:PORT")
-    );
-    let port = project.stdout(&["port", "router", "7447"]);
-    let port = port.rsplit(':').next().expect("HOST:PORT").to_string();
+    let endpoint = format!("quic/127.0.0.1:{}", project.router_port("udp"));
+    let port = project.router_port("tcp");
 
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = runtime();
     let keys = Keys::new("mast").unwrap();
     let observer = rt.block_on(client_with(
         &endpoint,
