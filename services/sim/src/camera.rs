@@ -29,9 +29,11 @@ pub struct CameraSpec {
     /// Depth is clipped to this, metres. Default 10.
     pub max_depth: f32,
     /// How visibility is found: `"rays"` (one ray per pixel through the
-    /// tree, the default) or `"raster"` (the triangles drawn into a depth
-    /// buffer, then one exact ray test per pixel; the same images but at
-    /// edges, see docs/sim.md "Rendering").
+    /// tree), `"raster"` (the triangles drawn into a depth buffer, then
+    /// the exact hit per pixel; the same images but at edges, see
+    /// docs/sim.md "Cameras") or `"auto"`, the default: raster for worlds
+    /// with triangles (scene files, where it is 3–4× faster), rays for
+    /// generated houses (boxes, where recordings replay against it).
     pub renderer: Renderer,
 }
 
@@ -40,6 +42,7 @@ pub struct CameraSpec {
 #[serde(rename_all = "lowercase")]
 pub enum Renderer {
     #[default]
+    Auto,
     Rays,
     Raster,
 }
@@ -52,7 +55,7 @@ impl Default for CameraSpec {
             hfov_deg: 90.0,
             mount_height: 1.25,
             max_depth: 10.0,
-            renderer: Renderer::Rays,
+            renderer: Renderer::Auto,
         }
     }
 }
@@ -157,7 +160,8 @@ const FAR: f32 = 1000.0;
 /// parallel on rayon's current pool.
 pub fn render(world: &World, spec: &CameraSpec, pose: &Pose) -> Frame {
     match spec.renderer {
-        Renderer::Rays => render_rays(world, spec, pose),
+        Renderer::Auto if world.has_triangles() => crate::raster::render(world, spec, pose),
+        Renderer::Auto | Renderer::Rays => render_rays(world, spec, pose),
         Renderer::Raster => crate::raster::render(world, spec, pose),
     }
 }

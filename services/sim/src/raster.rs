@@ -321,6 +321,50 @@ mod tests {
     }
 
     #[test]
+    fn the_default_renderer_rasterises_triangle_worlds_and_casts_rays_in_boxed_ones() {
+        // A wall 2 m ahead and a picture 0.5 mm in front of the lens: the
+        // ray caster sees the picture, the rasteriser clips it (nearer than
+        // NEAR) and sees the wall. So the centre pixel's class says which
+        // renderer ran.
+        let h = CameraSpec::default().mount_height;
+        let wall = mast_scene::SceneObject::boxed(c::WALL, [-5.0, 0.0, -2.1], [5.0, 3.0, -2.0]);
+        let picture = mast_scene::SceneObject::boxed(
+            c::PICTURE,
+            [-0.1, h - 0.1, -0.0006],
+            [0.1, h + 0.1, -0.0005],
+        );
+        let boxes = Scene {
+            objects: vec![wall, picture],
+            ..Default::default()
+        };
+        let meshes = Scene {
+            objects: boxes.objects.iter().map(|o| o.to_mesh()).collect(),
+            ..Default::default()
+        };
+        let spec = CameraSpec::square(16);
+        assert_eq!(spec.renderer, camera::Renderer::Auto);
+        let pose = Pose {
+            position: [0.0; 3],
+            yaw: 0.0,
+        };
+        let centre = |f: &Frame| f.semantic[8 * 16 + 8];
+        for (what, scene, rasterised) in [("triangles", &meshes, true), ("boxes", &boxes, false)] {
+            let world = World::new(scene);
+            assert_eq!(
+                centre(&camera::render_rays(&world, &spec, &pose)),
+                c::PICTURE
+            );
+            assert_eq!(centre(&render(&world, &spec, &pose)), c::WALL);
+            let expected = if rasterised { c::WALL } else { c::PICTURE };
+            assert_eq!(
+                centre(&camera::render(&world, &spec, &pose)),
+                expected,
+                "{what}"
+            );
+        }
+    }
+
+    #[test]
     fn a_wide_camera_with_another_field_of_view_matches_too() {
         // Rows and columns differ in number and in angle: a mix-up of width
         // and height or of fx and fy shows here, not in square images.

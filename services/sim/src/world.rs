@@ -57,6 +57,8 @@ pub struct World {
     colour_of: Vec<u32>,
     colours: Vec<TriangleColour>,
     textures: Vec<Texture>,
+    /// Whether some primitive is a triangle.
+    triangles: bool,
 }
 
 /// A triangle's base colour: its corners' attributes, ready to interpolate
@@ -188,6 +190,9 @@ impl World {
         }
         World {
             nodes: flatten(&qbvh),
+            triangles: prims
+                .iter()
+                .any(|p| matches!(p, Primitive::Triangle { .. })),
             prims,
             classes,
             colour_of,
@@ -245,6 +250,12 @@ impl World {
             };
             std::array::from_fn(|i| c.factor[i] * vertex[i] * texel[i])
         }))
+    }
+
+    /// Whether some primitive is a triangle (a scene file's mesh) rather
+    /// than a box (generated houses).
+    pub(crate) fn has_triangles(&self) -> bool {
+        self.triangles
     }
 
     /// Whether some surface takes its colour from the scene file.
