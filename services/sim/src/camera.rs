@@ -1,7 +1,7 @@
 //! The agent's camera: pinhole geometry and the RGB, depth and semantic
 //! images, all three from the one surface each pixel's ray meets (found by
 //! the ray caster here or the rasteriser in [`crate::raster`], then shaded
-//! here by [`Row`]).
+//! here, a row at a time).
 //!
 //! Camera axes are OpenCV's (x right, y down, z forward). Ray directions are
 //! built with a z component of 1, so the ray parameter of a hit *is* the
