@@ -302,14 +302,17 @@ mod tests {
 
     /// Compares the rasteriser with the ray caster on every pixel: how many
     /// agree in class and in depth (to 0.1 %), of how many.
-    fn compare(world: &World, poses: &[Pose], size: u32) -> (usize, usize) {
-        let mut spec = CameraSpec::square(size);
-        spec.max_depth = 100.0;
+    fn compare(world: &World, poses: &[Pose], spec: &CameraSpec) -> (usize, usize) {
+        let spec = CameraSpec {
+            max_depth: 100.0,
+            ..spec.clone()
+        };
         let (mut same, mut all) = (0, 0);
         for pose in poses {
-            let a = camera::render(world, &spec, pose);
+            let a = camera::render_rays(world, &spec, pose);
             let b = render(world, &spec, pose);
-            for i in 0..(size * size) as usize {
+            assert_eq!(b.depth.len(), (spec.width * spec.height) as usize);
+            for i in 0..a.depth.len() {
                 all += 1;
                 let near = (a.depth[i] - b.depth[i]).abs() <= 1e-3 * a.depth[i].max(1.0);
                 if a.semantic[i] == b.semantic[i] && near {
@@ -373,20 +376,9 @@ mod tests {
             width: 80,
             height: 45,
             hfov_deg: 70.0,
-            max_depth: 100.0,
             ..Default::default()
         };
-        let (mut same, mut all) = (0, 0);
-        for pose in poses(&house) {
-            let a = camera::render(&house.world, &spec, &pose);
-            let b = render(&house.world, &spec, &pose);
-            assert_eq!(b.depth.len(), 80 * 45);
-            for i in 0..80 * 45 {
-                all += 1;
-                let near = (a.depth[i] - b.depth[i]).abs() <= 1e-3 * a.depth[i].max(1.0);
-                same += usize::from(a.semantic[i] == b.semantic[i] && near);
-            }
-        }
+        let (same, all) = compare(&house.world, &poses(&house), &spec);
         assert!(
             same as f64 >= 0.998 * all as f64,
             "{same} of {all} pixels agree"
@@ -404,7 +396,7 @@ mod tests {
             );
             let poses = poses(&house);
             // Boxes, as generated.
-            let (same, all) = compare(&house.world, &poses, 64);
+            let (same, all) = compare(&house.world, &poses, &CameraSpec::square(64));
             assert!(
                 same as f64 >= 0.998 * all as f64,
                 "boxes: {same} of {all} pixels agree"
@@ -415,7 +407,7 @@ mod tests {
                 ..Default::default()
             };
             let world = World::new(&meshes);
-            let (same, all) = compare(&world, &poses, 64);
+            let (same, all) = compare(&world, &poses, &CameraSpec::square(64));
             assert!(
                 same as f64 >= 0.998 * all as f64,
                 "triangles: {same} of {all} pixels agree"
@@ -472,7 +464,7 @@ mod tests {
         let spec = CameraSpec::square(48);
         let (mut exact, mut all) = (0, 0);
         for pose in poses(&house) {
-            let a = camera::render(&house.world, &spec, &pose);
+            let a = camera::render_rays(&house.world, &spec, &pose);
             let b = render(&house.world, &spec, &pose);
             for i in 0..48 * 48 {
                 if a.semantic[i] != b.semantic[i] {
