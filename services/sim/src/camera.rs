@@ -315,30 +315,20 @@ impl Row<'_> {
         let grain = Grain::of(s.class);
         let files = self.world.has_file_colours();
         let o = self.origin();
-        let n = facet.normal;
-        let (e1, e2) = (facet.e1, facet.e2);
         let mut u = us.start;
         while u < us.end {
             let m = (us.end - u).min(L);
             // Lanes past the run repeat its last pixel and are not written.
             let lane = |l: usize| u + l.min(m - 1);
             let dir: [[f32; 3]; L] = std::array::from_fn(|l| self.dir(lane(l)));
-            // The hit, as `EyeRays::hit` computes it.
+            // The hits, as `EyeRays::hit` finds them.
             let mut t = [0.0f32; L];
             let mut nn = [[0.0f32; 3]; L];
             let mut ok = true;
             for l in 0..L {
-                let d = dir[l].map(|d| if d == 0.0 { 1e-20 } else { d });
-                let pv = [
-                    d[1] * e2[2] - d[2] * e2[1],
-                    d[2] * e2[0] - d[0] * e2[2],
-                    d[0] * e2[1] - d[1] * e2[0],
-                ];
-                let det = e1[0] * pv[0] + e1[1] * pv[1] + e1[2] * pv[2];
-                t[l] = facet.e2_q * (1.0 / det);
-                ok &= det.abs() >= 1e-12 && t[l] >= 0.0 && t[l].is_finite();
-                let facing = n[0] * d[0] + n[1] * d[1] + n[2] * d[2] > 0.0;
-                nn[l] = if facing { n.map(|c| -c) } else { n };
+                let hit;
+                (t[l], nn[l], hit) = facet.solve(dir[l]);
+                ok &= hit;
             }
             if !ok {
                 // A grazing or degenerate ray among them: one at a time.
@@ -477,7 +467,9 @@ fn unit_of(h: u32) -> f32 {
 
 /// `x.floor() as i32`, the same for every `x` (NaN and out of range
 /// included), without the call to libm's `floorf` that `f32::floor`
-/// becomes on the baseline x86-64 target (no SSE4.1 `roundss`).
+/// becomes on the baseline x86-64 target (no SSE4.1 `roundss`). Not
+/// built on `mast_scene`'s f32 `floor`: going back and forth through f32
+/// added 55 instructions a pixel to the rasteriser's shading (callgrind).
 #[inline]
 pub(crate) fn floor_i32(x: f32) -> i32 {
     let i = x as i32; // toward zero, saturating; NaN is 0

@@ -562,25 +562,32 @@ impl EyeRays<'_> {
         let Some(f) = self.facet(primitive) else {
             return self.world.hit_on(primitive, self.origin, dir);
         };
-        // As `intersect` computes it, with the same operations in the same
-        // order, so the same bits.
-        let dir = dir.map(|d| if d == 0.0 { 1e-20 } else { d });
-        let det = dot(f.e1, cross(dir, f.e2));
-        if det.abs() < 1e-12 {
-            return None;
-        }
-        let t = f.e2_q * (1.0 / det);
-        if !(t >= 0.0 && t.is_finite()) {
-            return None;
-        }
-        let n = f.normal;
-        let normal = if dot(n, dir) > 0.0 { n.map(|c| -c) } else { n };
-        Some(Hit {
+        let (t, normal, ok) = f.solve(dir);
+        ok.then_some(Hit {
             t,
             normal,
             object: f.object,
             primitive,
         })
+    }
+}
+
+impl Facet {
+    /// The ray `origin + t·dir`'s `t` on the triangle's plane, its normal
+    /// turned to face the origin, and whether that is a hit (false when
+    /// the ray runs along the plane or meets it behind the origin). As
+    /// `intersect` computes it, with the same operations in the same
+    /// order, so the same bits; without branches, so that a rasteriser can
+    /// solve several rays in lanes.
+    #[inline(always)]
+    pub(crate) fn solve(&self, dir: [f32; 3]) -> (f32, [f32; 3], bool) {
+        let d = dir.map(|d| if d == 0.0 { 1e-20 } else { d });
+        let det = dot(self.e1, cross(d, self.e2));
+        let t = self.e2_q * (1.0 / det);
+        let ok = det.abs() >= 1e-12 && t >= 0.0 && t.is_finite();
+        let n = self.normal;
+        let normal = if dot(n, d) > 0.0 { n.map(|c| -c) } else { n };
+        (t, normal, ok)
     }
 }
 
