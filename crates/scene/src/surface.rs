@@ -4,7 +4,8 @@
 //!
 //! Colours are linear RGB in `[0, 1]` except texels, which are stored as the
 //! file's 8-bit sRGB (3 bytes a texel, so that scan textures stay small) and
-//! turned to linear light when sampled, before filtering, as a GPU does.
+//! turned to linear light when sampled, before filtering, as a GPU does
+//! (a renderer may keep a [`LinearTexture`] copy, converted once).
 //! UV `(0, 0)` is the top-left corner of the image, glTF's convention.
 //! There are no mipmaps: at the sim's 64²–128² images a far textured wall
 //! aliases, which costs nothing and matches what a point-sampling camera
@@ -103,21 +104,19 @@ fn srgb_to_linear_table() -> &'static [f32; 256] {
     })
 }
 
-/// `x.floor()` without the call to libm's `floorf` that `f32::floor`
-/// becomes on the baseline x86-64 target (no SSE4.1): the same value for
-/// every `x`, but for the sign of a zero.
+/// `x.floor()` as an integer, and `x − x.floor()`, without the call to
+/// libm's `floorf` that `f32::floor` becomes on the baseline x86-64 target
+/// (no SSE4.1). The same values as `(x.floor() as i64, x - x.floor())` for
+/// every finite `x`.
 #[inline(always)]
-fn floor(x: f32) -> f32 {
+fn floor_split(x: f32) -> (i64, f32) {
     if x.abs() < 8_388_608.0 {
         // Below 2^23 the truncation is exact in i32 and back.
-        let i = x as i32 as f32;
-        if i > x {
-            i - 1.0
-        } else {
-            i
-        }
+        let i = x as i32;
+        let i = i - ((i as f32) > x) as i32;
+        (i as i64, x - i as f32)
     } else {
-        x.floor() // already an integer, or NaN
+        (x.floor() as i64, 0.0) // already an integer (or not finite)
     }
 }
 
@@ -144,9 +143,7 @@ impl Wrap {
             }
         }) as usize
     }
-}
 
-impl Wrap {
     /// Texels `i` and `i + 1` folded into `0..n`.
     #[inline]
     fn fold_pair(self, i: i64, n: u32) -> [usize; 2] {
@@ -154,55 +151,226 @@ impl Wrap {
         let b = match self {
             Wrap::Repeat if a + 1 == n as usize => 0,
             Wrap::Repeat => a + 1,
-            _ => self.fold(i + 1, n),
+            _ => self.fold(i.wrapping_add(1), n),
         };
         [a, b]
+    }
+
+    /// [`Wrap::fold`] of every lane; for a power-of-two `Repeat` (most
+    /// textures) a mask in every lane at once, without branches.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn fold_lanes<const N: usize>(self, i: [i64; N], n: u32) -> [usize; N] {
+        match self {
+            Wrap::Repeat if n.is_power_of_two() => {
+                let mut out = [0; N];
+                for l in 0..N {
+                    out[l] = (i[l] & (n as i64 - 1)) as usize;
+                }
+                out
+            }
+            _ => {
+                let mut out = [0; N];
+                for l in 0..N {
+                    out[l] = self.fold(i[l], n);
+                }
+                out
+            }
+        }
+    }
+
+    /// [`Wrap::fold_pair`] of every lane, likewise.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn fold_pair_lanes<const N: usize>(self, i: [i64; N], n: u32) -> [[usize; 2]; N] {
+        match self {
+            Wrap::Repeat if n.is_power_of_two() => {
+                let m = n as i64 - 1;
+                let mut out = [[0; 2]; N];
+                for l in 0..N {
+                    out[l] = [(i[l] & m) as usize, (i[l].wrapping_add(1) & m) as usize];
+                }
+                out
+            }
+            _ => {
+                let mut out = [[0; 2]; N];
+                for l in 0..N {
+                    out[l] = self.fold_pair(i[l], n);
+                }
+                out
+            }
+        }
     }
 }
 
 impl Texture {
-    /// Linear RGB of texel `(x, y)` (already folded into range), through
-    /// the sRGB table `t`.
-    #[inline]
-    fn texel(&self, t: &[f32; 256], x: usize, y: usize) -> [f32; 3] {
-        let k = (y * self.width as usize + x) * 3;
-        let px = &self.srgb[k..k + 3];
-        [t[px[0] as usize], t[px[1] as usize], t[px[2] as usize]]
-    }
-
     /// Linear RGB at `uv`. Texel centres sit at `(x + ½) / width`, so
     /// bilinear filtering returns a texel's own colour at its centre.
+    /// A texture with fewer bytes than its size needs samples black.
     #[inline]
     pub fn sample(&self, uv: [f32; 2], filter: Filter, wrap: [Wrap; 2]) -> [f32; 3] {
-        if self.width == 0 || self.height == 0 || !(uv[0].is_finite() && uv[1].is_finite()) {
-            return [0.0; 3];
+        self.sample_lanes([uv], filter, wrap)[0]
+    }
+
+    /// [`Texture::sample`] at `N` points at once (a renderer's run of
+    /// pixels): the same values, with the address arithmetic done in lanes.
+    #[inline]
+    pub fn sample_lanes<const N: usize>(
+        &self,
+        uv: [[f32; 2]; N],
+        filter: Filter,
+        wrap: [Wrap; 2],
+    ) -> [[f32; 3]; N] {
+        if !self.is_whole() {
+            return [[0.0; 3]; N];
         }
         let t = srgb_to_linear_table();
-        let fx = uv[0] * self.width as f32;
-        let fy = uv[1] * self.height as f32;
-        match filter {
-            Filter::Nearest => self.texel(
-                t,
-                wrap[0].fold(floor(fx) as i64, self.width),
-                wrap[1].fold(floor(fy) as i64, self.height),
-            ),
-            Filter::Bilinear => {
-                let (x, y) = (fx - 0.5, fy - 0.5);
-                let (x0, y0) = (floor(x), floor(y));
-                let (ax, ay) = (x - x0, y - y0);
-                let (x0, y0) = (x0 as i64, y0 as i64);
-                let xs = wrap[0].fold_pair(x0, self.width);
-                let ys = wrap[1].fold_pair(y0, self.height);
-                let (a, b) = (self.texel(t, xs[0], ys[0]), self.texel(t, xs[1], ys[0]));
-                let (c, d) = (self.texel(t, xs[0], ys[1]), self.texel(t, xs[1], ys[1]));
-                std::array::from_fn(|k| {
+        let srgb = &self.srgb[..];
+        filtered(self.width, self.height, uv, filter, wrap, |k| {
+            let px = &srgb[k * 3..k * 3 + 3];
+            [t[px[0] as usize], t[px[1] as usize], t[px[2] as usize], 0.0]
+        })
+    }
+
+    /// The texels in linear light, for a renderer that samples this texture
+    /// often enough to spend 16 bytes a texel on it (against the file's 3).
+    pub fn linear(&self) -> LinearTexture {
+        let t = srgb_to_linear_table();
+        if !self.is_whole() {
+            return LinearTexture {
+                width: 0,
+                height: 0,
+                texels: Box::new([]),
+            };
+        }
+        LinearTexture {
+            width: self.width,
+            height: self.height,
+            texels: self
+                .srgb
+                .chunks_exact(3)
+                .take(self.texel_count())
+                .map(|px| [t[px[0] as usize], t[px[1] as usize], t[px[2] as usize], 0.0])
+                .collect(),
+        }
+    }
+
+    /// Number of texels.
+    pub fn texel_count(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// Whether `srgb` holds every texel (a decoder's always does; a
+    /// scene deserialised from elsewhere might not).
+    fn is_whole(&self) -> bool {
+        self.texel_count()
+            .checked_mul(3)
+            .is_some_and(|n| self.srgb.len() >= n)
+    }
+}
+
+/// A [`Texture`] with its texels already in linear light, four floats
+/// each (the fourth is 0): one texel is one 16-byte load and the filter
+/// blends all channels in one vector, instead of three sRGB table lookups
+/// per texel. It samples what [`Texture::sample`] gives, to the bit: the
+/// same table values through the same arithmetic.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearTexture {
+    width: u32,
+    height: u32,
+    texels: Box<[[f32; 4]]>,
+}
+
+impl LinearTexture {
+    /// [`Texture::sample`] of the texture this was made from.
+    #[inline]
+    pub fn sample(&self, uv: [f32; 2], filter: Filter, wrap: [Wrap; 2]) -> [f32; 3] {
+        self.sample_lanes([uv], filter, wrap)[0]
+    }
+
+    /// [`Texture::sample_lanes`] of the texture this was made from.
+    #[inline]
+    pub fn sample_lanes<const N: usize>(
+        &self,
+        uv: [[f32; 2]; N],
+        filter: Filter,
+        wrap: [Wrap; 2],
+    ) -> [[f32; 3]; N] {
+        let texels = &self.texels[..];
+        filtered(self.width, self.height, uv, filter, wrap, |k| texels[k])
+    }
+}
+
+/// The filter both texel stores share, at `N` points: `texel(k)` is the
+/// linear RGB (and a fourth, ignored channel) of texel `k = y · width + x`.
+/// Each lane's arithmetic is that of one point alone, so `N = 1` and
+/// `N = 4` agree to the bit. A UV that is not finite samples black.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // lanes index several arrays together
+fn filtered<const N: usize>(
+    width: u32,
+    height: u32,
+    uv: [[f32; 2]; N],
+    filter: Filter,
+    wrap: [Wrap; 2],
+    texel: impl Fn(usize) -> [f32; 4],
+) -> [[f32; 3]; N] {
+    let mut out = [[0.0f32; 3]; N];
+    if width == 0 || height == 0 {
+        return out;
+    }
+    // Plain loops over the lanes, not `array::map`: those closures are not
+    // always inlined, and a call per lane costs more than its arithmetic.
+    let mut finite = [false; N];
+    let (mut fx, mut fy) = ([0.0f32; N], [0.0f32; N]);
+    for l in 0..N {
+        // Texel space; a lane that is not finite reads texel 0 and is dropped.
+        finite[l] = uv[l][0].is_finite() && uv[l][1].is_finite();
+        if finite[l] {
+            (fx[l], fy[l]) = (uv[l][0] * width as f32, uv[l][1] * height as f32);
+        }
+    }
+    let w = width as usize;
+    match filter {
+        Filter::Nearest => {
+            let (mut x, mut y) = ([0i64; N], [0i64; N]);
+            for l in 0..N {
+                (x[l], y[l]) = (floor_split(fx[l]).0, floor_split(fy[l]).0);
+            }
+            let (xs, ys) = (wrap[0].fold_lanes(x, width), wrap[1].fold_lanes(y, height));
+            for l in 0..N {
+                let c = texel(ys[l] * w + xs[l]);
+                if finite[l] {
+                    out[l] = [c[0], c[1], c[2]];
+                }
+            }
+        }
+        Filter::Bilinear => {
+            let (mut x, mut y) = ([0i64; N], [0i64; N]);
+            let (mut ax, mut ay) = ([0.0f32; N], [0.0f32; N]);
+            for l in 0..N {
+                (x[l], ax[l]) = floor_split(fx[l] - 0.5);
+                (y[l], ay[l]) = floor_split(fy[l] - 0.5);
+            }
+            let xs = wrap[0].fold_pair_lanes(x, width);
+            let ys = wrap[1].fold_pair_lanes(y, height);
+            for l in 0..N {
+                let (xs, ys, ax, ay) = (xs[l], ys[l], ax[l], ay[l]);
+                let (a, b) = (texel(ys[0] * w + xs[0]), texel(ys[0] * w + xs[1]));
+                let (c, d) = (texel(ys[1] * w + xs[0]), texel(ys[1] * w + xs[1]));
+                let mut mix = [0.0f32; 4];
+                for k in 0..4 {
                     let top = a[k] + (b[k] - a[k]) * ax;
                     let bottom = c[k] + (d[k] - c[k]) * ax;
-                    top + (bottom - top) * ay
-                })
+                    mix[k] = top + (bottom - top) * ay;
+                }
+                if finite[l] {
+                    out[l] = [mix[0], mix[1], mix[2]];
+                }
             }
         }
     }
+    out
 }
 
 impl BaseColour {
@@ -235,7 +403,7 @@ mod tests {
 
     /// 2 × 2: black, white / red, 50 % grey (sRGB 188 ≈ linear 0.5).
     #[test]
-    fn floor_is_f32_floor() {
+    fn floor_split_is_f32_floor() {
         let mut xs = vec![
             0.5, -0.5, 1.0, -1.0, 2.75, -2.75, 8388607.5, -8388607.5, 8388608.0, 1e20, -1e20,
         ];
@@ -246,8 +414,10 @@ mod tests {
             r ^= r << 5;
             xs.push(f32::from_bits(r));
         }
-        for x in xs.into_iter().filter(|x: &f32| x.is_finite() && *x != 0.0) {
-            assert_eq!(floor(x), x.floor(), "{x:e}");
+        for x in xs.into_iter().filter(|x: &f32| x.is_finite()) {
+            let (i, frac) = floor_split(x);
+            assert_eq!(i, x.floor() as i64, "{x:e}");
+            assert_eq!(frac, x - x.floor(), "{x:e}"); // (a zero's sign may differ)
         }
     }
 
@@ -324,6 +494,64 @@ mod tests {
         // A NaN UV is black, not a panic.
         assert_eq!(
             t.sample([f32::NAN, 0.0], Filter::Bilinear, [Wrap::Repeat; 2]),
+            [0.0; 3]
+        );
+    }
+
+    #[test]
+    fn linear_texels_sample_to_the_bit_what_the_srgb_bytes_give() {
+        let mut r = 0x2545_f491u32;
+        let mut next = move || {
+            r ^= r << 13;
+            r ^= r >> 17;
+            r ^= r << 5;
+            r
+        };
+        for (w, h) in [(1, 1), (2, 2), (3, 5), (16, 8), (7, 64)] {
+            let srgb: Vec<u8> = (0..w * h * 3).map(|_| next() as u8).collect();
+            let t = Texture {
+                name: "noise".into(),
+                width: w,
+                height: h,
+                srgb: srgb.into(),
+            };
+            let lin = t.linear();
+            for _ in 0..2000 {
+                let uv = [next(), next()].map(|x| (x as f32 / u32::MAX as f32) * 6.0 - 3.0);
+                for filter in [Filter::Nearest, Filter::Bilinear] {
+                    for wrap in [Wrap::Repeat, Wrap::Clamp, Wrap::Mirror] {
+                        let wrap = [wrap, Wrap::Repeat];
+                        let (a, b) = (t.sample(uv, filter, wrap), lin.sample(uv, filter, wrap));
+                        assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits), "{w}x{h} {uv:?}");
+                        // Four at once, the others beside it anywhere.
+                        let mut uvs = [[0.5, 0.5], [-1.3, 2.2], [f32::NAN, 0.1], [9.0, -7.7]];
+                        uvs[(next() % 4) as usize] = uv;
+                        let (four, lin_four) = (
+                            t.sample_lanes(uvs, filter, wrap),
+                            lin.sample_lanes(uvs, filter, wrap),
+                        );
+                        for l in 0..4 {
+                            let one = t.sample(uvs[l], filter, wrap).map(f32::to_bits);
+                            assert_eq!(four[l].map(f32::to_bits), one, "{w}x{h} {uvs:?}");
+                            assert_eq!(lin_four[l].map(f32::to_bits), one, "{w}x{h} {uvs:?}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_texture_short_of_bytes_samples_black() {
+        let mut t = checker();
+        t.srgb = vec![255; 11].into(); // 2 × 2 needs 12
+        assert_eq!(
+            t.sample([0.1, 0.1], Filter::Nearest, [Wrap::Repeat; 2]),
+            [0.0; 3]
+        );
+        let lin = t.linear();
+        assert_eq!(
+            lin.sample([0.1, 0.1], Filter::Bilinear, [Wrap::Clamp; 2]),
             [0.0; 3]
         );
     }

@@ -349,16 +349,11 @@ impl Row<'_> {
             });
             // Albedo (× tint) and texture, per lane: the class material,
             // or the scene file's colour.
-            let mut base = [s.base_tint; L];
-            let mut tex = [1.0f32; L];
-            for l in 0..L {
-                tex[l] = grain.at(p[l]);
-            }
-            if files {
-                if let Some(c) = self.world.file_colours(primitive, p) {
-                    (base, tex) = (c, [1.0; L]);
-                }
-            }
+            // (The procedural grain only where no file colour replaces it.)
+            let (base, tex) = match files.then(|| self.world.file_colours(primitive, p)) {
+                Some(Some(c)) => (c, [1.0f32; L]),
+                _ => ([s.base_tint; L], std::array::from_fn(|l| grain.at(p[l]))),
+            };
             let mut light = [1.0f32; L];
             if !s.emissive {
                 for l in 0..L {
