@@ -168,8 +168,8 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
 /// Settings `mast train` chooses for a run that the user's `--set`s may
 /// change (they come before them): in an asynchronous run the envs run at
 /// most one rollout ahead of the learner (the policy's `LagBound`,
-/// docs/policy.md) and the learner has one libtorch thread per core.
-/// (`--sync` keeps one thread: its runs reproduce bit for bit.)
+/// docs/policy.md) and the learner has [`learner_threads`] libtorch
+/// threads. (`--sync` keeps one thread: its runs reproduce bit for bit.)
 pub fn default_settings(a: &TrainArgs) -> Vec<String> {
     if a.sync {
         return Vec::new();
@@ -177,8 +177,19 @@ pub fn default_settings(a: &TrainArgs) -> Vec<String> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     vec![
         format!("policy.max_actions_per_version={}", rollout_length(a)),
-        format!("trainer.threads={cores}"),
+        format!("trainer.threads={}", learner_threads(cores)),
     ]
+}
+
+/// libtorch threads for the learner of an asynchronous run on `cores`
+/// cores: half of them, at least one. The sim, the mapper and the policy
+/// use about as much CPU per env step as the learner with its two PPO
+/// passes, and libtorch's threads spin between operations, so a learner
+/// thread per core takes cores the env side needs: on 2 cores one thread
+/// trained MaAST and rgbd 1.14× faster than two (docs/trainer.md, "End to
+/// end").
+pub fn learner_threads(cores: usize) -> usize {
+    (cores / 2).max(1)
 }
 
 /// The trainer's default `ppo.rollout_length` for the cpu preset
@@ -651,7 +662,9 @@ mod tests {
         let cores = std::thread::available_parallelism().unwrap().get();
         let s = default_settings(&args(&[]));
         assert!(has(&s, "policy.max_actions_per_version=64"), "{s:?}");
-        assert!(has(&s, &format!("trainer.threads={cores}")), "{s:?}");
+        let threads = learner_threads(cores);
+        assert!(has(&s, &format!("trainer.threads={threads}")), "{s:?}");
+        assert_eq!([1, 2, 3, 16].map(learner_threads), [1, 1, 1, 8]);
         let s = default_settings(&args(&["--set", "ppo.rollout_length=32"]));
         assert!(has(&s, "policy.max_actions_per_version=32"), "{s:?}");
         let s = default_settings(&args(&["--preset", "paper"]));

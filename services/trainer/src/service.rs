@@ -64,7 +64,7 @@ pub struct TrainerConfig {
     /// Seed of minibatch shuffling. Default 0.
     pub seed: u64,
     /// libtorch threads. Default 1 (`mast train` gives an asynchronous run
-    /// one per core).
+    /// one per two cores).
     pub threads: i32,
     /// Weight of the exploration reward (variants other than `rgbd`).
     /// Default 0.1: at 1.0 the share of the map newly revealed paid more
