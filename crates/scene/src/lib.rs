@@ -15,7 +15,7 @@ pub mod io;
 pub mod split;
 mod surface;
 
-pub use surface::{BaseColour, Filter, LinearTexture, Texture, TextureMap, Wrap};
+pub use surface::{BaseColour, Filter, LinearTexture, Sampler, Texture, TextureMap, Wrap};
 
 use mast_msgs::mpcat40::ClassId;
 use serde::{Deserialize, Serialize};

@@ -203,19 +203,33 @@ impl Wrap {
     }
 }
 
-impl Texture {
+/// Sampling a texture: [`Texture`] from the file's sRGB bytes, or
+/// [`LinearTexture`] from texels converted once; the two give the same
+/// bits for the same texture.
+pub trait Sampler {
+    /// Linear RGB at `N` points at once (a renderer's run of pixels): each
+    /// lane's arithmetic is that of one point alone, so that any `N` gives
+    /// the bits of [`Sampler::sample`].
+    fn sample_lanes<const N: usize>(
+        &self,
+        uv: [[f32; 2]; N],
+        filter: Filter,
+        wrap: [Wrap; 2],
+    ) -> [[f32; 3]; N];
+
     /// Linear RGB at `uv`. Texel centres sit at `(x + ½) / width`, so
-    /// bilinear filtering returns a texel's own colour at its centre.
-    /// A texture with fewer bytes than its size needs samples black.
+    /// bilinear filtering returns a texel's own colour at its centre. A UV
+    /// that is not finite, or a texture with fewer bytes than its size
+    /// needs, samples black.
     #[inline]
-    pub fn sample(&self, uv: [f32; 2], filter: Filter, wrap: [Wrap; 2]) -> [f32; 3] {
+    fn sample(&self, uv: [f32; 2], filter: Filter, wrap: [Wrap; 2]) -> [f32; 3] {
         self.sample_lanes([uv], filter, wrap)[0]
     }
+}
 
-    /// [`Texture::sample`] at `N` points at once (a renderer's run of
-    /// pixels): the same values, with the address arithmetic done in lanes.
+impl Sampler for Texture {
     #[inline]
-    pub fn sample_lanes<const N: usize>(
+    fn sample_lanes<const N: usize>(
         &self,
         uv: [[f32; 2]; N],
         filter: Filter,
@@ -231,7 +245,9 @@ impl Texture {
             [t[px[0] as usize], t[px[1] as usize], t[px[2] as usize], 0.0]
         })
     }
+}
 
+impl Texture {
     /// The texels in linear light, for a renderer that samples this texture
     /// often enough to spend 16 bytes a texel on it (against the file's 3).
     pub fn linear(&self) -> LinearTexture {
@@ -272,8 +288,8 @@ impl Texture {
 /// A [`Texture`] with its texels already in linear light, four floats
 /// each (the fourth is 0): one texel is one 16-byte load and the filter
 /// blends all channels in one vector, instead of three sRGB table lookups
-/// per texel. It samples what [`Texture::sample`] gives, to the bit: the
-/// same table values through the same arithmetic.
+/// per texel. It samples what the [`Texture`] gives, to the bit: the same
+/// table values through the same arithmetic.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinearTexture {
     width: u32,
@@ -281,16 +297,9 @@ pub struct LinearTexture {
     texels: Box<[[f32; 4]]>,
 }
 
-impl LinearTexture {
-    /// [`Texture::sample`] of the texture this was made from.
+impl Sampler for LinearTexture {
     #[inline]
-    pub fn sample(&self, uv: [f32; 2], filter: Filter, wrap: [Wrap; 2]) -> [f32; 3] {
-        self.sample_lanes([uv], filter, wrap)[0]
-    }
-
-    /// [`Texture::sample_lanes`] of the texture this was made from.
-    #[inline]
-    pub fn sample_lanes<const N: usize>(
+    fn sample_lanes<const N: usize>(
         &self,
         uv: [[f32; 2]; N],
         filter: Filter,

@@ -11,7 +11,7 @@
 //! `mast-sim bench`).
 
 use mast_msgs::mpcat40::ClassId;
-use mast_scene::{BaseColour, Filter, LinearTexture, ObjectShape, Scene, Texture, Wrap};
+use mast_scene::{BaseColour, Filter, LinearTexture, ObjectShape, Sampler, Scene, Texture, Wrap};
 use parry3d::bounding_volume::Aabb;
 use parry3d::math::Point;
 use parry3d::partitioning::Qbvh;

@@ -676,7 +676,7 @@ mod tests {
     use crate::io::export::{export_glb_bytes, flat_normal, write_glb};
     use crate::io::test_support::{assert_close, expand, mesh_of, sample_scene};
     use crate::io::{load_scene, load_scene_with_report};
-    use crate::Scene;
+    use crate::{Sampler, Scene};
     use mast_msgs::mpcat40::{CHAIR, TABLE};
     use serde_json::{json, Value};
 
