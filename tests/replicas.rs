@@ -12,10 +12,12 @@
 
 mod common;
 
-use common::watch::{all_advance, watch};
+use common::watch::{all_advance, watch, Seen};
 use common::{free_port, router, Service};
 use mast_msgs::Keys;
 use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 fn args(port: u16, ns: &str, settings: &[&str]) -> Vec<String> {
@@ -30,16 +32,43 @@ fn args(port: u16, ns: &str, settings: &[&str]) -> Vec<String> {
     common::tiny_task_args(&format!("tcp/127.0.0.1:{port}"), ns, &s)
 }
 
+/// What the watching tests start from: a router on a free port, a watch
+/// of every env's messages in namespace `ns`, the services' flags and a
+/// folder for their logs.
+struct Watched {
+    port: u16,
+    _session: zenoh::Session,
+    seen: Arc<Mutex<Seen>>,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    args: Vec<String>,
+    dir: tempfile::TempDir,
+}
+
+impl Watched {
+    async fn new(ns: &str) -> Watched {
+        let port = free_port();
+        let session = router(port).await;
+        let (seen, subs) = watch(&session, &Keys::new(ns).unwrap()).await;
+        Watched {
+            port,
+            _session: session,
+            seen,
+            _subs: subs,
+            args: args(port, ns, &[]),
+            dir: tempfile::tempdir().unwrap(),
+        }
+    }
+
+    /// Where service `name` writes its log.
+    fn log(&self, name: &str) -> PathBuf {
+        self.dir.path().join(format!("{name}.log"))
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn replicas_started_alike_split_the_envs_and_take_over_from_the_dead() {
-    const NS: &str = "e2e/replicas";
-    let port = free_port();
-    let session = router(port).await;
-    let keys = Keys::new(NS).unwrap();
-    let (seen, _subs) = watch(&session, &keys).await;
-    let a = args(port, NS, &[]);
-    let dir = tempfile::tempdir().unwrap();
-    let log = |n: &str| dir.path().join(format!("{n}.log"));
+    let w = Watched::new("e2e/replicas").await;
+    let (seen, a, log) = (w.seen.clone(), w.args.clone(), |n: &str| w.log(n));
     // Identical flags, started together: the two sims race for ids 0..2.
     let mut sims = vec![
         Service::spawn_logged("mast-sim", &a, &log("sim-a")),
@@ -211,13 +240,8 @@ async fn exits(service: &mut Service, log: &std::path::Path, what: &str) -> Stri
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn replicas_whose_settings_disagree_are_refused_and_disturb_nothing() {
     const NS: &str = "e2e/agreement";
-    let port = free_port();
-    let session = router(port).await;
-    let keys = Keys::new(NS).unwrap();
-    let (seen, _subs) = watch(&session, &keys).await;
-    let a = args(port, NS, &[]);
-    let dir = tempfile::tempdir().unwrap();
-    let log = |n: &str| dir.path().join(format!("{n}.log"));
+    let w = Watched::new(NS).await;
+    let (seen, a, log) = (w.seen.clone(), w.args.clone(), |n: &str| w.log(n));
     let mut sim = Service::spawn_logged("mast-sim", &a, &log("sim"));
     let _mapper = Service::spawn_logged("mast-mapper", &a, &log("mapper"));
     let mut policy = Service::spawn_logged("mast-policy", &a, &log("policy"));
@@ -242,8 +266,11 @@ async fn replicas_whose_settings_disagree_are_refused_and_disturb_nothing() {
     ];
     for (bin, setting, name, ours, theirs) in cases {
         let n = bin.trim_start_matches("mast-");
-        let mut odd =
-            Service::spawn_logged(bin, &args(port, NS, &[setting]), &log(&format!("odd-{n}")));
+        let mut odd = Service::spawn_logged(
+            bin,
+            &args(w.port, NS, &[setting]),
+            &log(&format!("odd-{n}")),
+        );
         let text = exits(
             &mut odd,
             &log(&format!("odd-{n}")),
