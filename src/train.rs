@@ -186,8 +186,8 @@ pub fn default_settings(a: &TrainArgs) -> Vec<String> {
 /// use about as much CPU per env step as the learner with its two PPO
 /// passes, and libtorch's threads spin between operations, so a learner
 /// thread per core takes cores the env side needs: on 2 cores one thread
-/// trained MaAST and rgbd 1.14× faster than two (docs/trainer.md, "End to
-/// end").
+/// trained MaAST 1.15× and rgbd 1.11× faster than two, over four runs each
+/// (docs/trainer.md, "End to end").
 pub fn learner_threads(cores: usize) -> usize {
     (cores / 2).max(1)
 }

@@ -410,7 +410,6 @@ impl BaseColour {
 mod tests {
     use super::*;
 
-    /// 2 × 2: black, white / red, 50 % grey (sRGB 188 ≈ linear 0.5).
     #[test]
     fn floor_split_is_f32_floor() {
         let mut xs = vec![
@@ -430,6 +429,7 @@ mod tests {
         }
     }
 
+    /// 2 × 2: black, white / red, 50 % grey (sRGB 188 ≈ linear 0.5).
     fn checker() -> Texture {
         Texture {
             name: "checker".into(),

@@ -665,9 +665,9 @@ struct TriangleTexture {
 /// corners' UVs: `uv = at + [du · d, dv · d]`. Barycentric weights are
 /// linear in the point on the triangle's plane, so their interpolation of
 /// the corners' UVs is one affine map, worked out once; a pixel pays two
-/// dot products for its UV. (The weights are not clamped, as
-/// [`Barycentric::weights`] clamps them: a UV a rounding error outside the
-/// triangle's is still a UV of the texture.)
+/// dot products for its UV. (Unlike [`Barycentric::weights`], the weights
+/// are not clamped: a UV a rounding error outside the triangle's is still
+/// a UV of the texture.)
 #[derive(Debug, Clone, Copy)]
 struct UvMap {
     at: [f32; 2],
