@@ -2,6 +2,7 @@
 //! presets, `paper` (the paper's sizes) and `cpu` (small enough to train on
 //! 2 cores), with the FLOPs each costs per step.
 
+use crate::position::MapPosition;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -188,6 +189,24 @@ pub struct ModelConfig {
     pub small_embed: u32,
     pub visual_cnn: CnnSpec,
     pub map_cnn: CnnSpec,
+    /// How the map Transformer numbers cells for its position embedding
+    /// (`model.map_position`; `rings` is the paper's, `cells` sees
+    /// direction).
+    pub map_position: MapPosition,
+}
+
+/// The `[model]` config section: choices about the network beyond the
+/// variant and the preset. The policy and the trainer both read it, so the
+/// network the policy serves before the first update is the one the
+/// trainer trains.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelSettings {
+    /// The map Transformer's position embedding: `"cells"` (default, one
+    /// per cell: sees direction) or `"rings"` (the paper's Gaussian rings:
+    /// one per distance, blind to direction). docs/model.md, "Map
+    /// position", has the measurements behind the default.
+    pub map_position: MapPosition,
 }
 
 /// Number of actions (STOP, FORWARD, LEFT, RIGHT).
@@ -218,6 +237,7 @@ impl ModelConfig {
                 small_embed: 32,
                 visual_cnn: CnnSpec::SIMPLE,
                 map_cnn: CnnSpec::MAP,
+                map_position: MapPosition::default(),
             },
             // 64² images, the mapper's default 8-cell map (64 tokens of
             // 0.5 m: ±2 m around the agent), N_h 128 and a 64-wide
@@ -237,8 +257,15 @@ impl ModelConfig {
                 small_embed: 32,
                 visual_cnn: CnnSpec::SIMPLE,
                 map_cnn: CnnSpec::SMALL_MAP,
+                map_position: MapPosition::default(),
             },
         }
+    }
+
+    /// This config with the `[model]` section's choices applied.
+    pub fn with_settings(mut self, settings: &ModelSettings) -> ModelConfig {
+        self.map_position = settings.map_position;
+        self
     }
 
     /// Channels of the map input: classes, or the 3 occupancy states.

@@ -15,6 +15,10 @@
 //! `value` `[B,1]`, `h1` `[1,B,N_h]`, and for the Transformer variants
 //! `attention` `[B,heads,T,T]` (last layer).
 //!
+//! Both branches enter the fusion through a LayerNorm of their own
+//! (`fuse.ln_visual`, `fuse.ln_map`), so the image and the map start at the
+//! same scale whatever their encoders (docs/model.md, "Balanced branches").
+//!
 //! Weights come from a [`ParamSource`] by name, so the same writer exports
 //! seeded random weights ([`SeededInit`]) or trained ones ([`NamedWeights`]).
 //! Linear weights are `[in, out]` (x·W + b); convolutions `[out, in, k, k]`;
@@ -22,7 +26,6 @@
 
 use crate::config::{CnnSpec, MapEncoder, ModelConfig, GOAL_FEATURES, NUM_ACTIONS, PREV_ACTIONS};
 use crate::onnx::{data_type::FLOAT, data_type::INT64, Attr, Dim, GraphBuilder};
-use crate::position::position_index;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use std::collections::BTreeMap;
@@ -32,9 +35,18 @@ use std::collections::BTreeMap;
 pub enum Init {
     /// Uniform in `[-bound, bound]`.
     Uniform(f32),
+    /// Normal with mean 0 and this standard deviation (BERT's 0.02 for the
+    /// map Transformer).
+    Normal(f32),
     /// Every element equal.
     Constant(f32),
 }
+
+/// Standard deviation of the map Transformer's weights and embeddings at
+/// initialisation, with zero biases: BERT's, so attention and the
+/// feed-forward start near the identity of the residual path and the
+/// embedding LayerNorm sets the tokens' scale.
+pub const TRANSFORMER_INIT_STD: f32 = 0.02;
 
 /// A parameter the network needs.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,7 +70,8 @@ pub trait ParamSource {
     fn values(&mut self, spec: &ParamSpec) -> Result<Vec<f32>, ModelError>;
 }
 
-/// Seeded random initialisation (PyTorch's default bounds).
+/// Seeded random initialisation (PyTorch's default bounds; normal values by
+/// Box–Muller, so they are the same on every platform).
 pub struct SeededInit(Pcg64Mcg);
 
 impl SeededInit {
@@ -73,6 +86,15 @@ impl ParamSource for SeededInit {
         Ok(match spec.init {
             Init::Constant(c) => vec![c; n],
             Init::Uniform(b) => (0..n).map(|_| self.0.random_range(-b..=b)).collect(),
+            Init::Normal(std) => (0..n)
+                .map(|_| {
+                    // u1 in (0, 1] keeps the logarithm finite.
+                    let u1: f64 = 1.0 - self.0.random_range(0.0..1.0);
+                    let u2: f64 = self.0.random_range(0.0..1.0);
+                    let z = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                    (z * std as f64) as f32
+                })
+                .collect(),
         })
     }
 }
@@ -160,6 +182,27 @@ impl Net<'_> {
         Ok(self.g.op("Add", &[&y, &b], &format!("{name}.out"), &[]))
     }
 
+    /// A linear map with the map Transformer's init: normal weights of
+    /// [`TRANSFORMER_INIT_STD`], zero biases.
+    fn linear_normal(
+        &mut self,
+        x: &str,
+        name: &str,
+        input: usize,
+        output: usize,
+    ) -> Result<String, ModelError> {
+        let w = self.param(
+            &format!("{name}.weight"),
+            &[input, output],
+            Init::Normal(TRANSFORMER_INIT_STD),
+        )?;
+        let b = self.param(&format!("{name}.bias"), &[output], Init::Constant(0.0))?;
+        let y = self
+            .g
+            .op("MatMul", &[x, &w], &format!("{name}.matmul"), &[]);
+        Ok(self.g.op("Add", &[&y, &b], &format!("{name}.out"), &[]))
+    }
+
     fn relu(&mut self, x: &str) -> String {
         self.g.op("Relu", &[x], &format!("{x}.relu"), &[])
     }
@@ -228,7 +271,7 @@ impl Net<'_> {
     }
 }
 
-/// LayerNorm epsilon of the map Transformer.
+/// LayerNorm epsilon (the map Transformer's and the fusion's).
 pub const LN_EPS: f32 = 1e-5;
 
 /// The exported model and what went into it.
@@ -307,9 +350,11 @@ pub fn export(cfg: &ModelConfig, source: &mut dyn ParamSource) -> Result<Exporte
                     emb
                 }
             };
+            let r_norm = net.layer_norm(&r_emb, "fuse.ln_visual", h)?;
+            let m_norm = net.layer_norm(&m_emb, "fuse.ln_map", h)?;
             let cat = net.g.op(
                 "Concat",
-                &[&r_emb, &m_emb],
+                &[&r_norm, &m_norm],
                 "fuse.in",
                 &[("axis", Attr::Int(1))],
             );
@@ -411,8 +456,9 @@ pub fn export(cfg: &ModelConfig, source: &mut dyn ParamSource) -> Result<Exporte
 }
 
 /// The map Transformer: bag of class embeddings + positional embedding of
-/// `P`, BERT-style post-LN layers with a per-cell (1×1-convolution)
-/// feed-forward, mean-pooled over both spatial axes. Returns the embedding
+/// `P` ([`crate::position::MapPosition`]), LayerNorm of the sum (BERT's
+/// embedding LayerNorm), BERT-style post-LN layers with a per-cell
+/// (1×1-convolution) feed-forward, mean-pooled over both spatial axes. Returns the embedding
 /// `[B, N_h]` and the last layer's attention `[B, heads, T, T]`.
 fn transformer(
     net: &mut Net,
@@ -423,7 +469,7 @@ fn transformer(
     let (s, d, heads) = (cfg.map_side as i64, cfg.embed as usize, cfg.heads as i64);
     let t = s * s;
     let dh = d as i64 / heads;
-    let (pos, npos) = position_index(cfg.map_side);
+    let (pos, npos) = cfg.map_position.index(cfg.map_side);
     let cells = net.g.op(
         "Transpose",
         &[map],
@@ -432,12 +478,16 @@ fn transformer(
     );
     let shape_btc = net.shape("map.shape_btc", &[0, t, ch as i64]);
     let cells = net.g.op("Reshape", &[&cells, &shape_btc], "map.cells", &[]);
-    let class_emb = net.param("map.class_embedding", &[ch, d], Init::Uniform(0.05))?;
+    let class_emb = net.param(
+        "map.class_embedding",
+        &[ch, d],
+        Init::Normal(TRANSFORMER_INIT_STD),
+    )?;
     let bag = net.g.op("MatMul", &[&cells, &class_emb], "map.bag", &[]);
     let pos_table = net.param(
         "map.position_embedding",
         &[npos as usize, d],
-        Init::Uniform(0.05),
+        Init::Normal(TRANSFORMER_INIT_STD),
     )?;
     let pos_idx: Vec<i64> = pos.iter().map(|&p| p as i64).collect();
     let pos_idx = net.g.init_i64("map.position_index", &[t], &pos_idx);
@@ -447,7 +497,8 @@ fn transformer(
         "map.pos",
         &[("axis", Attr::Int(0))],
     );
-    let mut x = net.g.op("Add", &[&bag, &pos_emb], "map.x0", &[]);
+    let sum = net.g.op("Add", &[&bag, &pos_emb], "map.x0", &[]);
+    let mut x = net.layer_norm(&sum, "map.embed_ln", d)?;
     let split = net.shape("map.shape_bthd", &[0, t, heads, dh]);
     let merge = net.shape("map.shape_btd", &[0, t, d as i64]);
     let scale = net
@@ -461,9 +512,9 @@ fn transformer(
     let mut probs = String::new();
     for l in 0..cfg.layers {
         let p = format!("map.layer{l}");
-        let q = net.linear(&x, &format!("{p}.q"), d, d)?;
-        let k = net.linear(&x, &format!("{p}.k"), d, d)?;
-        let v = net.linear(&x, &format!("{p}.v"), d, d)?;
+        let q = net.linear_normal(&x, &format!("{p}.q"), d, d)?;
+        let k = net.linear_normal(&x, &format!("{p}.k"), d, d)?;
+        let v = net.linear_normal(&x, &format!("{p}.v"), d, d)?;
         let heads_of = |net: &mut Net, y: &str, perm: Vec<i64>, name: String| {
             let r = net
                 .g
@@ -494,12 +545,12 @@ fn transformer(
         let ctx = net
             .g
             .op("Reshape", &[&ctx, &merge], &format!("{p}.ctx_m"), &[]);
-        let o = net.linear(&ctx, &format!("{p}.o"), d, d)?;
+        let o = net.linear_normal(&ctx, &format!("{p}.o"), d, d)?;
         let res = net.g.op("Add", &[&x, &o], &format!("{p}.res1"), &[]);
         let h1 = net.layer_norm(&res, &format!("{p}.ln1"), d)?;
         // Feed-forward as 1×1 convolutions: the same linear map on every cell.
         let f = cfg.feed_forward as usize;
-        let a = net.linear(&h1, &format!("{p}.ff1"), d, f)?;
+        let a = net.linear_normal(&h1, &format!("{p}.ff1"), d, f)?;
         // GELU(a) = 0.5·a·(1 + erf(a/√2)).
         let z = net
             .g
@@ -508,7 +559,7 @@ fn transformer(
         let z = net.g.op("Add", &[&z, &one], &format!("{p}.gelu.1p"), &[]);
         let z = net.g.op("Mul", &[&a, &z], &format!("{p}.gelu.az"), &[]);
         let z = net.g.op("Mul", &[&z, &half], &format!("{p}.gelu"), &[]);
-        let f2 = net.linear(&z, &format!("{p}.ff2"), f, d)?;
+        let f2 = net.linear_normal(&z, &format!("{p}.ff2"), f, d)?;
         let res = net.g.op("Add", &[&h1, &f2], &format!("{p}.res2"), &[]);
         x = net.layer_norm(&res, &format!("{p}.ln2"), d)?;
     }
@@ -544,6 +595,27 @@ mod tests {
             a.params, c.params,
             "the graph does not depend on the weights"
         );
+    }
+
+    #[test]
+    fn the_map_transformer_starts_as_bert_does() {
+        let cfg = ModelConfig::preset(Variant::Mast, Preset::Cpu);
+        let mut init = SeededInit::new(0);
+        for spec in param_specs(&cfg).unwrap() {
+            let v = init.values(&spec).unwrap();
+            let n = v.len() as f64;
+            let mean = v.iter().map(|&x| x as f64).sum::<f64>() / n;
+            let std = (v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n).sqrt();
+            let name = spec.name.as_str();
+            let transformer = name.starts_with("map.") && !name.starts_with("map.proj");
+            if transformer && name.ends_with(".bias") && !name.contains("_ln") && !name.contains(".ln") {
+                assert!(v.iter().all(|&x| x == 0.0), "{name}: zero biases");
+            } else if transformer && (name.ends_with(".weight") || name.ends_with("_embedding")) {
+                // 4096+ values: the sample std is within 5 % of 0.02.
+                assert!(mean.abs() < 2e-3, "{name}: mean {mean}");
+                assert!((std / 0.02 - 1.0).abs() < 0.05, "{name}: std {std}");
+            }
+        }
     }
 
     #[test]
@@ -645,11 +717,24 @@ mod tests {
                 .unwrap()
                 .shape
         };
+        assert_eq!(rows(16), vec![256, 64], "cells: one row per cell");
+        let rings = |side: u32| {
+            let mut cfg = ModelConfig::preset(Variant::Mast, Preset::Cpu);
+            cfg.map_side = side;
+            cfg.map_position = crate::MapPosition::Rings;
+            param_specs(&cfg)
+                .unwrap()
+                .into_iter()
+                .find(|p| p.name == "map.position_embedding")
+                .unwrap()
+                .shape
+        };
         assert_eq!(
-            rows(16),
+            rings(16),
             vec![32, 64],
-            "one row per distinct kernel value of a 16×16 map"
+            "rings: one row per distinct kernel value of a 16×16 map"
         );
-        assert_eq!(rows(8), vec![9, 64], "and of the cpu preset's 8×8 map");
+        assert_eq!(rings(8), vec![9, 64], "and of the cpu preset's 8×8 map");
+        assert_eq!(rows(8), vec![64, 64]);
     }
 }

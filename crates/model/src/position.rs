@@ -1,16 +1,85 @@
-//! The map Transformer's positional index `P` (paper §III-C): a Gaussian
-//! kernel of scale `r/2` centred on the agent over the `2r × 2r` map, each
-//! distinct kernel value numbered by a consecutive integer, nearest first.
+//! The map Transformer's positional index `P`: which learned position
+//! embedding each map cell adds to its token.
+//!
+//! Two forms ([`MapPosition`]):
+//! - **`rings`**, the paper's (§III-C) to the letter: a Gaussian kernel of
+//!   scale `r/2` centred on the agent over the `2r × 2r` map, each distinct
+//!   kernel value numbered by a consecutive integer, nearest first. The
+//!   kernel is isotropic, so cells at one distance share an index: with a
+//!   per-cell feed-forward and mean pooling, the encoder then sees the map
+//!   only as a set of (content, ring) pairs and cannot tell left from right
+//!   or ahead from behind (`crates/model/tests/direction.rs` shows it).
+//! - **`cells`**: one index per cell, so a token knows where it is: the
+//!   most general direction-aware form, as fine near the agent as the map
+//!   itself, for `side²` rows of parameters (64 on the cpu preset). Rings
+//!   crossed with angular sectors would keep the paper's kernel but add a
+//!   sector count to choose, and on an 8 × 8 map still merge cells.
 //!
 //! The agent sits at the map's centre, between cells `r−1` and `r`, so the
 //! offset of cell `i` from it is `i + ½ − r`. Kernel values are equal exactly
-//! when squared distances are, so indices come from the integer
-//! `(2i+1−2r)² + (2j+1−2r)²` and never from float comparisons: cells at the
-//! same distance share an index, and the index is symmetric under flips and
-//! transposition.
+//! when squared distances are, so ring indices come from the integer
+//! `(2i+1−2r)² + (2j+1−2r)²` and never from float comparisons.
 
-/// `P` for a `side × side` map (row-major), and the number of distinct
-/// indices.
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// How map cells are numbered for the position embedding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MapPosition {
+    /// The paper's Gaussian rings: one index per distance from the agent
+    /// (blind to direction).
+    Rings,
+    /// One index per cell (sees direction). The default: docs/model.md,
+    /// "Map position", has the measurements.
+    #[default]
+    Cells,
+}
+
+impl MapPosition {
+    pub const ALL: [MapPosition; 2] = [MapPosition::Rings, MapPosition::Cells];
+
+    /// The config name (`rings`, `cells`).
+    pub fn name(self) -> &'static str {
+        match self {
+            MapPosition::Rings => "rings",
+            MapPosition::Cells => "cells",
+        }
+    }
+
+    /// `P` for a `side × side` map (row-major), and the number of distinct
+    /// indices (rows of the position embedding).
+    pub fn index(self, side: u32) -> (Vec<u32>, u32) {
+        match self {
+            MapPosition::Rings => position_index(side),
+            MapPosition::Cells => ((0..side * side).collect(), side * side),
+        }
+    }
+}
+
+impl fmt::Display for MapPosition {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for MapPosition {
+    type Err = crate::config::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        MapPosition::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| crate::config::UnknownName {
+                what: "map position",
+                name: s.to_string(),
+                expected: MapPosition::ALL.map(|p| p.name()).join(", "),
+            })
+    }
+}
+
+/// The paper's `P` for a `side × side` map (row-major): the Gaussian rings,
+/// and the number of distinct indices.
 pub fn position_index(side: u32) -> (Vec<u32>, u32) {
     let s = side as i64;
     let d2 = |i: i64, j: i64| (2 * i + 1 - s).pow(2) + (2 * j + 1 - s).pow(2);
@@ -81,5 +150,17 @@ mod tests {
         assert_eq!(position_index(4).1, 3);
         assert_eq!(position_index(16).1, 32);
         assert_eq!(position_index(32).1, 109);
+    }
+
+    #[test]
+    fn cells_number_every_cell_and_names_round_trip() {
+        let (p, n) = MapPosition::Cells.index(8);
+        assert_eq!(n, 64);
+        assert_eq!(p, (0..64).collect::<Vec<u32>>());
+        assert_eq!(MapPosition::Rings.index(8), position_index(8));
+        for m in MapPosition::ALL {
+            assert_eq!(m.name().parse::<MapPosition>().unwrap(), m);
+        }
+        assert!("ring".parse::<MapPosition>().unwrap_err().to_string().contains("cells"));
     }
 }

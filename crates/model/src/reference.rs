@@ -8,7 +8,6 @@
 
 use crate::config::{CnnSpec, MapEncoder, ModelConfig, GOAL_FEATURES, NUM_ACTIONS, PREV_ACTIONS};
 use crate::network::{ModelError, NamedWeights, LN_EPS};
-use crate::position::position_index;
 
 /// The network's inputs, flattened row-major, with the shapes of the ONNX
 /// model's inputs.
@@ -43,6 +42,26 @@ pub struct Outputs {
     pub attention: Option<Vec<f32>>,
 }
 
+/// The encoders' outputs, `[B,N_h]` each, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Branches {
+    /// f_CNN's output.
+    pub visual: Vec<f32>,
+    /// What enters the fusion layer (map variants).
+    pub fusion: Option<Fusion>,
+}
+
+/// The map branch and the fusion layer's input, `[B,N_h]` each.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fusion {
+    /// f_MAP's output.
+    pub map: Vec<f32>,
+    /// `fuse.ln_visual` of [`Branches::visual`]: the input's first half.
+    pub visual_normed: Vec<f32>,
+    /// `fuse.ln_map` of [`Fusion::map`]: the input's second half.
+    pub map_normed: Vec<f32>,
+}
+
 /// Runs the network of `cfg` with `weights` (named as [`crate::param_specs`]
 /// lists them) on `inputs`.
 pub fn forward(
@@ -50,6 +69,15 @@ pub fn forward(
     weights: &NamedWeights,
     inputs: &Inputs,
 ) -> Result<Outputs, ModelError> {
+    forward_with_branches(cfg, weights, inputs).map(|(out, _)| out)
+}
+
+/// [`forward`], with the encoders' outputs and what entered the fusion.
+pub fn forward_with_branches(
+    cfg: &ModelConfig,
+    weights: &NamedWeights,
+    inputs: &Inputs,
+) -> Result<(Outputs, Branches), ModelError> {
     cfg.validate().map_err(ModelError::Config)?;
     let w = Weights(weights);
     let b = inputs.batch;
@@ -98,6 +126,7 @@ pub fn forward(
 
     // f_MAP and fusion.
     let mut attention = None;
+    let mut fusion = None;
     let fused = match (cfg.variant.map(), map) {
         (Some((_, enc)), Some((ch, m))) => {
             let m_emb = match enc {
@@ -110,11 +139,19 @@ pub fn forward(
                     emb
                 }
             };
-            let cat = concat_rows(&[(&r_emb, h), (&m_emb, h)], b);
+            // Each branch through its own LayerNorm, then side by side.
+            let r_norm = layer_norm(&w, "fuse.ln_visual", &r_emb, h)?;
+            let m_norm = layer_norm(&w, "fuse.ln_map", &m_emb, h)?;
+            let cat = concat_rows(&[(&r_norm, h), (&m_norm, h)], b);
             let y = linear(&w, "fuse", &cat, b, 2 * h, h)?;
+            fusion = Some(Fusion {
+                map: m_emb,
+                visual_normed: r_norm,
+                map_normed: m_norm,
+            });
             relu(y)
         }
-        _ => r_emb,
+        _ => r_emb.clone(),
     };
 
     // Previous-action and goal embeddings.
@@ -137,12 +174,18 @@ pub fn forward(
     // Heads.
     let logits = linear(&w, "actor", &h1, b, h, NUM_ACTIONS as usize)?;
     let value = linear(&w, "critic", &h1, b, h, 1)?;
-    Ok(Outputs {
-        logits,
-        value,
-        h1,
-        attention,
-    })
+    Ok((
+        Outputs {
+            logits,
+            value,
+            h1,
+            attention,
+        },
+        Branches {
+            visual: r_emb,
+            fusion,
+        },
+    ))
 }
 
 fn check_len<T>(name: &str, v: &[T], want: usize) -> Result<(), ModelError> {
@@ -364,12 +407,12 @@ fn transformer(
         cfg.feed_forward as usize,
     );
     let dh = d / heads;
-    let (pos, npos) = position_index(cfg.map_side);
+    let (pos, npos) = cfg.map_position.index(cfg.map_side);
     let class_emb = w.get("map.class_embedding", &[ch, d])?;
     let pos_table = w.get("map.position_embedding", &[npos as usize, d])?;
 
-    // Tokens: cells in row-major order; each is Σ_classes present × class
-    // embedding + the positional embedding of its index P.
+    // Tokens: cells in row-major order; each is the LayerNorm of Σ_classes
+    // present × class embedding + the positional embedding of its index P.
     let mut x = vec![0f32; batch * t * d];
     for b in 0..batch {
         for cell in 0..t {
@@ -387,6 +430,8 @@ fn transformer(
             }
         }
     }
+
+    let mut x = layer_norm(w, "map.embed_ln", &x, d)?;
 
     let scale = 1.0 / (dh as f32).sqrt();
     let mut probs = vec![0f32; batch * heads * t * t];

@@ -8,33 +8,18 @@
 //! value, h1, attention) must agree within 1e-4.
 
 mod common;
-use common::python;
+use common::{run_onnx_runtime, seeded_weights};
 
-use mast_model::network::{NamedWeights, ParamSource, SeededInit};
+use mast_model::network::SeededInit;
 use mast_model::reference::{forward, Inputs, Outputs};
-use mast_model::{export, param_specs, ModelConfig, Preset, Variant};
+use mast_model::{export, ModelConfig, Preset, Variant};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use std::path::Path;
-use std::process::Command;
 
 const TOLERANCE: f32 = 1e-4;
 const BATCH: usize = 3;
 /// Factor on the actor's seeded weights (see `parity`).
 const ACTOR_GAIN: f32 = 100.0;
-
-/// Seeded weights, drawn in the order of `param_specs` (as `export` would).
-fn seeded_weights(cfg: &ModelConfig, seed: u64) -> NamedWeights {
-    let mut init = SeededInit::new(seed);
-    let mut named = NamedWeights::default();
-    for spec in param_specs(cfg).unwrap() {
-        let values = init.values(&spec).unwrap();
-        named
-            .0
-            .insert(spec.name.clone(), (spec.shape.clone(), values));
-    }
-    named
-}
 
 fn random_inputs(cfg: &ModelConfig, seed: u64) -> Inputs {
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
@@ -74,87 +59,6 @@ fn random_inputs(cfg: &ModelConfig, seed: u64) -> Inputs {
         h0,
         not_done: vec![1.0, 0.0, 1.0],
     }
-}
-
-fn write_f32(path: &Path, v: &[f32]) {
-    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
-    std::fs::write(path, bytes).unwrap();
-}
-
-fn read_f32(path: &Path) -> Vec<f32> {
-    std::fs::read(path)
-        .unwrap()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-        .collect()
-}
-
-/// ONNX Runtime's outputs by name: (shape, values).
-fn run_onnx_runtime(
-    cfg: &ModelConfig,
-    model: &[u8],
-    inputs: &Inputs,
-) -> Vec<(String, Vec<usize>, Vec<f32>)> {
-    let dir = tempfile::tempdir().unwrap();
-    let model_path = dir.path().join("model.onnx");
-    std::fs::write(&model_path, model).unwrap();
-    let (b, img, h) = (inputs.batch, cfg.image_size as usize, cfg.hidden as usize);
-    let mut manifest = Vec::new();
-    let mut f32_input = |name: &str, shape: Vec<usize>, v: &[f32]| {
-        let file = format!("{name}.bin");
-        write_f32(&dir.path().join(&file), v);
-        manifest
-            .push(serde_json::json!({"name": name, "shape": shape, "dtype": "f32", "file": file}));
-    };
-    f32_input("rgbd", vec![b, 4, img, img], &inputs.rgbd);
-    if let (Some(map), Some(c)) = (&inputs.map, cfg.map_channels()) {
-        let s = cfg.map_side as usize;
-        f32_input("map", vec![b, c as usize, s, s], map);
-    }
-    f32_input("goal", vec![b, 3], &inputs.goal);
-    f32_input("h0", vec![1, b, h], &inputs.h0);
-    f32_input("not_done", vec![b, 1], &inputs.not_done);
-    let bytes: Vec<u8> = inputs
-        .prev_action
-        .iter()
-        .flat_map(|x| x.to_le_bytes())
-        .collect();
-    std::fs::write(dir.path().join("prev_action.bin"), bytes).unwrap();
-    manifest.push(serde_json::json!({"name": "prev_action", "shape": [b], "dtype": "i64", "file": "prev_action.bin"}));
-    std::fs::write(
-        dir.path().join("inputs.json"),
-        serde_json::to_vec(&manifest).unwrap(),
-    )
-    .unwrap();
-
-    let out = Command::new(python())
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/run_onnx.py"))
-        .arg(&model_path)
-        .arg(dir.path())
-        .output()
-        .expect("python runs");
-    assert!(
-        out.status.success(),
-        "run_onnx.py failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    let listed: Vec<serde_json::Value> =
-        serde_json::from_slice(&std::fs::read(dir.path().join("outputs.json")).unwrap()).unwrap();
-    listed
-        .iter()
-        .map(|o| {
-            let shape: Vec<usize> = o["shape"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|d| d.as_u64().unwrap() as usize)
-                .collect();
-            let values = read_f32(&dir.path().join(o["file"].as_str().unwrap()));
-            assert_eq!(values.len(), shape.iter().product::<usize>());
-            (o["name"].as_str().unwrap().to_string(), shape, values)
-        })
-        .collect()
 }
 
 /// Runs both on one config; returns the largest difference per output.
@@ -276,4 +180,11 @@ fn mast_paper_matches_onnx_runtime() {
 #[test]
 fn rgbd_occ_paper_matches_onnx_runtime() {
     preset(Variant::RgbdOcc, Preset::Paper);
+}
+
+#[test]
+fn mast_cpu_with_rings_matches_onnx_runtime() {
+    let mut cfg = ModelConfig::preset(Variant::Mast, Preset::Cpu);
+    cfg.map_position = mast_model::MapPosition::Rings;
+    check(Variant::Mast, Preset::Cpu, cfg);
 }

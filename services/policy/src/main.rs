@@ -75,7 +75,7 @@ fn main() -> ExitCode {
             seed,
             out,
         } => export(
-            &ModelConfig::preset(variant, preset),
+            &ModelConfig::preset(variant, preset).with_settings(&cfg.model),
             &mut SeededInit::new(seed),
         )
         .map_err(|e| e.to_string())

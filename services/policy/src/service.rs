@@ -18,7 +18,7 @@ use crate::agent::{AgentKind, Loaded, Policy};
 use crate::runtime::PolicySession;
 use mast_bus::replica::routed_to;
 use mast_bus::{BusConfig, BusError, EnvFeed, FeedTopic, Node, Rejects, Routed};
-use mast_model::{export, ModelConfig, Preset, SeededInit, Variant};
+use mast_model::{export, ModelConfig, ModelSettings, Preset, SeededInit, Variant};
 use mast_msgs::{decode, ActionMsg, MapMsg, Observation, SyncSchedule, WeightsMsg};
 use mast_msgs::{ServiceState, Serving, Settings, SyncServing};
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
@@ -103,6 +103,9 @@ pub struct PolicyServiceConfig {
     pub run_id: String,
     pub bus: BusConfig,
     pub policy: PolicyConfig,
+    /// The network's choices beyond variant and preset (shared with the
+    /// trainer, which reads the same section).
+    pub model: ModelSettings,
     /// Status heartbeat period, ms. Default 1000.
     pub status_period_ms: u64,
     /// Rerun logging (off by default).
@@ -115,6 +118,7 @@ impl Default for PolicyServiceConfig {
             run_id: "run-0".into(),
             bus: BusConfig::default(),
             policy: PolicyConfig::default(),
+            model: ModelSettings::default(),
             status_period_ms: 1000,
             telemetry: TelemetryConfig::default(),
         }
@@ -124,14 +128,15 @@ impl Default for PolicyServiceConfig {
 /// Lower-case hex SHA-256 (the weights checksum, defined with the message).
 pub use mast_msgs::sha256_hex;
 
-/// The start model: the configured file, or seeded weights of the variant.
-pub fn start_model(cfg: &PolicyConfig) -> Result<Vec<u8>, String> {
+/// The start model: the configured file, or seeded weights of the variant
+/// (with the `[model]` section's choices).
+pub fn start_model(cfg: &PolicyConfig, model: &ModelSettings) -> Result<Vec<u8>, String> {
     match &cfg.model {
         Some(path) => {
             std::fs::read(path).map_err(|e| format!("policy.model {}: {e}", path.display()))
         }
         None => export(
-            &ModelConfig::preset(cfg.variant, cfg.preset),
+            &ModelConfig::preset(cfg.variant, cfg.preset).with_settings(model),
             &mut SeededInit::new(cfg.init_seed),
         )
         .map(|m| m.bytes)
@@ -348,7 +353,7 @@ pub async fn run(
     let p = cfg.policy.clone();
     let mut start = None;
     let model = if p.agent == AgentKind::Learned {
-        let bytes = start_model(&p).map_err(BusError::Service)?;
+        let bytes = start_model(&p, &cfg.model).map_err(BusError::Service)?;
         start = Some((0, sha256_hex(&bytes)));
         let threads = p.threads;
         let session = tokio::task::spawn_blocking(move || PolicySession::new(&bytes, threads))

@@ -126,6 +126,48 @@ pub fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
     })
 }
 
+/// A checkpoint's network and trained weights (for inspection and export).
+pub fn read_weights(dir: &Path) -> Result<(ModelConfig, NamedWeights), CheckpointError> {
+    let state = read_state(dir)?;
+    let (weights, _) = read_tensors(dir, &state.model)?;
+    Ok((state.model, weights))
+}
+
+/// Every tensor of `dir`'s `weights.safetensors` by name, checked against
+/// the network of `cfg` (three per parameter: the value and Adam's two
+/// moments), and the parameters' values by name.
+fn read_tensors(
+    dir: &Path,
+    cfg: &ModelConfig,
+) -> Result<(NamedWeights, std::collections::BTreeMap<String, Tensor>), CheckpointError> {
+    let path = dir.join("weights.safetensors");
+    let invalid = |reason: String| CheckpointError::Invalid {
+        path: path.clone(),
+        reason,
+    };
+    let specs = mast_model::param_specs(cfg).map_err(|e| invalid(e.to_string()))?;
+    let tensors = Tensor::read_safetensors(&path).map_err(|e| invalid(e.to_string()))?;
+    let by_name: std::collections::BTreeMap<String, Tensor> = tensors.into_iter().collect();
+    let expected = 3 * specs.len();
+    if by_name.len() != expected {
+        return Err(invalid(format!(
+            "{} tensors, the network needs {expected}",
+            by_name.len()
+        )));
+    }
+    let mut weights = NamedWeights::default();
+    for spec in specs {
+        let key = format!("param/{}", spec.name);
+        let t = by_name
+            .get(&key)
+            .ok_or_else(|| invalid(format!("`{key}` is missing")))?;
+        let values =
+            Vec::<f32>::try_from(&t.reshape([-1])).map_err(|e| invalid(format!("`{key}`: {e}")))?;
+        weights.0.insert(spec.name, (spec.shape, values));
+    }
+    Ok((weights, by_name))
+}
+
 /// Restores `learner`'s parameters, Adam state and counters from `dir`.
 pub fn load_into(dir: &Path, learner: &mut Learner) -> Result<CheckpointState, CheckpointError> {
     let state = read_state(dir)?;
@@ -133,35 +175,28 @@ pub fn load_into(dir: &Path, learner: &mut Learner) -> Result<CheckpointState, C
         return Err(CheckpointError::Invalid {
             path: dir.to_path_buf(),
             reason: format!(
-                "it holds a {} network ({}-wide), the trainer is configured for {} ({}-wide)",
+                "it holds a {} network ({}-wide, map position {}), the trainer is configured for {} ({}-wide, map position {})",
                 state.model.variant,
                 state.model.hidden,
+                state.model.map_position,
                 learner.net.config().variant,
-                learner.net.config().hidden
+                learner.net.config().hidden,
+                learner.net.config().map_position
             ),
         });
     }
+    let (weights, by_name) = read_tensors(dir, learner.net.config())?;
     let path = dir.join("weights.safetensors");
     let invalid = |reason: String| CheckpointError::Invalid {
         path: path.clone(),
         reason,
     };
-    let tensors = Tensor::read_safetensors(&path).map_err(|e| invalid(e.to_string()))?;
-    let by_name: std::collections::BTreeMap<String, Tensor> = tensors.into_iter().collect();
-    let expected = 3 * learner.net.named_parameters().len();
-    if by_name.len() != expected {
-        return Err(invalid(format!(
-            "{} tensors, the network needs {expected}",
-            by_name.len()
-        )));
-    }
     let get = |key: String| -> Result<Vec<f32>, CheckpointError> {
         let t = by_name
             .get(&key)
             .ok_or_else(|| invalid(format!("`{key}` is missing")))?;
         Vec::<f32>::try_from(&t.reshape([-1])).map_err(|e| invalid(format!("`{key}`: {e}")))
     };
-    let mut weights = NamedWeights::default();
     let names: Vec<(String, Vec<usize>)> = learner
         .net
         .named_parameters()
@@ -173,11 +208,6 @@ pub fn load_into(dir: &Path, learner: &mut Learner) -> Result<CheckpointState, C
             )
         })
         .collect();
-    for (name, shape) in &names {
-        weights
-            .0
-            .insert(name.clone(), (shape.clone(), get(format!("param/{name}"))?));
-    }
     learner
         .net
         .load_weights(&weights)

@@ -11,7 +11,6 @@
 
 use mast_model::config::{CnnSpec, MapEncoder, GOAL_FEATURES};
 use mast_model::network::LN_EPS;
-use mast_model::position::position_index;
 use mast_model::{
     export, param_specs, Exported, ModelConfig, ModelError, NamedWeights, ParamSource,
 };
@@ -78,7 +77,7 @@ impl PolicyNet {
             order.push(spec.name.clone());
             params.insert(spec.name, t);
         }
-        let (pos, _) = position_index(cfg.map_side);
+        let (pos, _) = cfg.map_position.index(cfg.map_side);
         let pos: Vec<i64> = pos.iter().map(|&p| p as i64).collect();
         Ok(PolicyNet {
             cfg: cfg.clone(),
@@ -196,13 +195,17 @@ impl PolicyNet {
         let t = (cfg.map_side * cfg.map_side) as i64;
         let (d, heads) = (cfg.embed as i64, cfg.heads as i64);
         let dh = d / heads;
-        // Tokens: cells row-major; the bag of classes times the class
-        // embedding, plus the positional embedding of the cell's index P.
+        // Tokens: cells row-major; the LayerNorm of the bag of classes times
+        // the class embedding plus the positional embedding of the cell's
+        // index P.
         let cells = map.reshape([n, c, t]).transpose(1, 2);
         let pos = self
             .p("map.position_embedding")
             .index_select(0, &self.position);
-        let mut x = cells.matmul(self.p("map.class_embedding")) + pos;
+        let mut x = self.layer_norm(
+            &(cells.matmul(self.p("map.class_embedding")) + pos),
+            "map.embed_ln",
+        );
         let scale = 1.0 / (dh as f64).sqrt();
         let mut probs = None;
         for l in 0..cfg.layers {
@@ -307,7 +310,9 @@ impl PolicyNet {
                         emb
                     }
                 };
-                self.linear(&Tensor::cat(&[r_emb, m_emb], 1), "fuse").relu()
+                let r = self.layer_norm(&r_emb, "fuse.ln_visual");
+                let m = self.layer_norm(&m_emb, "fuse.ln_map");
+                self.linear(&Tensor::cat(&[r, m], 1), "fuse").relu()
             }
             (None, None) => r_emb,
             _ => panic!("the map input must be present exactly for the map variants"),
