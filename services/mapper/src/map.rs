@@ -49,9 +49,11 @@ pub struct MapperConfig {
     /// Default 1.5: the agent's height (the nav grid's `agent_height`).
     pub obstacle_height: f32,
     /// Points up to this height enter the semantic map (floor and obstacle
-    /// points included); higher ones (ceiling, ceiling lights) are ignored,
-    /// metres. Default 2.2: above door heads and window tops (2.1 m), below
-    /// the 2.6 m ceiling.
+    /// points included); higher ones are ignored, metres. Default 1.5, the
+    /// agent's height: what is above it neither blocks the agent nor shows
+    /// the way. Up to 2.2 m (the old default) a doorway's cells also held
+    /// the door head (DOOR at 2.10–2.15 m, WALL above), so they read like
+    /// walls; docs/mapper.md, "Doorways", has the measurements.
     pub semantic_height: f32,
     /// Side of the allocentric map of an episode, metres, centred on the
     /// episode's first pose (snapped to the cell lattice). Points outside it
@@ -70,7 +72,7 @@ impl Default for MapperConfig {
             cell_size: 0.5,
             floor_height: 0.1,
             obstacle_height: 1.5,
-            semantic_height: 2.2,
+            semantic_height: 1.5,
             extent: 64.0,
             predicted: PredictedSemantics::default(),
         }
