@@ -8,6 +8,9 @@
 //! image size, map size, initial weights) are set here from the flags, so a
 //! run cannot start with a policy that serves another network than the one
 //! trained. Everything else comes from `--config` / `--set` as for `mast up`.
+//! The PPO hyperparameters are the trainer's own (its `[ppo]` defaults
+//! follow `trainer.preset`); the policy's lag bound is the rollout length
+//! the trainer reports for the run's settings (`mast-trainer print-config`).
 
 use crate::console;
 use crate::launcher::{self, TelemetryTarget, UpOptions};
@@ -150,9 +153,9 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
             s.push("mapper.cell_size=0.25".into());
         }
     }
-    if a.preset == Preset::Paper {
-        s.extend(["ppo.rollout_length=256", "ppo.learning_rate=0.0001"].map(String::from));
-    }
+    // No `ppo.*` here: the trainer's `[ppo]` defaults follow
+    // `trainer.preset` (the paper's PPO for `paper`, docs/trainer.md), so a
+    // user's `--set ppo.…` stays in force.
     if a.sync {
         s.extend(["trainer.sync=true", "policy.swap=\"sync\""].map(String::from));
     }
@@ -167,18 +170,47 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
 
 /// Settings `mast train` chooses for a run that the user's `--set`s may
 /// change (they come before them): in an asynchronous run the envs run at
-/// most one rollout ahead of the learner (the policy's `LagBound`,
-/// docs/policy.md) and the learner has [`learner_threads`] libtorch
+/// most one rollout of `rollout_length` steps ahead of the learner (the
+/// policy's `LagBound`, docs/policy.md; [`trainer_rollout_length`] gives
+/// the trainer's) and the learner has [`learner_threads`] libtorch
 /// threads. (`--sync` keeps one thread: its runs reproduce bit for bit.)
-pub fn default_settings(a: &TrainArgs) -> Vec<String> {
+/// None is a `ppo.*` key, so they do not change the rollout length.
+pub fn default_settings(a: &TrainArgs, rollout_length: u32) -> Vec<String> {
     if a.sync {
         return Vec::new();
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     vec![
-        format!("policy.max_actions_per_version={}", rollout_length(a)),
+        format!("policy.max_actions_per_version={rollout_length}"),
         format!("trainer.threads={}", learner_threads(cores)),
     ]
+}
+
+/// The arguments every service of the run gets (the launcher adds
+/// `--connect` and the TLS files): run id, namespace, `--config`, then as
+/// `--set`s the run's `defaults` ([`default_settings`]), the user's
+/// settings over them, and the agreed ones last ([`agreed_settings`]: they
+/// win).
+pub fn service_args(a: &TrainArgs, defaults: Vec<String>) -> Vec<String> {
+    let mut args = vec![
+        "--run-id".to_string(),
+        a.run_id.clone(),
+        "--namespace".into(),
+        a.namespace.clone(),
+    ];
+    if let Some(c) = &a.config {
+        args.push("--config".into());
+        args.push(c.display().to_string());
+    }
+    for s in defaults
+        .into_iter()
+        .chain(a.set.iter().cloned())
+        .chain(agreed_settings(a))
+    {
+        args.push("--set".into());
+        args.push(s);
+    }
+    args
 }
 
 /// libtorch threads for the learner of an asynchronous run on `cores`
@@ -192,37 +224,62 @@ pub fn learner_threads(cores: usize) -> usize {
     (cores / 2).max(1)
 }
 
-/// The trainer's default `ppo.rollout_length` for the cpu preset
-/// (`PpoConfig::default` in services/trainer/src/ppo.rs; the launcher does
-/// not link the trainer). tests/train.rs checks the two agree.
-pub const CPU_ROLLOUT_LENGTH: u32 = 64;
-
-/// `ppo.rollout_length` as the trainer will read it: the paper preset's
-/// 256, else the config file's and the `--set`s' over the cpu default. A
-/// config that does not load gives the default here; the services report
-/// the error themselves.
-fn rollout_length(a: &TrainArgs) -> u32 {
-    #[derive(Default, serde::Serialize, serde::Deserialize)]
-    struct Ppo {
-        rollout_length: Option<u32>,
+/// `ppo.rollout_length` as the run's trainer will read it, from the
+/// trainer itself: `trainer print-config` with the arguments the trainer
+/// child gets ([`service_args`], less [`default_settings`], which set no
+/// `ppo.*` key), so its preset's defaults, the config file, the
+/// environment and every `--set` count as they will in the run.
+///
+/// A trainer that does not answer is an error, not a fallback value: the
+/// trainer is the one place its defaults live (a copy here would drift
+/// from them), and a trainer that cannot print its configuration (one it
+/// refuses, a binary that does not run) cannot start the run either.
+/// Failing here, before any service starts, shows the trainer's own
+/// message once instead of a run that brings up the router, the sim and
+/// the policy only to end when the trainer exits.
+pub fn trainer_rollout_length(trainer: &Path, a: &TrainArgs) -> anyhow::Result<u32> {
+    let out = std::process::Command::new(trainer)
+        .args(service_args(a, Vec::new()))
+        .arg("print-config")
+        .stdin(std::process::Stdio::null())
+        .output()
+        .map_err(|e| anyhow::anyhow!("cannot run {} print-config: {e}", trainer.display()))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        if out.status.code() == Some(mast_bus::main_support::BAD_CONFIG.into()) {
+            anyhow::bail!(
+                "the trainer refuses this run's configuration: {}",
+                err.trim()
+            );
+        }
+        anyhow::bail!(
+            "{} print-config failed ({}): {}",
+            trainer.display(),
+            out.status,
+            err.trim()
+        );
     }
-    #[derive(Default, serde::Serialize, serde::Deserialize)]
-    struct Only {
-        #[serde(default)]
+    printed_rollout_length(&String::from_utf8_lossy(&out.stdout)).map_err(|e| {
+        anyhow::anyhow!(
+            "{} print-config: {e} (is it from the same build as this mast?)",
+            trainer.display()
+        )
+    })
+}
+
+/// `ppo.rollout_length` of the trainer's `print-config` TOML.
+pub fn printed_rollout_length(text: &str) -> Result<u32, String> {
+    #[derive(serde::Deserialize)]
+    struct Printed {
         ppo: Ppo,
     }
-    if a.preset == Preset::Paper {
-        return 256;
+    #[derive(serde::Deserialize)]
+    struct Ppo {
+        rollout_length: u32,
     }
-    let common = mast_bus::config::CommonArgs {
-        config: a.config.clone(),
-        set: a.set.clone(),
-        ..Default::default()
-    };
-    mast_bus::config::load::<Only>(&common)
-        .ok()
-        .and_then(|o| o.ppo.rollout_length)
-        .unwrap_or(CPU_ROLLOUT_LENGTH)
+    mast_bus::config::from_toml::<Printed>(text)
+        .map(|p| p.ppo.rollout_length)
+        .map_err(|e| format!("no ppo.rollout_length in what it printed: {e}"))
 }
 
 fn preset_name(p: Preset) -> &'static str {
@@ -258,35 +315,20 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         );
     }
     let dir = launcher::service_dir()?;
-    anyhow::ensure!(
-        launcher::service_binary(&dir, "trainer").is_some(),
-        "no mast-trainer binary next to {} (build the workspace: ./scripts/mast builds it)",
-        dir.display()
-    );
+    let trainer = launcher::service_binary(&dir, "trainer").ok_or_else(|| {
+        anyhow::anyhow!(
+            "no mast-trainer binary next to {} (build the workspace: ./scripts/mast builds it)",
+            dir.display()
+        )
+    })?;
     if !a.verbose && std::env::var_os("RUST_LOG").is_none() {
         // The sim logs every episode; training runs thousands.
         std::env::set_var("RUST_LOG", "info,mast_sim=warn,zenoh=warn");
     }
-    let mut child_args = vec![
-        "--run-id".to_string(),
-        a.run_id.clone(),
-        "--namespace".into(),
-        a.namespace.clone(),
-    ];
-    if let Some(c) = &a.config {
-        child_args.push("--config".into());
-        child_args.push(c.display().to_string());
-    }
-    // The run's defaults, the user's settings over them, and the agreed
-    // ones last (they win).
-    for s in default_settings(a)
-        .into_iter()
-        .chain(a.set.iter().cloned())
-        .chain(agreed_settings(a))
-    {
-        child_args.push("--set".into());
-        child_args.push(s);
-    }
+    // Asked even with --sync (which bounds nothing): a configuration the
+    // trainer refuses stops the run here, before any service starts.
+    let rollout_length = trainer_rollout_length(&trainer, a)?;
+    let child_args = service_args(a, default_settings(a, rollout_length));
     let mut without = vec![];
     if !needs_mapper(a.variant) {
         without.push("mapper".to_string());
@@ -660,16 +702,66 @@ mod tests {
     #[test]
     fn an_asynchronous_run_bounds_the_policy_lead_by_the_rollout_and_sync_runs_do_not() {
         let cores = std::thread::available_parallelism().unwrap().get();
-        let s = default_settings(&args(&[]));
+        let s = default_settings(&args(&[]), 64);
         assert!(has(&s, "policy.max_actions_per_version=64"), "{s:?}");
         let threads = learner_threads(cores);
         assert!(has(&s, &format!("trainer.threads={threads}")), "{s:?}");
         assert_eq!([1, 2, 3, 16].map(learner_threads), [1, 1, 1, 8]);
-        let s = default_settings(&args(&["--set", "ppo.rollout_length=32"]));
-        assert!(has(&s, "policy.max_actions_per_version=32"), "{s:?}");
-        let s = default_settings(&args(&["--preset", "paper"]));
+        let s = default_settings(&args(&["--preset", "paper"]), 256);
         assert!(has(&s, "policy.max_actions_per_version=256"), "{s:?}");
-        assert!(default_settings(&args(&["--sync"])).is_empty());
+        assert!(!s.iter().any(|x| x.starts_with("ppo.")), "{s:?}");
+        assert!(default_settings(&args(&["--sync"]), 64).is_empty());
+        // (tests/train.rs asks the trainer binary for the length.)
+    }
+
+    #[test]
+    fn the_rollout_length_is_read_from_the_trainers_printed_config() {
+        let printed =
+            "run_id = \"r\"\n\n[trainer]\nenvs = 4\n\n[ppo]\nrollout_length = 256\nepochs = 4\n";
+        assert_eq!(printed_rollout_length(printed), Ok(256));
+        let err = printed_rollout_length("[ppo]\nepochs = 4\n").unwrap_err();
+        assert!(err.contains("rollout_length"), "{err}");
+        let err = printed_rollout_length("[ppo]\nrollout_length = -1\n").unwrap_err();
+        assert!(err.contains("rollout_length"), "{err}");
+        assert!(printed_rollout_length("mast-trainer 0.1.0").is_err());
+    }
+
+    #[test]
+    fn every_service_gets_the_defaults_then_the_users_settings_then_the_agreed_ones() {
+        let a = args(&[
+            "--config",
+            "configs/tiny.toml",
+            "--set",
+            "sim.num_envs=9",
+            "--run-id",
+            "r7",
+        ]);
+        let got = service_args(&a, vec!["trainer.threads=1".into()]);
+        assert_eq!(
+            got[..8],
+            [
+                "--run-id",
+                "r7",
+                "--namespace",
+                "mast",
+                "--config",
+                "configs/tiny.toml",
+                "--set",
+                "trainer.threads=1"
+            ]
+        );
+        assert_eq!(got[8..10], ["--set", "sim.num_envs=9"]);
+        let agreed: Vec<String> = agreed_settings(&a)
+            .into_iter()
+            .flat_map(|s| ["--set".to_string(), s])
+            .collect();
+        assert_eq!(got[10..], agreed[..]);
+        // The agreed envs come after the user's, so they win.
+        assert!(got[10..].iter().any(|x| x == "sim.num_envs=4"), "{got:?}");
+        assert_eq!(
+            service_args(&args(&[]), Vec::new())[4..6],
+            ["--set", "sim.num_envs=4"]
+        );
     }
 
     fn has(settings: &[String], s: &str) -> bool {
@@ -698,18 +790,19 @@ mod tests {
         ] {
             assert!(has(&s, want), "{want} missing from {s:?}");
         }
-        // The paper preset: 128² images, a 32-cell map of 0.25 m cells, the
-        // paper's rollout and learning rate.
+        // The paper preset: 128² images, a 32-cell map of 0.25 m cells, and
+        // the preset for the trainer, whose `[ppo]` defaults follow it: no
+        // `ppo.*` here, so a user's `--set ppo.…` stays in force.
         let s = agreed_settings(&args(&["--variant", "rgbd-occ-att", "--preset", "paper"]));
         for want in [
             "sim.camera.height=128",
             "mapper.radius=16",
             "mapper.cell_size=0.25",
-            "ppo.rollout_length=256",
-            "ppo.learning_rate=0.0001",
+            "trainer.preset=\"paper\"",
         ] {
             assert!(has(&s, want), "{want} missing from {s:?}");
         }
+        assert!(!s.iter().any(|x| x.starts_with("ppo.")), "{s:?}");
         // No map, no mapper settings; rgbd alone runs without the mapper.
         let s = agreed_settings(&args(&["--variant", "rgbd"]));
         assert!(!s.iter().any(|x| x.starts_with("mapper.")), "{s:?}");

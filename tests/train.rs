@@ -382,25 +382,80 @@ fn worker_groups_share_the_envs_and_the_trainer_learns_from_all() {
     assert!(err.contains("CPU-ms per env step: sim"), "{err}");
 }
 
-/// `mast train` bounds the policy's lead by the rollout length without
-/// linking the trainer, from a constant of its own: it must be the
-/// trainer's default.
+/// `mast train` bounds the policy's lead by the rollout length the trainer
+/// binary prints for the run's settings: its preset's default, under the
+/// config file's and the `--set`s'; a configuration the trainer refuses
+/// stops the run with the trainer's message. And the paper preset is the
+/// paper's PPO, as `mast-trainer print-config` shows it.
 #[test]
-fn the_launchers_rollout_length_is_the_trainers_default() {
-    let o = Command::new(common::binary("mast-trainer"))
-        .arg("print-config")
-        .output()
-        .expect("mast-trainer runs");
-    let text = String::from_utf8_lossy(&o.stdout);
-    let ppo = text.split("\n[ppo]\n").nth(1).expect("a [ppo] section");
-    let line = ppo
-        .lines()
-        .find(|l| l.starts_with("rollout_length"))
-        .expect("ppo.rollout_length");
-    assert_eq!(
-        line.trim(),
-        format!("rollout_length = {}", mast::train::CPU_ROLLOUT_LENGTH)
+fn the_launcher_reads_the_rollout_length_the_trainer_will_use() {
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        train: mast::train::TrainArgs,
+    }
+    let args = |extra: &[&str]| {
+        <Cli as clap::Parser>::parse_from(std::iter::once("train").chain(extra.iter().copied()))
+            .train
+    };
+    let trainer = common::binary("mast-trainer");
+    let length = |extra: &[&str]| mast::train::trainer_rollout_length(&trainer, &args(extra));
+    assert_eq!(length(&[]).unwrap(), 64, "the cpu preset's default");
+    assert_eq!(length(&["--preset", "paper"]).unwrap(), 256);
+    let paper_32 = ["--preset", "paper", "--set", "ppo.rollout_length=32"];
+    assert_eq!(length(&paper_32).unwrap(), 32);
+    let tiny = ["--preset", "paper", "--config", "configs/tiny.toml"];
+    assert_eq!(length(&tiny).unwrap(), 32, "the file's [ppo] wins");
+    let err = length(&["--set", "ppo.minibatches=3"])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("refuses") && err.contains("ppo.minibatches (3)"),
+        "{err}"
     );
+    let err = length(&["--set", "ppo.rollout_lenght=8"])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("rollout_lenght"), "{err}");
+    let err =
+        mast::train::trainer_rollout_length(Path::new("/nonexistent/mast-trainer"), &args(&[]))
+            .unwrap_err()
+            .to_string();
+    assert!(
+        err.contains("cannot run /nonexistent/mast-trainer"),
+        "{err}"
+    );
+
+    let print = |set: &[&str]| {
+        let o = Command::new(&trainer)
+            .args(set.iter().flat_map(|s| ["--set", s]))
+            .arg("print-config")
+            .output()
+            .expect("mast-trainer runs");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = String::from_utf8_lossy(&o.stdout).into_owned();
+        let ppo = text.split("\n[ppo]\n").nth(1).expect("a [ppo] section");
+        let ppo = ppo.split("\n[").next().unwrap_or_default().to_string();
+        ppo.lines().map(str::to_string).collect::<Vec<_>>()
+    };
+    let paper = print(&["trainer.preset=\"paper\""]);
+    for want in [
+        "rollout_length = 256",
+        "epochs = 4",
+        "learning_rate = 0.0001",
+        "lr_decay = true",
+    ] {
+        assert!(
+            paper.iter().any(|l| l == want),
+            "{want} missing from {paper:?}"
+        );
+    }
+    let three = print(&["trainer.preset=\"paper\"", "ppo.epochs=3"]);
+    assert!(three.iter().any(|l| l == "epochs = 3"), "{three:?}");
+    assert!(three.iter().any(|l| l == "lr_decay = true"), "{three:?}");
+    let cpu = print(&[]);
+    assert!(cpu.iter().any(|l| l == "epochs = 2"), "{cpu:?}");
+    assert!(cpu.iter().any(|l| l == "lr_decay = false"), "{cpu:?}");
 }
 
 /// The learning check, in CI: rgbd on the tiny task for 24 000 env steps

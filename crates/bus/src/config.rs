@@ -3,7 +3,8 @@
 //! A service's settings are one serde struct (its own section plus the shared
 //! `[bus]` section and `run_id`), filled in this order, later sources winning:
 //!
-//! 1. built-in defaults (the struct's `Default`);
+//! 1. built-in defaults (the struct's `Default`, or others given to
+//!    [`load_with_defaults`]);
 //! 2. a TOML file: `--config FILE` or `MAST_CONFIG=FILE`;
 //! 3. environment variables `MAST_<SECTION>__<KEY>`, e.g. `MAST_BUS__MODE=client`,
 //!    `MAST_SIM__NUM_ENVS=4` (values parse as TOML: `MAST_BUS__CONNECT='["tcp/h:7447"]'`);
@@ -239,12 +240,22 @@ impl From<figment::Error> for ConfigError {
 }
 
 /// Loads a service configuration `T` from defaults, file, environment and
-/// flags (see the module docs for the order).
+/// flags (see the module docs for the order); the defaults are `T::default()`.
 pub fn load<T>(args: &CommonArgs) -> Result<T, ConfigError>
 where
     T: Serialize + DeserializeOwned + Default,
 {
-    let mut fig = Figment::from(Serialized::defaults(T::default()));
+    load_with_defaults(args, T::default())
+}
+
+/// [`load`] over other built-in defaults: every key the file, the
+/// environment or the flags leave unset takes its value from `defaults`
+/// (the trainer's `[ppo]` section takes its preset's, docs/trainer.md).
+pub fn load_with_defaults<T>(args: &CommonArgs, defaults: T) -> Result<T, ConfigError>
+where
+    T: Serialize + DeserializeOwned,
+{
+    let mut fig = Figment::from(Serialized::defaults(defaults));
     if let Some(path) = &args.config {
         if !path.exists() {
             return Err(ConfigError::MissingFile(path.clone()));
@@ -343,6 +354,12 @@ pub fn to_toml<T: Serialize>(cfg: &T) -> Result<String, String> {
         .map_err(|e| e.to_string())
 }
 
+/// Reads back what [`to_toml`] printed (another service's `print-config`)
+/// as `T`, or the parser's message, which names the line and the key.
+pub fn from_toml<T: DeserializeOwned>(text: &str) -> Result<T, String> {
+    toml::from_str(text).map_err(|e| e.to_string())
+}
+
 /// A `--set` value as TOML (`4`, `true`, `[1, 2]`, `"x"`), else a bare string.
 fn parse_toml_value(s: &str) -> toml::Value {
     toml::from_str::<toml::Table>(&format!("v = {s}"))
@@ -387,6 +404,27 @@ mod tests {
                 demo: Demo::default(),
             }
         }
+    }
+
+    #[test]
+    fn a_printed_config_reads_back_whole_or_in_part() {
+        let mut cfg = TestConfig::default();
+        cfg.demo.num_envs = 6;
+        let text = to_toml(&cfg).unwrap();
+        assert_eq!(from_toml::<TestConfig>(&text).unwrap(), cfg);
+        // A reader of one key ignores the others.
+        #[derive(Debug, Deserialize)]
+        struct Only {
+            demo: OnlyDemo,
+        }
+        #[derive(Debug, Deserialize)]
+        struct OnlyDemo {
+            num_envs: u32,
+        }
+        assert_eq!(from_toml::<Only>(&text).unwrap().demo.num_envs, 6);
+        let err = from_toml::<Only>("[demo]\nname = \"x\"\n").unwrap_err();
+        assert!(err.contains("num_envs"), "{err}");
+        assert!(from_toml::<Only>("demo = [").is_err());
     }
 
     // Environment variables are process-wide; one test covers every layer
@@ -473,6 +511,38 @@ mod tests {
         std::env::remove_var("MAST_BUS__CONNECT");
         let err = r.unwrap_err().to_string();
         assert!(err.contains("MAST_BUS__CONNECT"), "{err}");
+
+        // Other defaults fill only what no layer sets: the file and the
+        // flags still win over them.
+        std::fs::write(&file, "[demo]\nname = \"file\"\n").unwrap();
+        let mut defaults = TestConfig::default();
+        defaults.demo.num_envs = 7;
+        defaults.demo.name = "defaults".into();
+        defaults.bus.namespace = "other".into();
+        let c = load_with_defaults(&args, defaults.clone()).unwrap();
+        assert_eq!(
+            (
+                c.demo.num_envs,
+                c.demo.name.as_str(),
+                c.bus.namespace.as_str()
+            ),
+            (7, "file", "other")
+        );
+        assert_eq!((c.run_id.as_str(), c.bus.mode), ("flag", Mode::Router));
+        args.set = vec!["demo.num_envs=5".into()];
+        let c = load_with_defaults(&args, defaults).unwrap();
+        assert_eq!(c.demo.num_envs, 5);
+        // load() is load_with_defaults over T::default().
+        let c: TestConfig = load(&args).unwrap();
+        assert_eq!(
+            (
+                c.demo.num_envs,
+                c.demo.name.as_str(),
+                c.bus.namespace.as_str()
+            ),
+            (5, "file", mast_msgs::keys::DEFAULT_NAMESPACE)
+        );
+        args.set.clear();
 
         std::fs::write(&file, "[demo]\nnum_env = 2\n").unwrap();
         let err = load::<TestConfig>(&args).unwrap_err().to_string();

@@ -11,6 +11,10 @@
 //! };
 //! main_support::exit("mast-mapper", match cli.command { … })
 //! ```
+//!
+//! A service whose defaults depend on one of its settings loads with
+//! [`load_config_with_defaults`] instead (the trainer: its `[ppo]`
+//! defaults are its preset's).
 
 use crate::config::{self, CommonArgs};
 use serde::{de::DeserializeOwned, Serialize};
@@ -34,10 +38,34 @@ where
     C: Serialize + DeserializeOwned + Default,
     E: std::fmt::Display,
 {
-    let cfg: C = config::load(args).map_err(|e| {
+    load_config_with_defaults(binary, args, |_: &C| None, check)
+}
+
+/// [`load_config`] for a configuration whose defaults depend on a setting
+/// (the trainer's `[ppo]` defaults on `trainer.preset`): it loads over
+/// `C::default()`, asks `defaults_for` with that result for other defaults,
+/// and when it gives some, loads again over them
+/// ([`config::load_with_defaults`]), so that every key the file, the
+/// environment or the flags set still wins. Errors are reported as
+/// [`load_config`] reports them.
+pub fn load_config_with_defaults<C, E>(
+    binary: &str,
+    args: &CommonArgs,
+    defaults_for: impl FnOnce(&C) -> Option<C>,
+    check: impl FnOnce(&C) -> Result<(), E>,
+) -> Result<C, ExitCode>
+where
+    C: Serialize + DeserializeOwned + Default,
+    E: std::fmt::Display,
+{
+    let bad = |e: config::ConfigError| {
         eprintln!("{binary}: {e}");
         ExitCode::from(BAD_CONFIG)
-    })?;
+    };
+    let mut cfg: C = config::load(args).map_err(bad)?;
+    if let Some(defaults) = defaults_for(&cfg) {
+        cfg = config::load_with_defaults(args, defaults).map_err(bad)?;
+    }
     check(&cfg).map_err(|e| {
         eprintln!("{binary}: invalid config: {e}");
         ExitCode::from(BAD_CONFIG)

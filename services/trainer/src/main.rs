@@ -1,8 +1,12 @@
 //! `mast-trainer`: the trainer service, its configuration and its benchmark.
+//! The configuration's `[ppo]` defaults follow `trainer.preset`
+//! (docs/trainer.md): `mast-trainer --set trainer.preset='"paper"'
+//! print-config` shows the paper's PPO.
 
 use clap::{Parser, Subcommand};
 use mast_bus::{main_support, CommonArgs};
 use mast_model::{Preset, Variant};
+use mast_trainer::ppo::PpoConfig;
 use mast_trainer::service::{self, TrainerServiceConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -45,18 +49,46 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         threads: i32,
     },
+    /// Print how the image and the map enter the fusion (each branch's
+    /// norm, the image's share of the fusion input) and how peaked the map
+    /// attention is, at init (`trainer.variant`, `trainer.preset`,
+    /// `[model]`, `trainer.init_seed`) or for a checkpoint.
+    Inspect {
+        /// A checkpoint, or a run directory (its latest checkpoint).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+    },
+}
+
+/// The configuration in force, checked: the `[ppo]` defaults are those of
+/// `trainer.preset` ([`PpoConfig::for_preset`]: the paper's PPO for
+/// `paper`), and every key the file, the environment or `--set` gives wins
+/// over them. A bad configuration is reported on stderr and gives the
+/// exit code.
+fn load_config(common: &CommonArgs) -> Result<TrainerServiceConfig, ExitCode> {
+    main_support::load_config_with_defaults(
+        NAME,
+        common,
+        |first: &TrainerServiceConfig| {
+            let ppo = PpoConfig::for_preset(first.trainer.preset);
+            // Loaded over `PpoConfig::default()`, the cpu preset's: again
+            // over another preset's.
+            (ppo != PpoConfig::default()).then(|| TrainerServiceConfig {
+                ppo,
+                ..TrainerServiceConfig::default()
+            })
+        },
+        |c: &TrainerServiceConfig| c.ppo.validate(c.trainer.envs),
+    )
 }
 
 fn main() -> ExitCode {
     mast_bus::init_logging();
     let cli = Cli::parse();
-    let mut cfg: TrainerServiceConfig =
-        match main_support::load_config(NAME, &cli.common, |c: &TrainerServiceConfig| {
-            c.ppo.validate(c.trainer.envs)
-        }) {
-            Ok(c) => c,
-            Err(code) => return code,
-        };
+    let mut cfg = match load_config(&cli.common) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
     if let Some(r) = cli.resume {
         cfg.trainer.resume = Some(r);
     }
@@ -102,6 +134,150 @@ fn main() -> ExitCode {
             );
             Ok(())
         }
+        Command::Inspect { checkpoint } => inspect(&cfg, checkpoint.as_deref()),
     };
     main_support::exit(NAME, result)
+}
+
+/// `mast-trainer inspect`: one line per measure of
+/// [`mast_model::inspect::inspect`].
+fn inspect(cfg: &TrainerServiceConfig, checkpoint: Option<&std::path::Path>) -> Result<(), String> {
+    use mast_model::network::ParamSource;
+    let (model, weights, what) = match checkpoint {
+        Some(path) => {
+            let dir = mast_trainer::checkpoint::resolve(path).map_err(|e| e.to_string())?;
+            let (model, weights) =
+                mast_trainer::checkpoint::read_weights(&dir).map_err(|e| e.to_string())?;
+            (model, weights, dir.display().to_string())
+        }
+        None => {
+            let t = &cfg.trainer;
+            let model = mast_model::ModelConfig::preset(t.variant, t.preset).with_settings(&cfg.model);
+            let mut init = mast_model::SeededInit::new(t.init_seed);
+            let mut weights = mast_model::NamedWeights::default();
+            for spec in mast_model::param_specs(&model).map_err(|e| e.to_string())? {
+                let v = init.values(&spec).map_err(|e| e.to_string())?;
+                weights.0.insert(spec.name.clone(), (spec.shape.clone(), v));
+            }
+            (
+                model,
+                weights,
+                format!("{:?} preset at init, seed {}", t.preset, t.init_seed),
+            )
+        }
+    };
+    let i = mast_model::inspect::inspect(&model, &weights, 1).map_err(|e| e.to_string())?;
+    println!(
+        "{} (map position {}), {what}; {} probe samples",
+        model.variant,
+        model.map_position,
+        mast_model::inspect::PROBE_BATCH
+    );
+    println!("visual embedding norm: {:.3}", i.visual_norm);
+    match (i.map_norm, i.image_share) {
+        (Some(m), Some(share)) => {
+            println!("map embedding norm: {m:.3}");
+            println!("image share of the fusion input: {:.1} %", 100.0 * share);
+        }
+        _ => println!("no map branch"),
+    }
+    if let Some((mean, least)) = i.attention_min_over_max {
+        println!(
+            "map attention min/max per cell: {mean:.3} mean, {least:.3} for the most peaked (1 = flat)"
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn args(config: Option<&Path>, set: &[&str]) -> CommonArgs {
+        CommonArgs {
+            config: config.map(Path::to_path_buf),
+            set: set.iter().map(|s| s.to_string()).collect(),
+            ..Default::default()
+        }
+    }
+
+    fn load(config: Option<&Path>, set: &[&str]) -> TrainerServiceConfig {
+        load_config(&args(config, set)).expect("a valid configuration")
+    }
+
+    const PAPER: &str = "trainer.preset=\"paper\"";
+
+    #[test]
+    fn the_paper_preset_trains_the_papers_ppo_but_for_the_keys_set() {
+        assert_eq!(load(None, &[]).ppo, PpoConfig::default());
+        let c = load(None, &[PAPER]);
+        assert_eq!(c.trainer.preset, Preset::Paper);
+        assert_eq!(c.ppo, PpoConfig::paper());
+        let p = &c.ppo;
+        assert_eq!(
+            (p.epochs, p.lr_decay, p.learning_rate, p.rollout_length),
+            (4, true, 1e-4, 256)
+        );
+        // Only `[ppo]` follows the preset.
+        assert_eq!(
+            TrainerServiceConfig {
+                ppo: PpoConfig::default(),
+                trainer: Default::default(),
+                ..c
+            },
+            TrainerServiceConfig::default()
+        );
+        // A `--set` wins over the preset's default.
+        let c = load(None, &[PAPER, "ppo.epochs=3"]);
+        assert_eq!(
+            c.ppo,
+            PpoConfig {
+                epochs: 3,
+                ..PpoConfig::paper()
+            }
+        );
+        // So do the file's keys, whichever layer chose the preset.
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("trainer.toml");
+        std::fs::write(
+            &file,
+            "[trainer]\npreset = \"paper\"\n[ppo]\nrollout_length = 32\nlr_decay = false\n",
+        )
+        .unwrap();
+        let c = load(Some(&file), &[]);
+        assert_eq!(
+            c.ppo,
+            PpoConfig {
+                rollout_length: 32,
+                lr_decay: false,
+                ..PpoConfig::paper()
+            }
+        );
+        let c = load(Some(&file), &["ppo.rollout_length=128"]);
+        assert_eq!((c.ppo.rollout_length, c.ppo.epochs), (128, 4));
+        // The file's keys over the cpu preset's defaults.
+        let c = load(Some(&file), &["trainer.preset=\"cpu\""]);
+        assert_eq!(
+            c.ppo,
+            PpoConfig {
+                rollout_length: 32,
+                lr_decay: false,
+                ..PpoConfig::default()
+            }
+        );
+    }
+
+    #[test]
+    fn a_bad_setting_over_the_paper_preset_stops_start_up() {
+        let bad = |set: &[&str]| load_config(&args(None, set)).unwrap_err();
+        let usage = ExitCode::from(main_support::BAD_CONFIG);
+        // Refused by the check, by the loader (unknown key) and for the preset.
+        assert_eq!(bad(&[PAPER, "ppo.epochs=0"]), usage);
+        assert_eq!(bad(&[PAPER, "ppo.epoch=3"]), usage);
+        assert_eq!(bad(&["trainer.preset=\"large\""]), usage);
+        // The paper's 2 minibatches must divide the envs.
+        assert_eq!(bad(&[PAPER, "trainer.envs=3"]), usage);
+        assert_eq!(load(None, &[PAPER, "trainer.envs=6"]).ppo.minibatches, 2);
+    }
 }
