@@ -1,7 +1,9 @@
 //! Recurrent PPO (Schulman et al. 2017), read top to bottom like CleanRL's
 //! `ppo_atari_lstm.py`: the hyperparameters ([`PpoConfig`]), advantages by
 //! GAE ([`gae`]), the clipped losses ([`ppo_loss`]), Adam with PyTorch's
-//! update rule ([`Adam`]), and one update over a rollout ([`Learner`]).
+//! update rule ([`Adam`]), gradient clipping that also measures each part
+//! of the network's gradient ([`clip_grad_norm`], [`ParamGroup`]), and one
+//! update over a rollout ([`Learner`]).
 //!
 //! A rollout holds `T` steps of `B` envs. Minibatches are sets of whole env
 //! sequences, each re-run from the recurrent state it started with, so the
@@ -29,11 +31,14 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 /// The `[ppo]` section: every hyperparameter, once, with its default.
+/// The defaults are those of the trainer's preset ([`PpoConfig::for_preset`]):
+/// `Default` for `cpu`, [`PpoConfig::paper`] for `paper`; the file and
+/// `--set` override each key.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
     /// Steps each env contributes to one rollout, `T`. Default 64 (cpu);
-    /// the paper uses 256.
+    /// the paper preset's is 256.
     pub rollout_length: u32,
     /// Passes over each rollout. Default 2 (cpu), as habitat-baselines'
     /// DD-PPO: the update is most of a cpu run's CPU time, and 2 passes
@@ -57,7 +62,8 @@ pub struct PpoConfig {
     pub entropy_coef: f32,
     /// Gradients are rescaled to this global L2 norm when above it. Default 0.5.
     pub max_grad_norm: f32,
-    /// Adam step size at the start. Default 2.5e-4 (cpu); the paper uses 1e-4.
+    /// Adam step size at the start. Default 2.5e-4 (cpu); the paper
+    /// preset's is 1e-4.
     pub learning_rate: f64,
     /// Decay the step size linearly to 0 over the run's budget. Default
     /// false (cpu): on the README's 20 000-step MaAST run a constant step
@@ -94,6 +100,7 @@ impl Default for PpoConfig {
 impl PpoConfig {
     /// The paper's numbers: rollout 256, lr 1e-4 decayed linearly, and
     /// Habitat's defaults for the rest (4 epochs: habitat-baselines' PPO).
+    /// The `[ppo]` defaults of `trainer.preset = "paper"`.
     pub fn paper() -> PpoConfig {
         PpoConfig {
             rollout_length: 256,
@@ -101,6 +108,15 @@ impl PpoConfig {
             learning_rate: 1e-4,
             lr_decay: true,
             ..PpoConfig::default()
+        }
+    }
+
+    /// The `[ppo]` defaults of a `trainer.preset`: [`PpoConfig::default`]
+    /// for `cpu`, [`PpoConfig::paper`] for `paper`.
+    pub fn for_preset(preset: mast_model::Preset) -> PpoConfig {
+        match preset {
+            mast_model::Preset::Cpu => PpoConfig::default(),
+            mast_model::Preset::Paper => PpoConfig::paper(),
         }
     }
 
@@ -287,16 +303,123 @@ impl Adam {
     }
 }
 
-/// Rescales all gradients so their global L2 norm is at most `max_norm`
-/// (like `torch.nn.utils.clip_grad_norm_`); returns the norm before.
-pub fn clip_grad_norm(params: &[&Tensor], max_norm: f64) -> f64 {
-    tch::no_grad(|| {
-        let sq: f64 = params
+/// The parts of the network whose gradient norms are logged apart
+/// (metrics.jsonl's `grad_norm_<group>`, [`PerGroup`]), told by
+/// parameter-name prefix ([`ParamGroup::of`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamGroup {
+    /// `visual.`: the RGB-D CNN.
+    Visual,
+    /// `map.`: the map encoder (CNN or Transformer).
+    Map,
+    /// `fuse.`: the layers joining the visual and map embeddings.
+    Fusion,
+    /// `gru.`, `prev_action.`, `goal.`: the GRU and its other two inputs.
+    Recurrent,
+    /// `actor.`, `critic.`.
+    Heads,
+    /// A parameter no prefix above names: one added without a group is
+    /// logged here rather than left out of every group.
+    Other,
+}
+
+impl ParamGroup {
+    /// Every group.
+    pub const ALL: [ParamGroup; 6] = [
+        ParamGroup::Visual,
+        ParamGroup::Map,
+        ParamGroup::Fusion,
+        ParamGroup::Recurrent,
+        ParamGroup::Heads,
+        ParamGroup::Other,
+    ];
+
+    /// Name prefixes and their groups; [`ParamGroup::Other`] has none.
+    const PREFIXES: [(&'static str, ParamGroup); 8] = [
+        ("visual.", ParamGroup::Visual),
+        ("map.", ParamGroup::Map),
+        ("fuse.", ParamGroup::Fusion),
+        ("gru.", ParamGroup::Recurrent),
+        ("prev_action.", ParamGroup::Recurrent),
+        ("goal.", ParamGroup::Recurrent),
+        ("actor.", ParamGroup::Heads),
+        ("critic.", ParamGroup::Heads),
+    ];
+
+    /// The group of the parameter called `name`.
+    pub fn of(name: &str) -> ParamGroup {
+        Self::PREFIXES
             .iter()
-            .map(|p| p.grad())
-            .filter(|g| g.defined())
-            .map(|g| g.square().sum(Kind::Double).double_value(&[]))
-            .sum();
+            .find(|(prefix, _)| name.starts_with(prefix))
+            .map_or(ParamGroup::Other, |&(_, group)| group)
+    }
+}
+
+/// One figure per [`ParamGroup`], named as metrics.jsonl's
+/// `grad_norm_<group>`; `None` for a group the network has no parameter in.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct PerGroup {
+    pub visual: Option<f64>,
+    pub map: Option<f64>,
+    pub fusion: Option<f64>,
+    pub recurrent: Option<f64>,
+    pub heads: Option<f64>,
+    pub other: Option<f64>,
+}
+
+impl PerGroup {
+    /// The figure of `group`.
+    pub fn get(&self, group: ParamGroup) -> Option<f64> {
+        match group {
+            ParamGroup::Visual => self.visual,
+            ParamGroup::Map => self.map,
+            ParamGroup::Fusion => self.fusion,
+            ParamGroup::Recurrent => self.recurrent,
+            ParamGroup::Heads => self.heads,
+            ParamGroup::Other => self.other,
+        }
+    }
+
+    /// The figure of `group`, to set.
+    pub fn get_mut(&mut self, group: ParamGroup) -> &mut Option<f64> {
+        match group {
+            ParamGroup::Visual => &mut self.visual,
+            ParamGroup::Map => &mut self.map,
+            ParamGroup::Fusion => &mut self.fusion,
+            ParamGroup::Recurrent => &mut self.recurrent,
+            ParamGroup::Heads => &mut self.heads,
+            ParamGroup::Other => &mut self.other,
+        }
+    }
+}
+
+/// Gradient norms before clipping.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GradNorms {
+    /// Of all gradients together.
+    pub total: f64,
+    /// Of each group's gradients.
+    pub groups: PerGroup,
+}
+
+/// Rescales all gradients so their global L2 norm is at most `max_norm`
+/// (like `torch.nn.utils.clip_grad_norm_`); returns the norms before,
+/// overall and per group (`groups[i]` is the group of `params[i]`).
+pub fn clip_grad_norm(params: &[&Tensor], groups: &[ParamGroup], max_norm: f64) -> GradNorms {
+    assert_eq!(params.len(), groups.len(), "one group per parameter");
+    tch::no_grad(|| {
+        let mut group_sq = PerGroup::default();
+        let mut sq = 0f64;
+        for (p, group) in params.iter().zip(groups) {
+            let g = p.grad();
+            let s = if g.defined() {
+                g.square().sum(Kind::Double).double_value(&[])
+            } else {
+                0.0
+            };
+            sq += s;
+            *group_sq.get_mut(*group).get_or_insert(0.0) += s;
+        }
         let norm = sq.sqrt();
         let coef = max_norm / (norm + 1e-6);
         if coef < 1.0 {
@@ -307,7 +430,14 @@ pub fn clip_grad_norm(params: &[&Tensor], max_norm: f64) -> f64 {
                 }
             }
         }
-        norm
+        for g in ParamGroup::ALL {
+            let s = group_sq.get_mut(g);
+            *s = s.map(f64::sqrt);
+        }
+        GradNorms {
+            total: norm,
+            groups: group_sq,
+        }
     })
 }
 
@@ -344,6 +474,10 @@ pub struct UpdateStats {
     pub clip_fraction: f64,
     /// Global gradient norm before clipping, averaged over minibatches.
     pub grad_norm: f64,
+    /// Each parameter group's gradient norm before clipping, averaged over
+    /// minibatches; `None` for a group the network has no parameter in
+    /// (rgbd has no map or fusion layers).
+    pub grad_norm_groups: PerGroup,
     /// Fraction of return variance the pre-update values explain.
     pub explained_variance: f64,
 }
@@ -442,12 +576,12 @@ impl Learner {
             }
         };
         let lr = self.learning_rate();
-        let params: Vec<Tensor> = self
+        let (params, groups): (Vec<Tensor>, Vec<ParamGroup>) = self
             .net
             .named_parameters()
             .into_iter()
-            .map(|(_, p)| p.shallow_clone())
-            .collect();
+            .map(|(name, p)| (p.shallow_clone(), ParamGroup::of(name)))
+            .unzip();
         let refs: Vec<&Tensor> = params.iter().collect();
         // Sequences per minibatch. `b` is a multiple of `minibatches` for a
         // fixed env set (ppo.validate); a rollout of however many envs are
@@ -505,7 +639,13 @@ impl Learner {
                     }
                 }
                 losses.total.backward();
-                stats.grad_norm += clip_grad_norm(&refs, cfg.max_grad_norm as f64);
+                let norms = clip_grad_norm(&refs, &groups, cfg.max_grad_norm as f64);
+                stats.grad_norm += norms.total;
+                for g in ParamGroup::ALL {
+                    if let Some(norm) = norms.groups.get(g) {
+                        *stats.grad_norm_groups.get_mut(g).get_or_insert(0.0) += norm;
+                    }
+                }
                 self.adam.update(&refs, lr);
                 stats.policy_loss += losses.policy;
                 stats.value_loss += losses.value;
@@ -524,6 +664,11 @@ impl Learner {
             &mut stats.grad_norm,
         ] {
             *v /= n;
+        }
+        for g in ParamGroup::ALL {
+            if let Some(v) = stats.grad_norm_groups.get_mut(g) {
+                *v /= n;
+            }
         }
         self.updates += 1;
         stats
@@ -626,12 +771,96 @@ mod tests {
         let a = Tensor::from_slice(&[0.0f64, 0.0]).set_requires_grad(true);
         let loss = (&a * Tensor::from_slice(&[3.0f64, 4.0])).sum(Kind::Double);
         loss.backward();
-        let norm = clip_grad_norm(&[&a], 1.0);
-        assert!((norm - 5.0).abs() < 1e-12);
+        let norms = clip_grad_norm(&[&a], &[ParamGroup::Heads], 1.0);
+        assert!((norms.total - 5.0).abs() < 1e-12);
+        assert_eq!(
+            norms.groups,
+            PerGroup {
+                heads: Some(5.0),
+                ..PerGroup::default()
+            }
+        );
         let g = Vec::<f64>::try_from(&a.grad()).unwrap();
         assert!(
             (g[0] - 0.6).abs() < 1e-6 && (g[1] - 0.8).abs() < 1e-6,
             "{g:?}"
         );
+    }
+
+    #[test]
+    fn every_parameter_of_every_variant_has_exactly_one_group() {
+        use mast_model::{param_specs, ModelConfig, Preset, Variant};
+        for v in Variant::ALL {
+            let names: Vec<String> = param_specs(&ModelConfig::preset(v, Preset::Cpu))
+                .unwrap()
+                .into_iter()
+                .map(|p| p.name)
+                .collect();
+            for name in &names {
+                let matching: Vec<ParamGroup> = ParamGroup::PREFIXES
+                    .iter()
+                    .filter(|(prefix, _)| name.starts_with(prefix))
+                    .map(|&(_, g)| g)
+                    .collect();
+                assert_eq!(matching.len(), 1, "{v:?}: `{name}` matches {matching:?}");
+                assert_eq!(ParamGroup::of(name), matching[0]);
+            }
+            let has = |g: ParamGroup| names.iter().any(|n| ParamGroup::of(n) == g);
+            let map = v.map().is_some();
+            assert_eq!(
+                ParamGroup::ALL.map(has),
+                [true, map, map, true, true, false],
+                "{v:?}: groups present"
+            );
+        }
+        assert_eq!(ParamGroup::of("fuse.ln_visual.scale"), ParamGroup::Fusion);
+        assert_eq!(ParamGroup::of("mapx.weight"), ParamGroup::Other);
+        assert_eq!(
+            ParamGroup::of("visual"),
+            ParamGroup::Other,
+            "a prefix ends in a dot"
+        );
+    }
+
+    #[test]
+    fn group_gradient_norms_combine_to_the_total_on_a_real_update() {
+        use crate::bench::synthetic_rollout;
+        use crate::network::PolicyNet;
+        use mast_model::{ModelConfig, Preset, SeededInit, Variant};
+        tch::set_num_threads(1);
+        for (v, present) in [
+            (Variant::Mast, [true, true, true, true, true, false]),
+            (Variant::Rgbd, [true, false, false, true, true, false]),
+        ] {
+            let cfg = ModelConfig::preset(v, Preset::Cpu);
+            let net = PolicyNet::new(&cfg, &mut SeededInit::new(0), tch::Device::Cpu).unwrap();
+            // One minibatch: the averages are that minibatch's norms.
+            let ppo = PpoConfig {
+                rollout_length: 8,
+                epochs: 1,
+                minibatches: 1,
+                ..PpoConfig::default()
+            };
+            let mut learner = Learner::new(net, ppo, 10, 7);
+            let stats = learner.update(&synthetic_rollout(&cfg, 8, 4, 3));
+            let g = stats.grad_norm_groups;
+            let norms: Vec<f64> = ParamGroup::ALL.iter().filter_map(|&p| g.get(p)).collect();
+            assert_eq!(
+                ParamGroup::ALL.map(|p| g.get(p).is_some()),
+                present,
+                "{v:?}: {g:?}"
+            );
+            assert!(
+                norms.iter().all(|&n| n > 0.0 && n.is_finite()),
+                "{v:?}: every branch present gets a gradient: {g:?}"
+            );
+            let combined = norms.iter().map(|n| n * n).sum::<f64>().sqrt();
+            let rel = (combined - stats.grad_norm).abs() / stats.grad_norm;
+            assert!(
+                rel < 1e-6,
+                "{v:?}: groups {combined} vs total {} ({rel:e})",
+                stats.grad_norm
+            );
+        }
     }
 }

@@ -19,7 +19,7 @@ use crate::network::PolicyNet;
 use crate::ppo::{Learner, PpoConfig};
 use mast_bus::{BusConfig, BusError, Node};
 use mast_model::features::Interface;
-use mast_model::{ModelConfig, Preset, SeededInit, Variant};
+use mast_model::{ModelConfig, ModelSettings, Preset, SeededInit, Variant};
 use mast_msgs::{
     decode, ActionMsg, Keys, MapMsg, Observation, Status, SyncSchedule, WeightsMsg,
     PROTOCOL_VERSION,
@@ -135,6 +135,9 @@ pub struct TrainerServiceConfig {
     pub run_id: String,
     pub bus: BusConfig,
     pub trainer: TrainerConfig,
+    /// The network's choices beyond variant and preset (shared with the
+    /// policy, which reads the same section).
+    pub model: ModelSettings,
     pub ppo: PpoConfig,
     /// Status heartbeat period, ms. Default 1000.
     pub status_period_ms: u64,
@@ -148,6 +151,7 @@ impl Default for TrainerServiceConfig {
             run_id: "run-0".into(),
             bus: BusConfig::default(),
             trainer: TrainerConfig::default(),
+            model: ModelSettings::default(),
             ppo: PpoConfig::default(),
             status_period_ms: 1000,
             telemetry: TelemetryConfig::default(),
@@ -201,7 +205,7 @@ pub fn build_learner(
         return Err("trainer.envs must be positive".into());
     }
     tch::set_num_threads(t.threads.max(1));
-    let model = ModelConfig::preset(t.variant, t.preset);
+    let model = ModelConfig::preset(t.variant, t.preset).with_settings(&cfg.model);
     let net = PolicyNet::new(&model, &mut SeededInit::new(t.init_seed), Device::Cpu)
         .map_err(|e| e.to_string())?;
     let per_update = cfg.ppo.rollout_length as u64 * t.envs as u64;
@@ -339,7 +343,7 @@ pub async fn run(
     // Checked before the learner is built, so a bad one fails at once.
     Keys::new(&cfg.bus.namespace).map_err(|e| BusError::Service(format!("bus.namespace: {e}")))?;
     let t = cfg.trainer.clone();
-    let model_cfg = ModelConfig::preset(t.variant, t.preset);
+    let model_cfg = ModelConfig::preset(t.variant, t.preset).with_settings(&cfg.model);
     let iface = Interface::of(&model_cfg);
     let (learner, resumed) =
         tokio::task::block_in_place(|| build_learner(&cfg)).map_err(BusError::Service)?;
@@ -715,6 +719,15 @@ impl TrainerService {
             "approx_kl": st.approx_kl,
             "clip_fraction": st.clip_fraction,
             "grad_norm": st.grad_norm,
+            // Per branch (ppo::ParamGroup), before clipping; null for a
+            // branch the variant lacks (rgbd: map, fusion), and for `other`
+            // while every parameter has a branch.
+            "grad_norm_visual": st.grad_norm_groups.visual,
+            "grad_norm_map": st.grad_norm_groups.map,
+            "grad_norm_fusion": st.grad_norm_groups.fusion,
+            "grad_norm_recurrent": st.grad_norm_groups.recurrent,
+            "grad_norm_heads": st.grad_norm_groups.heads,
+            "grad_norm_other": st.grad_norm_groups.other,
             "explained_variance": st.explained_variance,
             "learning_rate": st.learning_rate,
             "weights_version": updates,
