@@ -11,7 +11,12 @@
 //! 4. command-line flags: the common ones below and `--set section.key=value`.
 //!
 //! A missing file, a type error or an unknown key stops start-up with a
-//! message naming the key and the source it came from.
+//! message naming the key and the source it came from. One file can hold
+//! every service's section, so a service accepts the others' ([`SECTIONS`])
+//! and refuses any other top-level key of the file or of `--set`, naming
+//! the closest known one: a misspelt section would otherwise change nothing
+//! and say nothing. (The environment is not checked: `MAST_PYTHON` and the
+//! like are not settings.)
 
 use clap::Args;
 use figment::providers::{Env, Format, Serialized, Toml};
@@ -219,6 +224,22 @@ pub struct CommonArgs {
     pub set: Vec<String>,
 }
 
+/// Every top-level key a service of the project reads (`print-config`
+/// lists each one's; tests/config.rs checks they are all here).
+pub const SECTIONS: &[&str] = &[
+    "run_id",
+    "status_period_ms",
+    "bus",
+    "telemetry",
+    "sim",
+    "mapper",
+    "policy",
+    "model",
+    "trainer",
+    "ppo",
+    "recorder",
+];
+
 /// A configuration that cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -226,6 +247,14 @@ pub enum ConfigError {
     MissingFile(PathBuf),
     #[error("--set {0:?}: expected KEY=VALUE, e.g. --set sim.num_envs=4")]
     BadOverride(String),
+    #[error("{origin}: unknown section `{name}`{}; the sections are {}", .closest.as_ref().map(|c| format!(" (did you mean `{c}`?)")).unwrap_or_default(), .known.join(", "))]
+    UnknownSection {
+        name: String,
+        /// Where it came from: the file, or `--set KEY=VALUE`.
+        origin: String,
+        closest: Option<String>,
+        known: Vec<String>,
+    },
     #[error("configuration: {0}")]
     Invalid(String),
 }
@@ -255,10 +284,21 @@ pub fn load_with_defaults<T>(args: &CommonArgs, defaults: T) -> Result<T, Config
 where
     T: Serialize + DeserializeOwned,
 {
+    let known = known_sections(&defaults);
     let mut fig = Figment::from(Serialized::defaults(defaults));
     if let Some(path) = &args.config {
         if !path.exists() {
             return Err(ConfigError::MissingFile(path.clone()));
+        }
+        // A file that does not parse is left to figment, whose message
+        // names the line.
+        if let Ok(table) = std::fs::read_to_string(path)
+            .map_err(|_| ())
+            .and_then(|t| toml::from_str::<toml::Table>(&t).map_err(|_| ()))
+        {
+            for name in table.keys() {
+                check_section(name, &path.display().to_string(), &known)?;
+            }
         }
         fig = fig.merge(Toml::file_exact(path));
     }
@@ -269,6 +309,8 @@ where
             .split_once('=')
             .filter(|(k, _)| !k.trim().is_empty())
             .ok_or_else(|| ConfigError::BadOverride(kv.clone()))?;
+        let section = key.trim().split('.').next().unwrap_or_default();
+        check_section(section, &format!("--set {kv}"), &known)?;
         let value = parse_toml_value(value.trim());
         fig = fig.merge(Serialized::global(key.trim(), value));
     }
@@ -300,6 +342,42 @@ where
                 .unwrap_or("(no message)")
         ))),
     }
+}
+
+/// [`SECTIONS`] and the top-level keys of the service's own configuration
+/// (an example or a tool may have sections of its own).
+fn known_sections<T: Serialize>(defaults: &T) -> Vec<String> {
+    let own: Vec<String> = match serde_json::to_value(defaults) {
+        Ok(serde_json::Value::Object(m)) => m.keys().cloned().collect(),
+        _ => Vec::new(),
+    };
+    let mut all: Vec<String> = SECTIONS.iter().map(|s| s.to_string()).collect();
+    for k in own {
+        if !all.contains(&k) {
+            all.push(k);
+        }
+    }
+    all
+}
+
+/// Refuses a top-level key no service reads, naming the closest known one
+/// when it is a likely misspelling (at most a third of its letters off).
+fn check_section(name: &str, origin: &str, known: &[String]) -> Result<(), ConfigError> {
+    if known.iter().any(|k| k == name) {
+        return Ok(());
+    }
+    let closest = known
+        .iter()
+        .map(|k| (strsim::damerau_levenshtein(name, k), k))
+        .min()
+        .filter(|(d, k)| *d * 3 <= k.len().max(name.len()))
+        .map(|(_, k)| k.clone());
+    Err(ConfigError::UnknownSection {
+        name: name.to_string(),
+        origin: origin.to_string(),
+        closest,
+        known: known.to_vec(),
+    })
 }
 
 /// Refuses `MAST_…` values that figment 0.10.19 cannot read: in a quoted
@@ -396,6 +474,37 @@ mod tests {
         }
     }
 
+    #[test]
+    fn misspelt_sections_are_refused_with_the_closest_name_and_others_sections_pass() {
+        let set = |kv: &[&str]| CommonArgs {
+            set: kv.iter().map(|s| s.to_string()).collect(),
+            ..Default::default()
+        };
+        // Another service's section, and the service's own: accepted.
+        load::<TestConfig>(&set(&["mapper.radius=8", "demo.num_envs=3"])).unwrap();
+        let err = load::<TestConfig>(&set(&["mappr.radius=8"])).unwrap_err().to_string();
+        assert!(err.contains("unknown section `mappr`"), "{err}");
+        assert!(err.contains("did you mean `mapper`?"), "{err}");
+        assert!(err.contains("--set mappr.radius=8"), "{err}");
+        let err = load::<TestConfig>(&set(&["dmeo.name=x"])).unwrap_err().to_string();
+        assert!(err.contains("did you mean `demo`?"), "{err}");
+        // Nothing close: no guess, but the list.
+        let err = load::<TestConfig>(&set(&["zzzzzz.a=1"])).unwrap_err().to_string();
+        assert!(!err.contains("did you mean"), "{err}");
+        assert!(err.contains("sim, mapper"), "{err}");
+
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("run.toml");
+        std::fs::write(&file, "[sim]\nnum_envs = 2\n\n[polcy]\nseed = 1\n").unwrap();
+        let args = CommonArgs {
+            config: Some(file.clone()),
+            ..Default::default()
+        };
+        let err = load::<TestConfig>(&args).unwrap_err().to_string();
+        assert!(err.contains(&file.display().to_string()), "{err}");
+        assert!(err.contains("did you mean `policy`?"), "{err}");
+    }
+
     impl Default for TestConfig {
         fn default() -> Self {
             TestConfig {
@@ -465,7 +574,7 @@ mod tests {
         let file = dir.path().join("m.toml");
         std::fs::write(
             &file,
-            "run_id = \"file\"\n[bus]\nmode = \"peer\"\n[demo]\nnum_envs = 2\nname = \"file\"\n[other]\nx = 1\n",
+            "run_id = \"file\"\n[bus]\nmode = \"peer\"\n[demo]\nnum_envs = 2\nname = \"file\"\n[sim]\nx = 1\n",
         )
         .unwrap();
         let mut args = CommonArgs {
