@@ -8,23 +8,24 @@
 //!   swaps the policy for the oracle (`stop policy`, `up -d oracle`), checks
 //!   that episodes go on and now succeed (mean SPL > 0.9), reads the
 //!   recorder's file, and tears everything down (`down -v`), on failure too.
-//!   Skipped, with a message, where docker, a compose tool or a base image
-//!   is missing, or with `MAST_SKIP_COMPOSE=1`.
+//!   `#[ignore]`d: `scripts/test` runs these tests (`--ignored`) when
+//!   `MAST_SYSTEM_TESTS=1`, which `.ci/run` sets wherever Docker is
+//!   present, and then a missing compose tool or base image fails them.
 //! - `compose_kill_and_restart_each_service`: the whole system up (trainer
 //!   and recorder included), then the policy, the mapper, the sim, the
 //!   trainer and the recorder each killed inside their container: the
 //!   restart policies bring them back, the others say they wait, the run
 //!   goes on, the trainer resumes from its last checkpoint and the
-//!   recorder's killed file keeps what it wrote. Skipped like the above.
+//!   recorder's killed file keeps what it wrote. Ignored like the above.
 //! - `compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each`:
 //!   `up -d --scale sim=3 --scale mapper=3 --scale policy=3` with
 //!   compose.yaml as it is: 6 env ids from 3 sims, each observation
 //!   answered once, the trainer learning from all 6, and one replica of
-//!   each killed in turn with every env going on. Skipped like the above.
+//!   each killed in turn with every env going on. Ignored like the above.
 //! - `compose_secured_bus_trains_and_refuses_intruders`: the system under
 //!   docker/compose.tls.yaml (mutual TLS, access control by certificate,
 //!   docs/security.md) trains, and intruders from the host are refused.
-//!   Skipped like the above.
+//!   Ignored like the above.
 //! - `acl_only_the_sim_publishes_observations_and_the_trainer_weights`: a
 //!   router loading docker/zenoh-acl.json5, a sim with the sim's Zenoh id and
 //!   an intruding second sim without it (both the real binary), and sessions
@@ -59,9 +60,6 @@ fn works(cmd: &str, args: &[&str]) -> bool {
 /// The compose tool: `docker compose` (the plugin) or `docker-compose`, or
 /// why the test cannot run.
 fn compose_tool() -> Result<Vec<String>, String> {
-    if std::env::var("MAST_SKIP_COMPOSE").is_ok_and(|v| v == "1") {
-        return Err("MAST_SKIP_COMPOSE=1".into());
-    }
     if !works("docker", &["info"]) {
         return Err("no docker (or its daemon is not reachable: `docker info` fails)".into());
     }
@@ -266,17 +264,15 @@ turn_deg = 30.0
 /// The compose tests share images and the engine: one at a time.
 static ENGINE: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-/// Skips (with a message straight to stderr, past the harness's capture)
-/// unless docker, a compose tool and a base image are here; else the tool
-/// and the engine's lock.
-fn compose_or_skip(test: &str) -> Option<(Vec<String>, std::sync::MutexGuard<'static, ()>)> {
+/// The compose tool and the engine's lock; a missing Docker, compose tool
+/// or base image fails the test with the reason. The tests are `#[ignore]`d
+/// because they need all three: `scripts/test` runs them (`--ignored`) when
+/// `MAST_SYSTEM_TESTS=1`, which `.ci/run` sets wherever Docker is present,
+/// so a green CI there has run them.
+fn compose_or_fail(test: &str) -> (Vec<String>, std::sync::MutexGuard<'static, ()>) {
     match compose_tool() {
-        Ok(t) => Some((t, ENGINE.lock().unwrap_or_else(|e| e.into_inner()))),
-        Err(why) => {
-            use std::io::Write;
-            let _ = writeln!(std::io::stderr(), "SKIPPED {test}: {why}");
-            None
-        }
+        Ok(t) => (t, ENGINE.lock().unwrap_or_else(|e| e.into_inner())),
+        Err(why) => panic!("{test} cannot run: {why}"),
     }
 }
 
@@ -367,10 +363,9 @@ fn wait_container_healthy(project: &Project, service: &str, id: &str, deadline: 
 }
 
 #[test]
+#[ignore = "needs Docker, a compose tool and a base image: scripts/test runs it with MAST_SYSTEM_TESTS=1"]
 fn compose_up_swap_policy_for_oracle() {
-    let Some((tool, _engine)) = compose_or_skip("compose_up_swap_policy_for_oracle") else {
-        return;
-    };
+    let (tool, _engine) = compose_or_fail("compose_up_swap_policy_for_oracle");
     let t0 = Instant::now();
 
     build_images(false);
@@ -584,10 +579,9 @@ fn trainer_counters(
 /// its last checkpoint (its volume); the recorder starts a new file and the
 /// killed one keeps what it had written.
 #[test]
+#[ignore = "needs Docker, a compose tool and a base image: scripts/test runs it with MAST_SYSTEM_TESTS=1"]
 fn compose_kill_and_restart_each_service() {
-    let Some((tool, _engine)) = compose_or_skip("compose_kill_and_restart_each_service") else {
-        return;
-    };
+    let (tool, _engine) = compose_or_fail("compose_kill_and_restart_each_service");
     let t0 = Instant::now();
     build_images(true);
     println!("images built in {:.1} s", t0.elapsed().as_secs_f32());
@@ -829,12 +823,9 @@ fn compose_kill_and_restart_each_service() {
 /// turn: every env goes on (the restarted sim takes the freed ids), no
 /// observation is answered twice at any time, and training goes on.
 #[test]
+#[ignore = "needs Docker, a compose tool and a base image: scripts/test runs it with MAST_SYSTEM_TESTS=1"]
 fn compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each() {
-    let Some((tool, _engine)) =
-        compose_or_skip("compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each")
-    else {
-        return;
-    };
+    let (tool, _engine) = compose_or_fail("compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each");
     let t0 = Instant::now();
     build_images(true);
     let config = mounted_config(&format!("{TASK}\n[ppo]\nrollout_length = 16\n"));
@@ -978,11 +969,9 @@ fn compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each() {
 /// go on; from the host, a client without a certificate cannot connect and
 /// one with the policy's certificate cannot put weights.
 #[test]
+#[ignore = "needs Docker, a compose tool and a base image: scripts/test runs it with MAST_SYSTEM_TESTS=1"]
 fn compose_secured_bus_trains_and_refuses_intruders() {
-    let Some((tool, _engine)) = compose_or_skip("compose_secured_bus_trains_and_refuses_intruders")
-    else {
-        return;
-    };
+    let (tool, _engine) = compose_or_fail("compose_secured_bus_trains_and_refuses_intruders");
     let t0 = Instant::now();
     build_images(true);
     let config = mounted_config(&format!("{TASK}\n[ppo]\nrollout_length = 16\n"));
