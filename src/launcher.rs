@@ -136,6 +136,51 @@ pub fn service_binary(dir: &Path, name: &str) -> Option<PathBuf> {
     p.is_file().then_some(p)
 }
 
+/// The settings that make the sim and the mapper serve what the policy's
+/// start model reads, as `--set`s to come after the user's (they win, as
+/// `mast train`'s agreed settings do): the camera's size is the model's
+/// image size, the mapper's `radius` half its map side. Asked of the policy
+/// itself (`mast-policy … interface` with the run's `args`), so a model
+/// file, a preset and `[model]` count as they will in the run; a policy
+/// that cannot say (a missing model file, a bad config) stops `mast up`
+/// before anything starts, with its message.
+pub fn settings_for_the_policys_model(dir: &Path, args: &[String]) -> anyhow::Result<Vec<String>> {
+    let policy = service_binary(dir, "policy").ok_or_else(|| {
+        anyhow::anyhow!(
+            "no mast-policy binary next to {} (build the workspace: ./scripts/mast builds it)",
+            dir.display()
+        )
+    })?;
+    let out = std::process::Command::new(&policy)
+        .args(args)
+        .arg("interface")
+        .stdin(std::process::Stdio::null())
+        .output()
+        .map_err(|e| anyhow::anyhow!("cannot run {} interface: {e}", policy.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "the policy cannot serve this run: {}",
+        String::from_utf8_lossy(&out.stderr).trim()
+    );
+    #[derive(serde::Deserialize)]
+    struct Interface {
+        image_size: u32,
+        map_side: Option<u32>,
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let i: Interface = mast_bus::config::from_toml(&text).map_err(|e| {
+        anyhow::anyhow!("{} interface printed {text:?}: {e}", policy.display())
+    })?;
+    let mut sets = vec![
+        format!("sim.camera.width={}", i.image_size),
+        format!("sim.camera.height={}", i.image_size),
+    ];
+    if let Some(side) = i.map_side {
+        sets.push(format!("mapper.radius={}", side / 2));
+    }
+    Ok(sets)
+}
+
 /// The router's Zenoh session.
 pub async fn open_router(listen: &str) -> Result<zenoh::Session, BusError> {
     open_router_with(listen, None).await
@@ -549,8 +594,25 @@ pub async fn up(opts: UpOptions) -> anyhow::Result<()> {
                 }
             }
             _ = check.tick() => {
+                // A service that ends well (an agent at its episode budget)
+                // leaves the others running; one that fails (refused,
+                // crashed, killed) would leave the loop waiting forever.
+                let mut failed = None;
                 for gone in system.reap() {
-                    tracing::warn!("{} exited ({}); the others keep running", gone.name, gone.status);
+                    if gone.status.success() {
+                        tracing::info!("{} exited ({}); the others keep running", gone.name, gone.status);
+                    } else if failed.is_none() {
+                        failed = Some(gone);
+                    }
+                }
+                if let Some(gone) = failed {
+                    system.stop().await;
+                    anyhow::bail!(
+                        "{} exited ({}), so the control loop cannot go on: mast up stops (the {} log lines above say why)",
+                        gone.name,
+                        gone.status,
+                        gone.name
+                    );
                 }
                 if system.running.is_empty() {
                     tracing::info!("every service has exited");

@@ -238,6 +238,15 @@ fn main() -> ExitCode {
                     child_args.push("--set".into());
                     child_args.push(s);
                 }
+                // The camera and the map follow the learned policy's model,
+                // as in `mast train`.
+                if agent.is_none() && !without.iter().any(|w| w == "policy") {
+                    let dir = launcher::service_dir()?;
+                    for s in launcher::settings_for_the_policys_model(&dir, &child_args)? {
+                        child_args.push("--set".into());
+                        child_args.push(s);
+                    }
+                }
                 // `mast up` runs the control loop; `mast train` adds the trainer.
                 let mut without = without;
                 if !without.iter().any(|w| w == "trainer") {

@@ -150,3 +150,82 @@ fn mast_up_without_sim_lets_another_sim_take_its_place() {
     );
     assert!(stdout.contains("episodes: 2  success: 1.000"), "{stdout}");
 }
+
+/// The seeded MaAST policy reads 64² images, the sim renders 128² by
+/// default: `mast up` sets the camera from the policy's model, as `mast
+/// train` does, so a plain bring-up on a config file runs.
+#[test]
+fn mast_up_fits_the_camera_to_the_policys_model() {
+    common::binary("mast-policy");
+    let port = common::free_port();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args(["up", "--config", config, "--episodes", "3"])
+        .args(["--namespace", "e2e/up-camera"])
+        .args(["--router", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--set", "sim.num_envs=2", "--set", "sim.task.max_steps=20"])
+        .output()
+        .expect("mast runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("episodes: 3"), "{stdout}");
+    assert_eq!(common::error_lines(&stderr), Vec::<&str>::new(), "{stderr}");
+}
+
+/// A service of the control loop that fails (here the sim, refusing its
+/// configuration) ends `mast up` with its name and a non-zero exit, instead
+/// of leaving the others waiting for it.
+#[test]
+fn mast_up_stops_when_a_service_it_needs_fails() {
+    common::binary("mast-sim");
+    let port = common::free_port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args(["up", "--agent", "oracle", "--episodes", "3"])
+        .args(["--namespace", "e2e/up-fails"])
+        .args(["--router", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--set", "sim.num_envs=0"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("mast runs");
+    // Before the fix it waited forever: a bound far above the second or
+    // two it takes, so the test fails instead of hanging.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if std::time::Instant::now() > deadline {
+            child.kill().ok();
+            panic!("mast up did not stop after its sim failed");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(!status.success(), "{stderr}");
+    assert!(stderr.contains("sim exited"), "{stderr}");
+    assert!(stderr.contains("mast up stops"), "{stderr}");
+    // The sim's own reason is among the lines above.
+    assert!(stderr.contains("num_envs must be in 1..=1024"), "{stderr}");
+}
+
+/// A model the policy cannot read stops `mast up` before anything starts.
+#[test]
+fn mast_up_refuses_a_policy_model_it_cannot_read() {
+    common::binary("mast-policy");
+    let out = Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args(["up", "--episodes", "1"])
+        .args(["--router", &format!("tcp/127.0.0.1:{}", common::free_port())])
+        .args(["--set", "policy.model=\"/nonexistent/model.onnx\""])
+        .output()
+        .expect("mast runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("the policy cannot serve this run") && stderr.contains("/nonexistent/model.onnx"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("[sim] "), "nothing started: {stderr}");
+}

@@ -42,6 +42,11 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Print what the start model reads (`policy.model`, or the seeded
+    /// network of `policy.variant`, `policy.preset` and `[model]`), as
+    /// TOML: `image_size`, and `map_side` and `map_channels` for a map
+    /// variant. `mast up` sets the camera and the map from it.
+    Interface,
     /// Inference latency per batch and env-steps/s at 64² for the cpu and paper configs.
     Bench {
         #[arg(long, value_delimiter = ',', default_value = "1,8,32")]
@@ -69,6 +74,17 @@ fn main() -> ExitCode {
     let result: Result<(), String> = match cli.command.unwrap_or(Command::Serve) {
         Command::Serve => mast_bus::serve(|shutdown| service::run(cfg, shutdown)),
         Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
+        Command::Interface => service::start_model(&cfg.policy, &cfg.model)
+            .and_then(|bytes| {
+                mast_policy::runtime::PolicySession::new(&bytes, 1).map_err(|e| e.to_string())
+            })
+            .map(|session| {
+                let i = &session.interface;
+                println!("image_size = {}", i.image_size);
+                if let Some((channels, side)) = i.map {
+                    println!("map_side = {side}\nmap_channels = {channels}");
+                }
+            }),
         Command::InitModel {
             variant,
             preset,
