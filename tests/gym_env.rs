@@ -107,6 +107,13 @@ fn the_final_steps_info_carries_the_metrics() {
     gym_check("goal_follower_metrics");
 }
 
+/// The Python env's reward is the sum of every term the message carries
+/// (RewardTerms::total's order), so a new term counts without a change.
+#[test]
+fn the_reward_sums_every_term_the_sim_sends() {
+    gym_check("reward_sums_every_term");
+}
+
 /// With `maps=True` the mapper's egocentric maps join the observation.
 #[test]
 fn maps_join_the_observation() {

@@ -90,11 +90,13 @@ class Observation:
         return int(self.header["step"])
 
     def reward(self) -> float:
-        """The PointNav reward: the sum of the terms, in f32 and in the
-        order `RewardTerms::total` (crates/msgs) adds them."""
-        r = self.reward_terms
-        total = np.float32(r["progress"]) + np.float32(r["slack"])
-        total = total + np.float32(r["success"]) + np.float32(r["collision"])
+        """The PointNav reward: the sum of every term the message carries,
+        in f32 and in the message's order, which is the order
+        `RewardTerms::total` (crates/msgs) adds them in: a term added there
+        counts here without a change."""
+        total = np.float32(0.0)
+        for value in self.reward_terms.values():
+            total = np.float32(total + np.float32(value))
         return float(total)
 
 

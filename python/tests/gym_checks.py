@@ -264,7 +264,26 @@ def check_join_running_system() -> None:
             up.stop()
 
 
+def check_reward_sums_every_term() -> None:
+    """The reward is the f32 sum of every term the message carries, in its
+    order (RewardTerms::total's): a term the sim adds counts at once."""
+    from mast_gym.protocol import Observation
+
+    def obs(terms: dict[str, float]) -> Observation:
+        return Observation(header={}, episode={}, rgb=np.zeros(1), depth=np.zeros(1),
+                           semantic=np.zeros(1), camera={}, goal={}, reward_terms=terms,
+                           collided=False, done=False, metrics=None)
+
+    terms = {"progress": 0.1, "slack": -0.01, "success": 2.5, "collision": -1e-4}
+    want = np.float32(np.float32(np.float32(np.float32(0.1) + np.float32(-0.01))
+                                 + np.float32(2.5)) + np.float32(-1e-4))
+    assert obs(terms).reward() == float(want), (obs(terms).reward(), float(want))
+    extra = dict(terms, energy=-0.25)
+    assert obs(extra).reward() == float(np.float32(want + np.float32(-0.25))), obs(extra).reward()
+
+
 CHECKS: dict[str, Callable[[], None]] = {
+    "reward_sums_every_term": check_reward_sums_every_term,
     "errors": check_errors,
     "check_env": check_gymnasium_env_checker,
     "seeded_episode_reproduces": check_seeded_episode_reproduces,

@@ -45,7 +45,8 @@ impl RewardSpec {
     /// the egocentric map newly revealed (paper §IV, "an auxiliary reward
     /// equal to the percentage of map tiles that have been revealed").
     pub fn reward(&self, terms: &RewardTerms, newly_revealed_share: f32) -> f32 {
-        let base = terms.progress + terms.slack + terms.success + terms.collision;
+        // The sim's own sum (`RewardTerms::total`), so a new term counts here too.
+        let base = terms.total();
         if self.exploration {
             base + self.exploration_coef * newly_revealed_share
         } else {
@@ -782,6 +783,28 @@ mod tests {
             ),
             hidden,
         )
+    }
+
+    /// The training reward is the sim's own sum of its terms
+    /// (`RewardTerms::total`), plus the exploration term.
+    #[test]
+    fn the_reward_is_the_sims_total_plus_exploration() {
+        let terms = RewardTerms {
+            progress: 0.125,
+            slack: -0.01,
+            success: 2.5,
+            collision: -1e-4,
+        };
+        let plain = RewardSpec {
+            exploration: false,
+            exploration_coef: 0.5,
+        };
+        assert_eq!(plain.reward(&terms, 0.25), terms.total());
+        let explore = RewardSpec {
+            exploration: true,
+            ..plain
+        };
+        assert_eq!(explore.reward(&terms, 0.25), terms.total() + 0.5 * 0.25);
     }
 
     #[test]
