@@ -127,8 +127,9 @@ enum Command {
     Eval(mast::eval::EvalArgs),
     /// Train a variant: sim, mapper, policy and trainer as local processes (the main job).
     Train(mast::train::TrainArgs),
-    /// Draw a run's learning curves (success, SPL, reward, losses against
-    /// env steps, from RUN_DIR/metrics.jsonl) into a PNG.
+    /// Draw a run's learning curves (success, SPL, reward, the PPO
+    /// diagnostics and each branch's gradient norm against env steps, from
+    /// RUN_DIR/metrics.jsonl) into a PNG.
     Plot {
         /// A run directory of `mast train` (its --out).
         run_dir: std::path::PathBuf,
