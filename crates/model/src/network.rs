@@ -16,8 +16,10 @@
 //! `attention` `[B,heads,T,T]` (last layer).
 //!
 //! Both branches enter the fusion through a LayerNorm of their own
-//! (`fuse.ln_visual`, `fuse.ln_map`), so the image and the map start at the
-//! same scale whatever their encoders (docs/model.md, "Balanced branches").
+//! (`fuse.ln_visual`, `fuse.ln_map`), applied to each encoder's last linear
+//! output before its ReLU, so the image and the map start at the same scale
+//! whatever their encoders, and neither branch's units can all go silent
+//! (docs/model.md, "Balanced branches").
 //!
 //! Weights come from a [`ParamSource`] by name, so the same writer exports
 //! seeded random weights ([`SeededInit`]) or trained ones ([`NamedWeights`]).
@@ -207,7 +209,9 @@ impl Net<'_> {
         self.g.op("Relu", &[x], &format!("{x}.relu"), &[])
     }
 
-    /// A 3-layer CNN (+ ReLUs), flattened and projected to `hidden` with ReLU.
+    /// A 3-layer CNN (+ ReLUs), flattened and projected to `hidden` (no
+    /// ReLU after the projection: the caller adds it, after the fusion's
+    /// LayerNorm for a map variant).
     fn cnn(
         &mut self,
         x: &str,
@@ -252,7 +256,7 @@ impl Net<'_> {
             &[("axis", Attr::Int(1))],
         );
         let y = self.linear(&flat, &format!("{name}.fc"), c * n * n, hidden)?;
-        Ok(self.relu(&y))
+        Ok(y)
     }
 
     fn layer_norm(&mut self, x: &str, name: &str, d: usize) -> Result<String, ModelError> {
@@ -336,6 +340,7 @@ pub fn export(cfg: &ModelConfig, source: &mut dyn ParamSource) -> Result<Exporte
     );
     let not_done = net.g.input("not_done", FLOAT, &[b.clone(), Dim::Fixed(1)]);
 
+    // Each encoder's last linear output, before its ReLU.
     let r_emb = net.cnn(&rgbd, "visual", &cfg.visual_cnn, 4, cfg.image_size, h)?;
     let mut attention = None;
     let fused = match (cfg.variant.map(), map_in, cfg.map_channels()) {
@@ -350,8 +355,12 @@ pub fn export(cfg: &ModelConfig, source: &mut dyn ParamSource) -> Result<Exporte
                     emb
                 }
             };
+            // LayerNorm, then ReLU: every sample keeps about half of each
+            // branch's units active, and both branches the same scale.
             let r_norm = net.layer_norm(&r_emb, "fuse.ln_visual", h)?;
+            let r_norm = net.relu(&r_norm);
             let m_norm = net.layer_norm(&m_emb, "fuse.ln_map", h)?;
+            let m_norm = net.relu(&m_norm);
             let cat = net.g.op(
                 "Concat",
                 &[&r_norm, &m_norm],
@@ -361,7 +370,7 @@ pub fn export(cfg: &ModelConfig, source: &mut dyn ParamSource) -> Result<Exporte
             let y = net.linear(&cat, "fuse", 2 * h, h)?;
             net.relu(&y)
         }
-        _ => r_emb,
+        _ => net.relu(&r_emb),
     };
     let e = cfg.small_embed as usize;
     let table = net.param(
@@ -458,7 +467,8 @@ pub fn export(cfg: &ModelConfig, source: &mut dyn ParamSource) -> Result<Exporte
 /// The map Transformer: bag of class embeddings + positional embedding of
 /// `P` ([`crate::position::MapPosition`]), LayerNorm of the sum (BERT's
 /// embedding LayerNorm), BERT-style post-LN layers with a per-cell
-/// (1×1-convolution) feed-forward, mean-pooled over both spatial axes. Returns the embedding
+/// (1×1-convolution) feed-forward, mean-pooled over both spatial axes, projected
+/// to N_h (before its ReLU, which follows the fusion's LayerNorm). Returns the embedding
 /// `[B, N_h]` and the last layer's attention `[B, heads, T, T]`.
 fn transformer(
     net: &mut Net,
@@ -570,7 +580,7 @@ fn transformer(
         &[("axes", Attr::Ints(vec![1])), ("keepdims", Attr::Int(0))],
     );
     let y = net.linear(&pooled, "map.proj", d, cfg.hidden as usize)?;
-    Ok((net.relu(&y), probs))
+    Ok((y, probs))
 }
 
 /// The network's parameters for `cfg` (names, shapes, initialisation).

@@ -42,7 +42,8 @@ pub struct Outputs {
     pub attention: Option<Vec<f32>>,
 }
 
-/// The encoders' outputs, `[B,N_h]` each, row-major.
+/// The encoders' outputs (their last linear layer's, before the ReLU),
+/// `[B,N_h]` each, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Branches {
     /// f_CNN's output.
@@ -56,9 +57,9 @@ pub struct Branches {
 pub struct Fusion {
     /// f_MAP's output.
     pub map: Vec<f32>,
-    /// `fuse.ln_visual` of [`Branches::visual`]: the input's first half.
+    /// ReLU(`fuse.ln_visual`) of [`Branches::visual`]: the input's first half.
     pub visual_normed: Vec<f32>,
-    /// `fuse.ln_map` of [`Fusion::map`]: the input's second half.
+    /// ReLU(`fuse.ln_map`) of [`Fusion::map`]: the input's second half.
     pub map_normed: Vec<f32>,
 }
 
@@ -140,8 +141,9 @@ pub fn forward_with_branches(
                 }
             };
             // Each branch through its own LayerNorm, then side by side.
-            let r_norm = layer_norm(&w, "fuse.ln_visual", &r_emb, h)?;
-            let m_norm = layer_norm(&w, "fuse.ln_map", &m_emb, h)?;
+            // LayerNorm, then ReLU, on each branch.
+            let r_norm = relu(layer_norm(&w, "fuse.ln_visual", &r_emb, h)?);
+            let m_norm = relu(layer_norm(&w, "fuse.ln_map", &m_emb, h)?);
             let cat = concat_rows(&[(&r_norm, h), (&m_norm, h)], b);
             let y = linear(&w, "fuse", &cat, b, 2 * h, h)?;
             fusion = Some(Fusion {
@@ -151,7 +153,7 @@ pub fn forward_with_branches(
             });
             relu(y)
         }
-        _ => r_emb.clone(),
+        _ => relu(r_emb.clone()),
     };
 
     // Previous-action and goal embeddings.
@@ -304,7 +306,7 @@ fn conv2d(
 }
 
 /// Three convolutions (+ ReLU), flatten (channel-major, as ONNX `Flatten`),
-/// linear → `hidden`, ReLU.
+/// linear → `hidden` (its ReLU is the caller's).
 #[allow(clippy::too_many_arguments)]
 fn cnn(
     w: &Weights,
@@ -327,7 +329,7 @@ fn cnn(
         n = m;
     }
     let y = linear(w, &format!("{name}.fc"), &x, batch, c * n * n, hidden)?;
-    Ok(relu(y))
+    Ok(y)
 }
 
 /// LayerNorm over the last axis (`width`) with scale and bias, eps
@@ -491,7 +493,7 @@ fn transformer(
         }
     }
     let y = linear(w, "map.proj", &pooled, batch, d, cfg.hidden as usize)?;
-    Ok((relu(y), probs))
+    Ok((y, probs))
 }
 
 fn sigmoid(v: f64) -> f64 {

@@ -27,9 +27,11 @@ const TRANSFORMS: [(&str, fn(usize, usize, usize) -> (usize, usize)); 3] = [
 ];
 
 /// A direction-aware network moves its outputs by at least this much for
-/// some output under every transform (seeded weights: differences are
-/// O(0.01–0.1)).
-const SEES: f32 = 1e-3;
+/// some output under every transform (the seeded start weights move them
+/// by 9e-4 (MaAST, ahead↔behind: BERT's small init keeps the position
+/// embeddings' share small) up to 0.1; ten times [`BLIND`]'s bound at the
+/// least).
+const SEES: f32 = 1e-4;
 /// A direction-blind one by at most this (f32 rounding of reordered sums).
 const BLIND: f32 = 1e-5;
 

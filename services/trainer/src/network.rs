@@ -169,7 +169,9 @@ impl PolicyNet {
                 )
                 .relu();
         }
-        self.linear(&x.flatten(1, -1), &format!("{name}.fc")).relu()
+        // The projection's ReLU is the caller's (after the fusion's
+        // LayerNorm for a map variant).
+        self.linear(&x.flatten(1, -1), &format!("{name}.fc"))
     }
 
     fn layer_norm(&self, x: &Tensor, name: &str) -> Tensor {
@@ -242,7 +244,7 @@ impl PolicyNet {
             x = self.layer_norm(&(h1 + ff), &format!("{p}.ln2"));
         }
         let pooled = x.mean_dim([1i64].as_slice(), false, Kind::Float);
-        (self.linear(&pooled, "map.proj").relu(), probs)
+        (self.linear(&pooled, "map.proj"), probs)
     }
 
     /// One GRU step (ONNX's gates z, r, h; `linear_before_reset = 1`) from
@@ -310,11 +312,11 @@ impl PolicyNet {
                         emb
                     }
                 };
-                let r = self.layer_norm(&r_emb, "fuse.ln_visual");
-                let m = self.layer_norm(&m_emb, "fuse.ln_map");
+                let r = self.layer_norm(&r_emb, "fuse.ln_visual").relu();
+                let m = self.layer_norm(&m_emb, "fuse.ln_map").relu();
                 self.linear(&Tensor::cat(&[r, m], 1), "fuse").relu()
             }
-            (None, None) => r_emb,
+            (None, None) => r_emb.relu(),
             _ => panic!("the map input must be present exactly for the map variants"),
         };
         let act = self
