@@ -232,7 +232,20 @@ async fn every_receiver_rejects_counts_and_survives_bad_messages() {
             "{name} still runs after the bad messages"
         );
     }
-    let (steps, transitions) = (latest["sim"]["steps"], latest["trainer"]["transitions"]);
+    // A counter is in a status once it is non-zero: on a loaded machine
+    // the trainer may not have joined a transition yet when the bad
+    // messages are all counted.
+    let counter = |latest: &BTreeMap<String, BTreeMap<String, u64>>, service: &str, name: &str| {
+        latest
+            .get(service)
+            .and_then(|c| c.get(name))
+            .copied()
+            .unwrap_or(0)
+    };
+    let (steps, transitions) = (
+        counter(&latest, "sim", "steps"),
+        counter(&latest, "trainer", "transitions"),
+    );
     let deadline = Instant::now() + Duration::from_secs(90);
     loop {
         let s = tokio::time::timeout(Duration::from_secs(10), status_sub.recv_async())
@@ -242,8 +255,8 @@ async fn every_receiver_rejects_counts_and_survives_bad_messages() {
         if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
             latest.insert(st.service.clone(), st.counters);
         }
-        if latest["sim"]["steps"] >= steps + 20
-            && latest["trainer"]["transitions"] >= transitions + 20
+        if counter(&latest, "sim", "steps") >= steps + 20
+            && counter(&latest, "trainer", "transitions") >= transitions + 20
         {
             break;
         }
