@@ -122,17 +122,10 @@ pub fn inspect(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::network::{param_specs, ParamSource, SeededInit};
     use crate::{MapPosition, Preset, Variant};
 
     fn seeded(cfg: &ModelConfig, seed: u64) -> NamedWeights {
-        let mut init = SeededInit::new(seed);
-        let mut w = NamedWeights::default();
-        for spec in param_specs(cfg).unwrap() {
-            let v = init.values(&spec).unwrap();
-            w.0.insert(spec.name.clone(), (spec.shape.clone(), v));
-        }
-        w
+        NamedWeights::seeded(cfg, seed).unwrap()
     }
 
     /// The image is not drowned at the start: for every map variant (both

@@ -129,6 +129,20 @@ impl ParamSource for NamedWeights {
     }
 }
 
+impl NamedWeights {
+    /// The seeded start weights of the network of `cfg`, by name: what
+    /// [`export`] with [`SeededInit::new`]`(seed)` writes.
+    pub fn seeded(cfg: &ModelConfig, seed: u64) -> Result<NamedWeights, ModelError> {
+        let mut init = SeededInit::new(seed);
+        let mut named = NamedWeights::default();
+        for spec in param_specs(cfg)? {
+            let values = init.values(&spec)?;
+            named.0.insert(spec.name, (spec.shape, values));
+        }
+        Ok(named)
+    }
+}
+
 /// Records every parameter's spec (and hands out its initial values).
 struct Recorder<'a> {
     source: &'a mut dyn ParamSource,
@@ -172,12 +186,22 @@ impl Net<'_> {
         output: usize,
         bound: f32,
     ) -> Result<String, ModelError> {
-        let w = self.param(
-            &format!("{name}.weight"),
-            &[input, output],
-            Init::Uniform(bound),
-        )?;
-        let b = self.param(&format!("{name}.bias"), &[output], Init::Uniform(bound))?;
+        let init = Init::Uniform(bound);
+        self.linear_init(x, name, (input, output), init, init)
+    }
+
+    /// `x·W + b` with `W` `[input, output]` and `b` `[output]` drawn by the
+    /// given inits.
+    fn linear_init(
+        &mut self,
+        x: &str,
+        name: &str,
+        (input, output): (usize, usize),
+        weight: Init,
+        bias: Init,
+    ) -> Result<String, ModelError> {
+        let w = self.param(&format!("{name}.weight"), &[input, output], weight)?;
+        let b = self.param(&format!("{name}.bias"), &[output], bias)?;
         let y = self
             .g
             .op("MatMul", &[x, &w], &format!("{name}.matmul"), &[]);
@@ -193,16 +217,8 @@ impl Net<'_> {
         input: usize,
         output: usize,
     ) -> Result<String, ModelError> {
-        let w = self.param(
-            &format!("{name}.weight"),
-            &[input, output],
-            Init::Normal(TRANSFORMER_INIT_STD),
-        )?;
-        let b = self.param(&format!("{name}.bias"), &[output], Init::Constant(0.0))?;
-        let y = self
-            .g
-            .op("MatMul", &[x, &w], &format!("{name}.matmul"), &[]);
-        Ok(self.g.op("Add", &[&y, &b], &format!("{name}.out"), &[]))
+        let (w, b) = (Init::Normal(TRANSFORMER_INIT_STD), Init::Constant(0.0));
+        self.linear_init(x, name, (input, output), w, b)
     }
 
     fn relu(&mut self, x: &str) -> String {

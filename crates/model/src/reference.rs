@@ -543,18 +543,11 @@ fn gru_step(
 mod tests {
     use super::*;
     use crate::config::{Preset, Variant};
-    use crate::network::{param_specs, ParamSource, SeededInit};
     use rand::{RngExt, SeedableRng};
     use rand_pcg::Pcg64Mcg;
 
     fn weights(cfg: &ModelConfig, seed: u64) -> NamedWeights {
-        let mut init = SeededInit::new(seed);
-        let mut named = NamedWeights::default();
-        for spec in param_specs(cfg).unwrap() {
-            let v = init.values(&spec).unwrap();
-            named.0.insert(spec.name.clone(), (spec.shape.clone(), v));
-        }
-        named
+        NamedWeights::seeded(cfg, seed).unwrap()
     }
 
     fn inputs(cfg: &ModelConfig, batch: usize, seed: u64) -> Inputs {

@@ -142,7 +142,6 @@ fn main() -> ExitCode {
 /// `mast-trainer inspect`: one line per measure of
 /// [`mast_model::inspect::inspect`].
 fn inspect(cfg: &TrainerServiceConfig, checkpoint: Option<&std::path::Path>) -> Result<(), String> {
-    use mast_model::network::ParamSource;
     let (model, weights, what) = match checkpoint {
         Some(path) => {
             let dir = mast_trainer::checkpoint::resolve(path).map_err(|e| e.to_string())?;
@@ -153,12 +152,8 @@ fn inspect(cfg: &TrainerServiceConfig, checkpoint: Option<&std::path::Path>) -> 
         None => {
             let t = &cfg.trainer;
             let model = mast_model::ModelConfig::preset(t.variant, t.preset).with_settings(&cfg.model);
-            let mut init = mast_model::SeededInit::new(t.init_seed);
-            let mut weights = mast_model::NamedWeights::default();
-            for spec in mast_model::param_specs(&model).map_err(|e| e.to_string())? {
-                let v = init.values(&spec).map_err(|e| e.to_string())?;
-                weights.0.insert(spec.name.clone(), (spec.shape.clone(), v));
-            }
+            let weights = mast_model::NamedWeights::seeded(&model, t.init_seed)
+                .map_err(|e| e.to_string())?;
             (
                 model,
                 weights,

@@ -4,9 +4,9 @@
 //! ONNX Runtime (`run_onnx.py`); seeded weights by name.
 #![allow(dead_code)] // each test binary uses its own part
 
-use mast_model::network::{NamedWeights, ParamSource, SeededInit};
+use mast_model::network::NamedWeights;
 use mast_model::reference::Inputs;
-use mast_model::{param_specs, ModelConfig};
+use mast_model::ModelConfig;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -26,15 +26,7 @@ pub fn python() -> PathBuf {
 
 /// Seeded weights, drawn in the order of `param_specs` (as `export` would).
 pub fn seeded_weights(cfg: &ModelConfig, seed: u64) -> NamedWeights {
-    let mut init = SeededInit::new(seed);
-    let mut named = NamedWeights::default();
-    for spec in param_specs(cfg).unwrap() {
-        let values = init.values(&spec).unwrap();
-        named
-            .0
-            .insert(spec.name.clone(), (spec.shape.clone(), values));
-    }
-    named
+    NamedWeights::seeded(cfg, seed).unwrap()
 }
 
 fn write_f32(path: &Path, v: &[f32]) {
