@@ -168,9 +168,8 @@ pub fn settings_for_the_policys_model(dir: &Path, args: &[String]) -> anyhow::Re
         map_side: Option<u32>,
     }
     let text = String::from_utf8_lossy(&out.stdout);
-    let i: Interface = mast_bus::config::from_toml(&text).map_err(|e| {
-        anyhow::anyhow!("{} interface printed {text:?}: {e}", policy.display())
-    })?;
+    let i: Interface = mast_bus::config::from_toml(&text)
+        .map_err(|e| anyhow::anyhow!("{} interface printed {text:?}: {e}", policy.display()))?;
     let mut sets = vec![
         format!("sim.camera.width={}", i.image_size),
         format!("sim.camera.height={}", i.image_size),

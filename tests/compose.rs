@@ -825,7 +825,8 @@ fn compose_kill_and_restart_each_service() {
 #[test]
 #[ignore = "needs Docker, a compose tool and a base image: scripts/test runs it with MAST_SYSTEM_TESTS=1"]
 fn compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each() {
-    let (tool, _engine) = compose_or_fail("compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each");
+    let (tool, _engine) =
+        compose_or_fail("compose_scaled_replicas_share_the_envs_and_survive_a_kill_of_each");
     let t0 = Instant::now();
     build_images(true);
     let config = mounted_config(&format!("{TASK}\n[ppo]\nrollout_length = 16\n"));

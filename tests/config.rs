@@ -21,7 +21,11 @@ fn print_config(service: &str, args: &[&str]) -> std::process::Output {
 fn every_services_sections_are_known_to_the_others() {
     for service in SERVICES {
         let out = print_config(service, &[]);
-        assert!(out.status.success(), "{service}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{service}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let printed: toml::Table = toml::from_str(&String::from_utf8_lossy(&out.stdout)).unwrap();
         for key in printed.keys() {
             assert!(
@@ -36,11 +40,22 @@ fn every_services_sections_are_known_to_the_others() {
 fn a_misspelt_section_stops_every_service_and_names_the_right_one() {
     for service in SERVICES {
         // Another service's section is fine...
-        let ok = print_config(service, &["--set", "mapper.radius=8", "--set", "ppo.epochs=3"]);
-        assert!(ok.status.success(), "{service}: {}", String::from_utf8_lossy(&ok.stderr));
+        let ok = print_config(
+            service,
+            &["--set", "mapper.radius=8", "--set", "ppo.epochs=3"],
+        );
+        assert!(
+            ok.status.success(),
+            "{service}: {}",
+            String::from_utf8_lossy(&ok.stderr)
+        );
         // ...a section nobody reads is not.
         let bad = print_config(service, &["--set", "mappr.radius=8"]);
-        assert_eq!(bad.status.code(), Some(2), "{service} exits with the bad-config code");
+        assert_eq!(
+            bad.status.code(),
+            Some(2),
+            "{service} exits with the bad-config code"
+        );
         let err = String::from_utf8_lossy(&bad.stderr);
         assert!(
             err.contains("unknown section `mappr`") && err.contains("did you mean `mapper`?"),
@@ -52,13 +67,20 @@ fn a_misspelt_section_stops_every_service_and_names_the_right_one() {
     std::fs::write(&file, "[sim]\nnum_envs = 2\n\n[trainr]\nenvs = 2\n").unwrap();
     let bad = print_config("mast-sim", &["--config", file.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&bad.stderr);
-    assert!(!bad.status.success() && err.contains("did you mean `trainer`?"), "{err}");
+    assert!(
+        !bad.status.success() && err.contains("did you mean `trainer`?"),
+        "{err}"
+    );
 }
 
 /// What a service prints with `print-config` (and `args` before it).
 fn printed(service: &str, args: &[&str]) -> toml::Table {
     let out = print_config(service, args);
-    assert!(out.status.success(), "{service}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{service}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     toml::from_str(&String::from_utf8_lossy(&out.stdout)).unwrap()
 }
 
@@ -106,7 +128,9 @@ fn same(doc: &Option<toml::Value>, code: Option<&toml::Value>) -> bool {
 /// how many rows it checked.
 fn check_table(file: &str, heading: &str, column: usize, section: &toml::Table) -> usize {
     let text = doc(file);
-    let start = text.find(heading).unwrap_or_else(|| panic!("docs/{file}: no `{heading}`"));
+    let start = text
+        .find(heading)
+        .unwrap_or_else(|| panic!("docs/{file}: no `{heading}`"));
     let (mut checked, mut listed) = (0, Vec::new());
     for line in text[start..].lines().skip_while(|l| !l.starts_with('|')) {
         if !line.starts_with('|') {
@@ -145,14 +169,36 @@ fn check_table(file: &str, heading: &str, column: usize, section: &toml::Table) 
 fn the_docs_default_tables_are_the_services_defaults() {
     let section = |t: &toml::Table, name: &str| t[name].as_table().unwrap().clone();
     let mapper = printed("mast-mapper", &[]);
-    assert_eq!(check_table("mapper.md", "## Settings (`[mapper]`)", 1, &section(&mapper, "mapper")), 6);
+    assert_eq!(
+        check_table(
+            "mapper.md",
+            "## Settings (`[mapper]`)",
+            1,
+            &section(&mapper, "mapper")
+        ),
+        6
+    );
     let policy = printed("mast-policy", &[]);
-    assert_eq!(check_table("policy.md", "## Settings (`[policy]`)", 1, &section(&policy, "policy")), 11);
+    assert_eq!(
+        check_table(
+            "policy.md",
+            "## Settings (`[policy]`)",
+            1,
+            &section(&policy, "policy")
+        ),
+        11
+    );
     let trainer = printed("mast-trainer", &[]);
     let paper = printed("mast-trainer", &["--set", "trainer.preset=\"paper\""]);
     let heading = "| key | default | paper preset | meaning |";
-    assert_eq!(check_table("trainer.md", heading, 1, &section(&trainer, "ppo")), 14);
-    assert_eq!(check_table("trainer.md", heading, 2, &section(&paper, "ppo")), 14);
+    assert_eq!(
+        check_table("trainer.md", heading, 1, &section(&trainer, "ppo")),
+        14
+    );
+    assert_eq!(
+        check_table("trainer.md", heading, 2, &section(&paper, "ppo")),
+        14
+    );
 
     // docs/configuration.md lists the whole [sim] section as TOML.
     let text = doc("configuration.md");
@@ -180,9 +226,18 @@ fn the_docs_default_tables_are_the_services_defaults() {
             }
         }
         for k in doc.keys() {
-            assert!(code.contains_key(k), "docs/configuration.md lists `{path}.{k}`, which mast-sim does not have");
+            assert!(
+                code.contains_key(k),
+                "docs/configuration.md lists `{path}.{k}`, which mast-sim does not have"
+            );
         }
         n
     }
-    assert!(walk("sim", &documented["sim"].as_table().unwrap().clone(), &section(&sim, "sim")) > 50);
+    assert!(
+        walk(
+            "sim",
+            &documented["sim"].as_table().unwrap().clone(),
+            &section(&sim, "sim")
+        ) > 50
+    );
 }

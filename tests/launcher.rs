@@ -217,14 +217,18 @@ fn mast_up_refuses_a_policy_model_it_cannot_read() {
     common::binary("mast-policy");
     let out = Command::new(env!("CARGO_BIN_EXE_mast"))
         .args(["up", "--episodes", "1"])
-        .args(["--router", &format!("tcp/127.0.0.1:{}", common::free_port())])
+        .args([
+            "--router",
+            &format!("tcp/127.0.0.1:{}", common::free_port()),
+        ])
         .args(["--set", "policy.model=\"/nonexistent/model.onnx\""])
         .output()
         .expect("mast runs");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{stderr}");
     assert!(
-        stderr.contains("the policy cannot serve this run") && stderr.contains("/nonexistent/model.onnx"),
+        stderr.contains("the policy cannot serve this run")
+            && stderr.contains("/nonexistent/model.onnx"),
         "{stderr}"
     );
     assert!(!stderr.contains("[sim] "), "nothing started: {stderr}");

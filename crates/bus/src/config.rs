@@ -482,14 +482,20 @@ mod tests {
         };
         // Another service's section, and the service's own: accepted.
         load::<TestConfig>(&set(&["mapper.radius=8", "demo.num_envs=3"])).unwrap();
-        let err = load::<TestConfig>(&set(&["mappr.radius=8"])).unwrap_err().to_string();
+        let err = load::<TestConfig>(&set(&["mappr.radius=8"]))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("unknown section `mappr`"), "{err}");
         assert!(err.contains("did you mean `mapper`?"), "{err}");
         assert!(err.contains("--set mappr.radius=8"), "{err}");
-        let err = load::<TestConfig>(&set(&["dmeo.name=x"])).unwrap_err().to_string();
+        let err = load::<TestConfig>(&set(&["dmeo.name=x"]))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("did you mean `demo`?"), "{err}");
         // Nothing close: no guess, but the list.
-        let err = load::<TestConfig>(&set(&["zzzzzz.a=1"])).unwrap_err().to_string();
+        let err = load::<TestConfig>(&set(&["zzzzzz.a=1"]))
+            .unwrap_err()
+            .to_string();
         assert!(!err.contains("did you mean"), "{err}");
         assert!(err.contains("sim, mapper"), "{err}");
 

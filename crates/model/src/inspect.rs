@@ -101,9 +101,9 @@ pub fn inspect(
         let ratios: Vec<f64> = att
             .chunks(t)
             .map(|row| {
-                let (lo, hi) = row.iter().fold((f32::INFINITY, 0f32), |(lo, hi), &p| {
-                    (lo.min(p), hi.max(p))
-                });
+                let (lo, hi) = row
+                    .iter()
+                    .fold((f32::INFINITY, 0f32), |(lo, hi), &p| (lo.min(p), hi.max(p)));
                 (lo / hi) as f64
             })
             .collect();

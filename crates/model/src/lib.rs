@@ -16,10 +16,10 @@ pub mod position;
 pub mod reference;
 
 pub use config::{ModelConfig, ModelSettings, Preset, Variant, NO_ACTION};
-pub use position::MapPosition;
 pub use network::{
     export, param_specs, Exported, ModelError, NamedWeights, ParamSource, SeededInit,
 };
+pub use position::MapPosition;
 /// The network's inputs and outputs, flattened row-major (docs/model.md);
 /// the reference pass and the policy's ONNX Runtime batches share them.
 pub use reference::{Inputs, Outputs};

@@ -634,7 +634,11 @@ mod tests {
             let std = (v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n).sqrt();
             let name = spec.name.as_str();
             let transformer = name.starts_with("map.") && !name.starts_with("map.proj");
-            if transformer && name.ends_with(".bias") && !name.contains("_ln") && !name.contains(".ln") {
+            if transformer
+                && name.ends_with(".bias")
+                && !name.contains("_ln")
+                && !name.contains(".ln")
+            {
                 assert!(v.iter().all(|&x| x == 0.0), "{name}: zero biases");
             } else if transformer && (name.ends_with(".weight") || name.ends_with("_embedding")) {
                 // 4096+ values: the sample std is within 5 % of 0.02.

@@ -161,6 +161,10 @@ mod tests {
         for m in MapPosition::ALL {
             assert_eq!(m.name().parse::<MapPosition>().unwrap(), m);
         }
-        assert!("ring".parse::<MapPosition>().unwrap_err().to_string().contains("cells"));
+        assert!("ring"
+            .parse::<MapPosition>()
+            .unwrap_err()
+            .to_string()
+            .contains("cells"));
     }
 }

@@ -98,9 +98,8 @@ fn check(variant: Variant, position: MapPosition) {
     let reference = forward(&cfg, &weights, &x).unwrap();
     let model = export(&cfg, &mut weights.clone()).unwrap();
     let ort = run_onnx_runtime(&cfg, &model.bytes, &x);
-    let out = |name: &str| -> &[f32] {
-        &ort.iter().find(|(n, _, _)| n == name).expect("an output").2
-    };
+    let out =
+        |name: &str| -> &[f32] { &ort.iter().find(|(n, _, _)| n == name).expect("an output").2 };
     let blind = variant.has_attention() && position == MapPosition::Rings;
     for (by, logits, value) in [
         ("reference", &reference.logits[..], &reference.value[..]),

@@ -151,9 +151,10 @@ fn inspect(cfg: &TrainerServiceConfig, checkpoint: Option<&std::path::Path>) -> 
         }
         None => {
             let t = &cfg.trainer;
-            let model = mast_model::ModelConfig::preset(t.variant, t.preset).with_settings(&cfg.model);
-            let weights = mast_model::NamedWeights::seeded(&model, t.init_seed)
-                .map_err(|e| e.to_string())?;
+            let model =
+                mast_model::ModelConfig::preset(t.variant, t.preset).with_settings(&cfg.model);
+            let weights =
+                mast_model::NamedWeights::seeded(&model, t.init_seed).map_err(|e| e.to_string())?;
             (
                 model,
                 weights,

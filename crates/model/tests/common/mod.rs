@@ -109,4 +109,3 @@ pub fn run_onnx_runtime(
         })
         .collect()
 }
-
