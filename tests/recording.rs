@@ -493,3 +493,252 @@ fn replay_refuses_a_file_that_is_not_mcap() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("rate 0"), "{err}");
 }
+
+/// Runs `mast replay --lockstep --check --start FILE` with `extra` args;
+/// returns (success, stdout, stderr).
+fn check(file: &Path, extra: &[&str]) -> (bool, String, String) {
+    let mut cmd = Command::new(binary("mast"));
+    cmd.args(["replay", "--lockstep", "--check", "--start"])
+        .arg(file)
+        .args(extra);
+    let out = run_within(cmd, Duration::from_secs(300), "mast replay --check");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A JUnit file's (tests, failures), read with Python's XML parser.
+fn junit_counts(path: &Path) -> (u64, u64) {
+    let script = r#"
+import sys, xml.etree.ElementTree as ET
+root = ET.parse(sys.argv[1]).getroot()
+suite = root.find("testsuite")
+cases = suite.findall("testcase")
+failed = [c for c in cases if c.find("failure") is not None]
+assert int(suite.get("tests")) == len(cases), "tests= counts the cases"
+assert int(suite.get("failures")) == len(failed), "failures= counts the failures"
+print(len(cases), len(failed))
+"#;
+    let out = Command::new(common::python())
+        .arg("-c")
+        .arg(script)
+        .arg(path)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{} is not the JUnit we meant:\n{}",
+        path.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut it = text.split_whitespace().map(|n| n.parse::<u64>().unwrap());
+    (it.next().unwrap(), it.next().unwrap())
+}
+
+#[test]
+fn check_passes_on_the_golden_session_with_every_map_and_action_compared() {
+    let golden = Session::load(&data("golden.mcap"));
+    let dir = tempfile::tempdir().unwrap();
+    let junit = dir.path().join("golden.xml");
+    let config = data("golden.toml").display().to_string();
+    // golden.mcap predates the configuration metadata: --config gives it.
+    let (ok, report, log) = check(
+        &data("golden.mcap"),
+        &[
+            "--config",
+            &config,
+            "--run-id",
+            "golden",
+            "--junit",
+            &junit.display().to_string(),
+        ],
+    );
+    assert!(ok, "the check failed:\n{report}\n{log}");
+    assert!(report.contains("PASSED"), "{report}");
+    let row = |topic: &str| -> Vec<usize> {
+        let line = report
+            .lines()
+            .find(|l| l.trim_start().starts_with(topic))
+            .unwrap_or_else(|| panic!("no {topic} row in\n{report}"));
+        line.split_whitespace()
+            .skip(1)
+            .map(|n| n.parse().unwrap())
+            .collect()
+    };
+    assert_eq!(row("map"), vec![golden.maps.len(), 0, 0, 0], "{report}");
+    assert_eq!(
+        row("action"),
+        vec![golden.actions.len(), 0, 0, 0],
+        "{report}"
+    );
+    // One case per env and topic, none failing.
+    assert_eq!(junit_counts(&junit), (2 * golden.obs.len() as u64, 0));
+}
+
+/// docs/recording.md, "Regression-test your change": record a session,
+/// check it, change the mapper's cell size and watch the check fail.
+#[test]
+fn a_recorded_session_checks_clean_and_a_changed_cell_size_fails_with_a_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("session.mcap");
+    let mut up = Command::new(binary("mast"));
+    up.args(["up", "--config"])
+        .arg(data("golden.toml"))
+        .args(["--episodes", "12", "--router"])
+        .arg(format!("tcp/127.0.0.1:{}", free_port()))
+        .arg("--record")
+        .arg(&session);
+    let out = run_within(up, Duration::from_secs(300), "mast up --record");
+    assert!(
+        out.status.success(),
+        "mast up failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rec = Recording::open(&session).unwrap();
+    assert!(
+        rec.metadata
+            .get("config_file")
+            .is_some_and(|t| t.contains("num_envs = 2")),
+        "the recording holds the run's configuration: {:?}",
+        rec.metadata
+    );
+
+    // Unchanged, from the recording's own configuration.
+    let (ok, report, log) = check(&session, &[]);
+    assert!(ok && report.contains("PASSED"), "{report}\n{log}");
+
+    // The mapper with cells of 0.3 m instead of 0.5 m, on env 0 only.
+    let junit = dir.path().join("changed.xml");
+    let rrd = dir.path().join("divergence.rrd");
+    let (ok, report, log) = check(
+        &session,
+        &[
+            "--set",
+            "mapper.cell_size=0.3",
+            "--topics",
+            "mast/sim/0/**",
+            "--junit",
+            &junit.display().to_string(),
+            "--rrd",
+            &rrd.display().to_string(),
+        ],
+    );
+    assert!(!ok, "a changed mapper passed the check:\n{report}");
+    assert!(
+        log.contains("the replay differs from"),
+        "it says why it failed:\n{log}"
+    );
+    assert!(
+        report.contains("FAILED")
+            && report.contains("env 0: ")
+            && report.contains("first at episode 0 step 0:")
+            && report.contains("cells differ, first at row"),
+        "the report names the first difference and its cells:\n{report}"
+    );
+    let (tests, failures) = junit_counts(&junit);
+    assert!(
+        tests >= 2 && failures >= 1,
+        "{tests} tests, {failures} failures"
+    );
+
+    // The divergence file has both sides' maps and what differed.
+    let out = Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/rrd-entities"))
+        .arg(&rrd)
+        .output()
+        .expect("scripts/rrd-entities runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let entities = v["recordings"]
+        .as_object()
+        .and_then(|r| r.values().next())
+        .map(|r| r["entities"].clone())
+        .expect("one recording");
+    for path in [
+        "/recorded/env/0/map/semantic",
+        "/replayed/env/0/map/semantic",
+        "/divergence",
+        "/env/0/camera/rgb",
+    ] {
+        assert!(entities.get(path).is_some(), "{path} is not in {entities}");
+    }
+}
+
+/// A session recorded under `mast train --sync` holds the trainer's models;
+/// the check hands the policy each at its recorded step, so a hot-swapping
+/// policy's answers reproduce step for step.
+#[test]
+fn a_synchronous_training_session_replays_model_by_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("train.mcap");
+    let mut train = Command::new(binary("mast"));
+    train
+        .args([
+            "train",
+            "--sync",
+            "--variant",
+            "mast",
+            "--steps",
+            "384",
+            "--envs",
+            "2",
+        ])
+        .arg("--config")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.toml"))
+        .arg("--out")
+        .arg(dir.path().join("run"))
+        .arg("--router")
+        .arg(format!("tcp/127.0.0.1:{}", free_port()))
+        .arg("--record")
+        .arg(&session);
+    let out = run_within(
+        train,
+        Duration::from_secs(600),
+        "mast train --sync --record",
+    );
+    assert!(
+        out.status.success(),
+        "mast train failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rec = Recording::open(&session).unwrap();
+    let live = Session::load(&session);
+    let versions: std::collections::BTreeSet<u64> = live
+        .actions
+        .values()
+        .filter_map(|a| a.behaviour.as_ref().map(|b| b.weights_version))
+        .collect();
+    assert!(
+        versions.len() >= 3,
+        "the session's actions come from several models: {versions:?}"
+    );
+    assert!(rec
+        .messages
+        .iter()
+        .any(|m| m.topic == "mast/trainer/weights"));
+
+    let (ok, report, log) = check(&session, &[]);
+    assert!(ok, "the training session did not replay:\n{report}\n{log}");
+    assert!(log.contains("recorded models"), "{log}");
+    let action_row = report
+        .lines()
+        .find(|l| l.trim_start().starts_with("action"))
+        .unwrap();
+    let compared: usize = action_row
+        .split_whitespace()
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(
+        compared,
+        live.actions.len(),
+        "every recorded action was compared"
+    );
+}

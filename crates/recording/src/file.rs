@@ -9,6 +9,10 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+/// The name of the MCAP metadata record a recorder writes
+/// ([`SinkOptions::metadata`]).
+pub const METADATA_NAME: &str = "mast";
+
 /// Channel metadata key holding the sample's full Zenoh encoding.
 pub const ENCODING_KEY: &str = "zenoh.encoding";
 
@@ -99,7 +103,7 @@ impl McapSink {
         if !opts.metadata.is_empty() {
             writer
                 .write_metadata(&mcap::records::Metadata {
-                    name: "mast".into(),
+                    name: METADATA_NAME.into(),
                     metadata: opts.metadata.clone(),
                 })
                 .map_err(|e| mcap_err(path, e))?;
@@ -253,6 +257,9 @@ pub struct Recording {
     /// Set when the file ends early (a recorder that was killed): what the
     /// reader met after the last complete message.
     pub truncated: Option<String>,
+    /// The file's `mast` metadata record ([`SinkOptions::metadata`]; empty
+    /// in a file written by another tool).
+    pub metadata: BTreeMap<String, String>,
 }
 
 impl Recording {
@@ -277,7 +284,8 @@ impl Recording {
             None => (&bytes[..], None),
         };
         let mut messages = Vec::new();
-        if let Err(e) = read_messages(readable, &mut messages) {
+        let mut metadata = BTreeMap::new();
+        if let Err(e) = read_messages(readable, &mut messages, &mut metadata) {
             // Cut at a bad chunk, the reader's error about the cut end says
             // less than why it was cut.
             truncated.get_or_insert(e);
@@ -286,6 +294,7 @@ impl Recording {
             path: path.to_path_buf(),
             messages,
             truncated,
+            metadata,
         })
     }
 
@@ -319,11 +328,15 @@ fn check_field_lengths(opcode: u8, record: &[u8]) -> Result<(), String> {
                     .ok_or_else(|| what(&format!("{field} runs past its end")))?;
             }
         }
-        op::CHANNEL => {
-            f.take(4).ok_or_else(|| what("ids are cut short"))?;
-            for field in ["topic", "message encoding"] {
-                f.prefixed()
-                    .ok_or_else(|| what(&format!("{field} runs past its end")))?;
+        op::CHANNEL | op::METADATA => {
+            if opcode == op::CHANNEL {
+                f.take(4).ok_or_else(|| what("ids are cut short"))?;
+                for field in ["topic", "message encoding"] {
+                    f.prefixed()
+                        .ok_or_else(|| what(&format!("{field} runs past its end")))?;
+                }
+            } else {
+                f.prefixed().ok_or_else(|| what("name runs past its end"))?;
             }
             let map = f
                 .prefixed()
@@ -371,7 +384,11 @@ impl<'a> Fields<'a> {
 /// 10^17 bytes and abort the process. This reads with its sans-io reader
 /// and a record length limit of the file's size times 256 (no record of a
 /// chunk compresses better than that), capped at [`MAX_CHUNK_BYTES`].
-fn read_messages(bytes: &[u8], out: &mut Vec<RecordedMessage>) -> Result<(), String> {
+fn read_messages(
+    bytes: &[u8],
+    out: &mut Vec<RecordedMessage>,
+    metadata: &mut BTreeMap<String, String>,
+) -> Result<(), String> {
     use mcap::records::Record;
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let limit = (bytes.len() as u64)
@@ -401,7 +418,15 @@ fn read_messages(bytes: &[u8], out: &mut Vec<RecordedMessage>) -> Result<(), Str
                 // Only what a replay needs is parsed, and only once its
                 // length-prefixed fields fit in the record.
                 use mcap::records::op;
-                if ![op::SCHEMA, op::CHANNEL, op::MESSAGE, op::DATA_END].contains(&opcode) {
+                if ![
+                    op::SCHEMA,
+                    op::CHANNEL,
+                    op::MESSAGE,
+                    op::METADATA,
+                    op::DATA_END,
+                ]
+                .contains(&opcode)
+                {
                     continue;
                 }
                 check_field_lengths(opcode, data)?;
@@ -448,6 +473,7 @@ fn read_messages(bytes: &[u8], out: &mut Vec<RecordedMessage>) -> Result<(), Str
                             data: data.into_owned(),
                         });
                     }
+                    Record::Metadata(m) if m.name == METADATA_NAME => metadata.extend(m.metadata),
                     Record::DataEnd(_) => past_data_end = true,
                     _ => {}
                 }

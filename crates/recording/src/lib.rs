@@ -9,6 +9,8 @@
 //! - [`record()`] subscribes to key expressions and feeds a sink until shut
 //!   down; [`replay()`] publishes a recording back, paced by its timestamps
 //!   or in lockstep with the services that answer the sim's observations.
+//! - [`check`] holds what a lockstep replay's services answered against
+//!   what the recording holds (`mast replay --lockstep --check`).
 //!
 //! The MCAP layout (what `mcap info` or the Python `mcap` library sees):
 //!
@@ -22,10 +24,12 @@
 //! | message publish time | the sample's Zenoh timestamp (set by routers) if it has one, else the log time |
 //! | message sequence | the sim step of the message's header (0 for messages without one) |
 
+pub mod check;
 pub mod file;
 pub mod record;
 pub mod replay;
 
+pub use check::{compare, Answers, CheckReport, DEFAULT_TOLERANCE};
 pub use file::{Incoming, McapSink, RecordedMessage, Recording, SinkOptions};
 pub use record::{record, RecordSummary, RecorderConfig};
 pub use replay::{replay, Pace, ReplayOptions, ReplaySummary};

@@ -106,13 +106,16 @@ pub fn unused_path(path: &Path) -> PathBuf {
 /// Records what `node`'s bus carries until `shutdown` resolves, then
 /// finishes the file. The node's heartbeat (its period is
 /// `recorder.status_period_ms` when `mast record` opens it) says how much
-/// was received; its run id and namespace go into the file's metadata.
+/// was received; its run id and namespace go into the file's metadata, with
+/// what `about` adds (`mast record`: the configuration the run was started
+/// with, which `mast replay --check --start` starts services from).
 pub async fn record(
     node: &Node,
     cfg: &RecorderConfig,
+    about: &BTreeMap<String, String>,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<RecordSummary, RecordingError> {
-    let recorder = Recorder::start(node, cfg).await?;
+    let recorder = Recorder::start(node, cfg, about).await?;
     let mut tick = node.heartbeat();
     tokio::pin!(shutdown);
     loop {
@@ -142,7 +145,11 @@ struct Recorder {
 impl Recorder {
     /// Creates the file (beside an existing one unless `cfg.overwrite`),
     /// starts the writer thread and subscribes to `cfg.topics`.
-    async fn start(node: &Node, cfg: &RecorderConfig) -> Result<Recorder, RecordingError> {
+    async fn start(
+        node: &Node,
+        cfg: &RecorderConfig,
+        about: &BTreeMap<String, String>,
+    ) -> Result<Recorder, RecordingError> {
         cfg.validate()?;
         let keys = node.keys();
         let topics = if cfg.topics.is_empty() {
@@ -169,7 +176,11 @@ impl Recorder {
                 chunk_size: cfg.chunk_kib * 1024,
                 flush_every: Duration::from_millis(cfg.flush_ms),
                 zstd_level: cfg.zstd_level,
-                metadata: file_metadata(node, &patterns),
+                metadata: {
+                    let mut m = file_metadata(node, &patterns);
+                    m.extend(about.iter().map(|(k, v)| (k.clone(), v.clone())));
+                    m
+                },
             },
         )?;
         let (tx, rx) = flume::unbounded::<Incoming>();

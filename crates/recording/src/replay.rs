@@ -11,11 +11,31 @@
 //!   and actions are compared with the recorded ones where the recording
 //!   has them.
 //!
+//! A training session's recording holds the trainer's models
+//! (`{ns}/trainer/weights`). Lockstep then hands the policy each recorded
+//! model when its turn comes: an observation whose recorded answer came
+//! from model `v` waits until every env still playing waits too, then model
+//! `v` is published and they go on. Each model so answers the steps it
+//! answered in the recording. That is exact for a synchronous session
+//! (`mast train --sync`: the policy holds every env until the next model
+//! has loaded); an asynchronous policy may answer the first steps after a
+//! publication with the model before, which a check reports as a
+//! different weights version. Each env's replay ends at its last recorded
+//! answer: the observations after it were held by the policy for a model
+//! that never came (the run ended), and would be held again.
+//!
+//! With [`ReplayOptions::collect`], a lockstep replay also keeps the maps
+//! and actions the services published for the replayed observations
+//! ([`ReplaySummary::answers`]), for [`crate::check::compare`] to hold
+//! against the recording; with [`ReplayOptions::stall_after`] it stops when
+//! no answer has come for that long and lists what was still waiting.
+//!
 //! Queries (the sim's scene queryable) are not recorded, so an agent that
 //! asks for the scene (the oracle) cannot run on a replay.
 
+use crate::check::Answers;
 use crate::{matches_any, parse_patterns, Recording, RecordingError};
-use mast_msgs::{decode, ActionMsg, Header, Keys, Observation};
+use mast_msgs::{decode, ActionMsg, Header, Keys, MapMsg, Observation};
 use std::collections::{BTreeMap, HashMap};
 use std::time::{Duration, Instant};
 use zenoh::bytes::Encoding;
@@ -43,6 +63,12 @@ pub struct ReplayOptions {
     /// Lockstep: how long to wait for a subscriber to the observations
     /// before starting anyway. Default 10 s.
     pub wait_for_subscribers: Duration,
+    /// Lockstep: keep the maps and actions published in answer (for a
+    /// check against the recording). Default off.
+    pub collect: bool,
+    /// Lockstep: stop when no answer has come for this long (a service
+    /// that died or stalled); default never.
+    pub stall_after: Option<Duration>,
 }
 
 impl ReplayOptions {
@@ -53,6 +79,8 @@ impl ReplayOptions {
             pace,
             resend_after: Duration::from_secs(1),
             wait_for_subscribers: Duration::from_secs(10),
+            collect: false,
+            stall_after: None,
         }
     }
 }
@@ -71,8 +99,17 @@ pub struct ReplaySummary {
     pub other_action: u64,
     /// Lockstep: observations published again for want of an answer.
     pub resent: u64,
+    /// Lockstep: recorded models (the trainer's weights) published.
+    pub models: u64,
     /// Whether it stopped before the end of the recording (shutdown).
     pub interrupted: bool,
+    /// Lockstep with [`ReplayOptions::collect`]: the first map and action
+    /// published for each replayed observation, and each env's
+    /// observations the replay meant to play.
+    pub answers: Answers,
+    /// Lockstep: the observations still waiting for an answer when the
+    /// replay stopped early (shutdown or [`ReplayOptions::stall_after`]).
+    pub unanswered: Vec<Header>,
 }
 
 /// Replays `rec` until it ends or `shutdown` resolves.
@@ -177,18 +214,35 @@ async fn lockstep(
     let obs_all = parse_patterns(&[keys.obs_all()])?;
     let ends_all = parse_patterns(&[keys.episode_end_all()])?;
     let actions_all = parse_patterns(&[keys.action_all()])?;
+    let weights_topic = keys.weights();
 
     // Each env's observations in recorded order, each header once.
     let mut envs: BTreeMap<u32, Vec<Step>> = BTreeMap::new();
     let mut seen: std::collections::HashSet<Header> = Default::default();
-    // Recorded episode reports by (env, episode), and recorded actions by header.
+    // Recorded episode reports by (env, episode); recorded actions by
+    // header, with the weights version that chose each.
     let mut ends: HashMap<(u32, u64), (String, String, Vec<u8>)> = HashMap::new();
-    let mut recorded_actions: HashMap<Header, u8> = HashMap::new();
+    let mut recorded_actions: HashMap<Header, (u8, Option<u64>)> = HashMap::new();
+    // The trainer's models, by version, each version's first.
+    let mut models: BTreeMap<u64, Model> = BTreeMap::new();
     let mut skipped = 0usize;
     for m in &rec.messages {
         if matches_any(&actions_all, &m.topic) {
             if let Ok(a) = decode::<ActionMsg>(&m.data) {
-                recorded_actions.entry(a.header).or_insert(a.action);
+                let version = a.behaviour.as_ref().map(|b| b.weights_version);
+                recorded_actions
+                    .entry(a.header)
+                    .or_insert((a.action, version));
+            }
+            continue;
+        }
+        if m.topic == weights_topic {
+            if let Some(version) = weights_version(&m.data) {
+                models.entry(version).or_insert_with(|| Model {
+                    topic: m.topic.clone(),
+                    encoding: m.encoding.clone(),
+                    data: m.data.clone(),
+                });
             }
             continue;
         }
@@ -233,87 +287,305 @@ async fn lockstep(
     }
     let steps: usize = envs.values().map(|v| v.len()).sum();
     tracing::info!(
-        "replaying {steps} observations of {} envs in lockstep",
-        envs.len()
+        "replaying {steps} observations of {} envs in lockstep{}",
+        envs.len(),
+        if models.is_empty() {
+            String::new()
+        } else {
+            format!(", with the {} recorded models", models.len())
+        }
     );
+    // With models in the recording, each observation waits for the model
+    // its recorded answer came from.
+    let needs: HashMap<Header, u64> = if models.is_empty() {
+        HashMap::new()
+    } else {
+        recorded_actions
+            .iter()
+            .filter_map(|(h, (_, v))| v.map(|v| (h.clone(), v)))
+            .collect()
+    };
+
+    // ... and an env ends at its last recorded answer: a synchronous
+    // policy holds the observations after it for a model that never came.
+    let last_answered: BTreeMap<u32, usize> = if models.is_empty() {
+        BTreeMap::new()
+    } else {
+        envs.iter()
+            .map(|(&env, list)| {
+                let last = list
+                    .iter()
+                    .rposition(|s| needs.contains_key(&s.header))
+                    .map_or(0, |i| i + 1);
+                (env, last)
+            })
+            .collect()
+    };
 
     let actions = mast_bus::subscribe(session, &keys.action_all(), 4096).await?;
+    let maps = match opts.collect {
+        true => Some(mast_bus::subscribe(session, &keys.map_all(), 4096).await?),
+        false => None,
+    };
     wait_for_subscriber(session, &envs, opts.wait_for_subscribers).await;
 
     let mut summary = ReplaySummary::default();
-    // Index of the pending observation of each env, and when it went out.
-    let mut next: BTreeMap<u32, (usize, Instant)> = BTreeMap::new();
-    for (&env, list) in &envs {
-        let i = publish_from(session, list, 0, &ends, &mut summary).await?;
-        next.insert(env, (i, Instant::now()));
+    if opts.collect {
+        summary.answers.order = envs
+            .iter()
+            .map(|(&env, list)| {
+                let end = last_answered.get(&env).copied().unwrap_or(list.len());
+                (env, list[..end].iter().map(|s| s.header.clone()).collect())
+            })
+            .collect();
     }
+    let mut play = Play {
+        session,
+        envs: &envs,
+        ends: &ends,
+        needs: &needs,
+        models: &models,
+        last_answered: &last_answered,
+        served: None,
+        pending: BTreeMap::new(),
+    };
+    for &env in envs.keys() {
+        play.advance(env, 0, &mut summary).await?;
+    }
+    play.release(&mut summary).await?;
     let mut resend = tokio::time::interval(Duration::from_millis(100));
     let mut progress = Instant::now();
+    let mut last_answer = Instant::now();
+    let next_map = || async {
+        match &maps {
+            Some(m) => m.recv_async().await.ok(),
+            None => std::future::pending().await,
+        }
+    };
     tokio::pin!(shutdown);
-    while next.iter().any(|(env, (i, _))| *i < envs[env].len()) {
+    while !play.finished() {
         tokio::select! {
             _ = &mut shutdown => { summary.interrupted = true; break; }
+            Some(sample) = next_map() => keep_map(&mut summary.answers, &sample),
             s = actions.recv_async() => {
                 let Ok(sample) = s else { break };
                 let Ok(a) = decode::<ActionMsg>(&sample.payload().to_bytes()) else { continue };
+                if opts.collect {
+                    summary.answers.actions.entry(a.header.clone()).or_insert_with(|| a.clone());
+                }
                 let env = a.header.env_id;
-                let (Some(list), Some((i, since))) = (envs.get(&env), next.get_mut(&env)) else { continue };
-                if *i >= list.len() || list[*i].header != a.header {
+                let Some(p) = play.pending.get(&env) else { continue };
+                if !p.out || envs[&env][p.index].header != a.header {
                     continue; // a late duplicate or an answer to something else
                 }
+                let i = p.index;
                 summary.answered += 1;
+                last_answer = Instant::now();
                 match recorded_actions.get(&a.header) {
-                    Some(&r) if r == a.action => summary.same_action += 1,
+                    Some(&(r, _)) if r == a.action => summary.same_action += 1,
                     Some(_) => summary.other_action += 1,
                     None => {}
                 }
-                *i = publish_from(session, list, *i + 1, &ends, &mut summary).await?;
-                *since = Instant::now();
+                play.advance(env, i + 1, &mut summary).await?;
+                play.release(&mut summary).await?;
             }
             _ = resend.tick() => {
-                for (env, (i, since)) in next.iter_mut() {
-                    let list = &envs[env];
-                    if *i < list.len() && since.elapsed() >= opts.resend_after {
-                        let s = &list[*i];
+                for (env, p) in play.pending.iter_mut() {
+                    if p.out && p.since.elapsed() >= opts.resend_after {
+                        let s = &envs[env][p.index];
                         put(session, &s.topic, &s.encoding, &s.data).await?;
                         summary.published += 1;
                         summary.resent += 1;
-                        *since = Instant::now();
+                        p.since = Instant::now();
                     }
                 }
                 if progress.elapsed() >= Duration::from_secs(5) {
                     progress = Instant::now();
                     tracing::info!("replay: {} of {steps} observations answered", summary.answered);
                 }
+                if opts.stall_after.is_some_and(|d| last_answer.elapsed() >= d) {
+                    tracing::warn!(
+                        "replay: no answer for {:?}; stopping with {} of {steps} observations answered",
+                        last_answer.elapsed(),
+                        summary.answered
+                    );
+                    break;
+                }
             }
+        }
+    }
+    summary.unanswered = play
+        .pending
+        .iter()
+        .map(|(env, p)| envs[env][p.index].header.clone())
+        .collect();
+    if let Some(maps) = &maps {
+        // The last answers' maps were published before their actions, but
+        // may reach this session after them: take what comes within a
+        // moment of quiet.
+        while let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(300), maps.recv_async()).await
+        {
+            keep_map(&mut summary.answers, &sample);
         }
     }
     Ok(summary)
 }
 
-/// Publishes `list[i]` and, while the published observation is final, its
-/// episode report and the following one; returns the index now pending.
-async fn publish_from(
-    session: &zenoh::Session,
-    list: &[Step],
-    mut i: usize,
-    ends: &HashMap<(u32, u64), (String, String, Vec<u8>)>,
-    summary: &mut ReplaySummary,
-) -> Result<usize, RecordingError> {
-    while i < list.len() {
-        let s = &list[i];
-        put(session, &s.topic, &s.encoding, &s.data).await?;
-        summary.published += 1;
-        if !s.done {
-            break;
-        }
-        if let Some((topic, encoding, data)) = ends.get(&(s.header.env_id, s.header.episode_id)) {
-            put(session, topic, encoding, data).await?;
-            summary.published += 1;
-        }
-        i += 1;
+/// A recorded model (the trainer's weights message, as recorded).
+struct Model {
+    topic: String,
+    encoding: String,
+    data: Vec<u8>,
+}
+
+/// The version of a recorded weights message, without copying its model.
+fn weights_version(bytes: &[u8]) -> Option<u64> {
+    #[derive(serde::Deserialize)]
+    struct Version {
+        weights_version: u64,
     }
-    Ok(i)
+    mast_msgs::decode_fields::<Version>(bytes).map(|v| v.weights_version)
+}
+
+/// Keeps the first map published for each header.
+fn keep_map(answers: &mut Answers, sample: &zenoh::sample::Sample) {
+    let bytes = sample.payload().to_bytes();
+    if let Ok(map) = decode::<MapMsg>(&bytes) {
+        answers
+            .maps
+            .entry(map.header)
+            .or_insert_with(|| bytes.to_vec());
+    }
+}
+
+/// An env's observation waiting for its answer (`out`), or for the model
+/// its recorded answer came from (not yet published).
+struct Pending {
+    index: usize,
+    out: bool,
+    since: Instant,
+}
+
+/// The lockstep's state: what each env waits on, and which recorded model
+/// was published last.
+struct Play<'a> {
+    session: &'a zenoh::Session,
+    envs: &'a BTreeMap<u32, Vec<Step>>,
+    ends: &'a HashMap<(u32, u64), (String, String, Vec<u8>)>,
+    /// The weights version each observation's recorded answer came from
+    /// (empty when the recording holds no models).
+    needs: &'a HashMap<Header, u64>,
+    models: &'a BTreeMap<u64, Model>,
+    /// With models: each env's observations up to (not including) this
+    /// index are played.
+    last_answered: &'a BTreeMap<u32, usize>,
+    served: Option<u64>,
+    /// Envs that have not reached their recording's end.
+    pending: BTreeMap<u32, Pending>,
+}
+
+impl Play<'_> {
+    fn finished(&self) -> bool {
+        self.pending.is_empty()
+    }
+
+    /// Whether the observation may go out: its recorded answer's model has
+    /// been published.
+    fn ready(&self, h: &Header) -> bool {
+        self.needs
+            .get(h)
+            .is_none_or(|&v| self.served.is_some_and(|s| s >= v))
+    }
+
+    /// Publishes `env`'s observations from `i`: one that expects an answer
+    /// (and then waits for it), or a final one followed at once by its
+    /// episode report and the next; stops before one whose model has not
+    /// been published.
+    async fn advance(
+        &mut self,
+        env: u32,
+        mut i: usize,
+        summary: &mut ReplaySummary,
+    ) -> Result<(), RecordingError> {
+        let list = &self.envs[&env];
+        let end = self.last_answered.get(&env).copied().unwrap_or(list.len());
+        while i < end {
+            let s = &list[i];
+            if !self.ready(&s.header) {
+                self.pending.insert(
+                    env,
+                    Pending {
+                        index: i,
+                        out: false,
+                        since: Instant::now(),
+                    },
+                );
+                return Ok(());
+            }
+            put(self.session, &s.topic, &s.encoding, &s.data).await?;
+            summary.published += 1;
+            if !s.done {
+                self.pending.insert(
+                    env,
+                    Pending {
+                        index: i,
+                        out: true,
+                        since: Instant::now(),
+                    },
+                );
+                return Ok(());
+            }
+            if let Some((topic, encoding, data)) =
+                self.ends.get(&(s.header.env_id, s.header.episode_id))
+            {
+                put(self.session, topic, encoding, data).await?;
+                summary.published += 1;
+            }
+            i += 1;
+        }
+        self.pending.remove(&env);
+        Ok(())
+    }
+
+    /// When every env still playing waits for a model, publishes the one
+    /// the earliest of them needs and lets those go on: each model serves
+    /// exactly the steps it answered in the recording.
+    async fn release(&mut self, summary: &mut ReplaySummary) -> Result<(), RecordingError> {
+        loop {
+            if self.pending.is_empty() || self.pending.values().any(|p| p.out) {
+                return Ok(());
+            }
+            let want = self
+                .pending
+                .iter()
+                .filter_map(|(env, p)| self.needs.get(&self.envs[env][p.index].header))
+                .min()
+                .copied()
+                .expect("an env waits for a model");
+            match self.models.get(&want) {
+                Some(m) => {
+                    tracing::info!("replay: publishing the recorded model version {want}");
+                    put(self.session, &m.topic, &m.encoding, &m.data).await?;
+                    summary.published += 1;
+                    summary.models += 1;
+                }
+                None => tracing::warn!(
+                    "replay: the recording has no model version {want}; its steps go to whatever the policy serves"
+                ),
+            }
+            self.served = Some(want);
+            let held: Vec<(u32, usize)> = self
+                .pending
+                .iter()
+                .filter(|(_, p)| !p.out)
+                .map(|(&env, p)| (env, p.index))
+                .collect();
+            for (env, i) in held {
+                self.advance(env, i, summary).await?;
+            }
+        }
+    }
 }
 
 /// Waits until someone subscribes to the first env's observations (or the

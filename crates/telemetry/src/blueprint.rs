@@ -73,3 +73,47 @@ pub fn default_blueprint(env: u32) -> Blueprint {
     )
     .with_selection_panel(SelectionPanel::from_state(PanelState::Collapsed))
 }
+
+/// The layout of a replay check's divergence (`mast replay --check --rrd`):
+/// env `env`'s recorded maps and actions beside the replayed ones, its
+/// camera, both values on one plot, and what differed.
+pub fn divergence_blueprint(env: u32) -> Blueprint {
+    let side = |who: &str| -> ContainerLike {
+        let e = format!("{who}/env/{env}");
+        Vertical::new([
+            Horizontal::new([
+                Spatial2DView::new(format!("{who} semantic map"))
+                    .with_origin(format!("{e}/map/semantic"))
+                    .into(),
+                Spatial2DView::new(format!("{who} occupancy map"))
+                    .with_origin(format!("{e}/map/occupancy"))
+                    .into(),
+            ])
+            .into(),
+            TextLogView::new(format!("{who} actions"))
+                .with_origin(format!("{e}/policy/action"))
+                .into(),
+        ])
+        .into()
+    };
+    let camera: ContainerLike = Spatial2DView::new("camera")
+        .with_origin(format!("env/{env}/camera/rgb"))
+        .into();
+    let values: ContainerLike = TimeSeriesView::new("value (recorded, replayed)")
+        .with_contents([
+            format!("recorded/env/{env}/policy/value"),
+            format!("replayed/env/{env}/policy/value"),
+        ])
+        .into();
+    let differences: ContainerLike = TextLogView::new("what differs")
+        .with_origin("divergence")
+        .into();
+    Blueprint::new(
+        Vertical::new([
+            Horizontal::new([side("recorded"), side("replayed"), camera]).into(),
+            Horizontal::new([values, differences]).into(),
+        ])
+        .with_row_shares([2.5, 1.0]),
+    )
+    .with_selection_panel(SelectionPanel::from_state(PanelState::Collapsed))
+}

@@ -17,7 +17,8 @@ use std::collections::{BTreeMap, HashSet};
 pub struct State {
     paths: BTreeMap<u32, (u64, Vec<[f32; 3]>)>,
     houses: BTreeMap<u32, String>,
-    legends: HashSet<u32>,
+    /// Occupancy entities whose legend was sent.
+    legends: HashSet<String>,
     warned: HashSet<&'static str>,
 }
 
@@ -305,9 +306,14 @@ pub fn display_class(bits: u64) -> u8 {
 /// The mapper's egocentric maps: semantic (one class per cell,
 /// [`display_class`]) and occupancy (with its own legend).
 pub fn log_map(logger: &mut super::Logger, map: &MapMsg) {
+    log_map_under(logger, &env(map.header.env_id), map);
+}
+
+/// [`log_map`] under `{base}/map/…` instead of `env/{e}/map/…` (a replay
+/// check logs a recorded and a replayed map side by side).
+pub fn log_map_under(logger: &mut super::Logger, base: &str, map: &MapMsg) {
     let rec = &logger.rec;
     set_time(rec, &map.header);
-    let base = env(map.header.env_id);
     let side = map.semantic.shape.first().copied().unwrap_or(0);
     if let Ok(bits) = map.semantic.to_u64() {
         let cells: Vec<u8> = bits.iter().map(|&b| display_class(b)).collect();
@@ -340,7 +346,7 @@ pub fn log_map(logger: &mut super::Logger, map: &MapMsg) {
         ]);
         let path = format!("{base}/map/occupancy");
         let mut r = Ok(());
-        if logger.state.legends.insert(map.header.env_id) {
+        if logger.state.legends.insert(path.clone()) {
             r = rec.log_static(path.clone(), &legend);
         }
         let r = r.and_then(|_| {
@@ -358,9 +364,18 @@ pub fn log_map(logger: &mut super::Logger, map: &MapMsg) {
 
 /// What the policy decided: the action, its distribution and the value.
 pub fn log_action(logger: &mut super::Logger, action: &ActionMsg, probabilities: Option<[f32; 4]>) {
+    log_action_under(logger, &env(action.header.env_id), action, probabilities);
+}
+
+/// [`log_action`] under `{base}/policy/…` instead of `env/{e}/policy/…`.
+pub fn log_action_under(
+    logger: &mut super::Logger,
+    base: &str,
+    action: &ActionMsg,
+    probabilities: Option<[f32; 4]>,
+) {
     let rec = &logger.rec;
     set_time(rec, &action.header);
-    let base = env(action.header.env_id);
     let name = mast_msgs::Action::from_index(action.action)
         .map(|a| a.name())
         .unwrap_or("?");
@@ -388,6 +403,13 @@ pub fn log_action(logger: &mut super::Logger, action: &ActionMsg, probabilities:
         });
     }
     logger.state.check("policy", r);
+}
+
+/// A line of text at `path`, on the timelines of `h`.
+pub fn log_text(logger: &mut super::Logger, path: &str, h: &Header, text: &str) {
+    set_time(&logger.rec, h);
+    let r = logger.rec.log(path, &rerun::TextLog::new(text));
+    logger.state.check("text", r);
 }
 
 /// Attention a map Transformer paid to each cell: the mean over heads and

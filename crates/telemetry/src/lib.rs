@@ -281,6 +281,24 @@ impl Telemetry {
         })
     }
 
+    /// A logger of its own writing `path` (no logging thread), laid out by
+    /// [`blueprint::divergence_blueprint`]: what `mast replay --check --rrd`
+    /// writes about where a replay left its recording.
+    pub fn divergence_file(path: &std::path::Path, env: u32) -> Result<Logger, TelemetryError> {
+        let rec = rerun::RecordingStreamBuilder::new(APPLICATION_ID)
+            .with_blueprint(blueprint::divergence_blueprint(env))
+            .save(path)
+            .map_err(|e| TelemetryError::Sink {
+                sink: Sink::Save,
+                reason: format!("{}: {e}", path.display()),
+            })?;
+        entities::log_classes(&rec);
+        Ok(Logger {
+            rec,
+            state: entities::State::default(),
+        })
+    }
+
     /// Whether anything is logged at all.
     pub fn enabled(&self) -> bool {
         self.inner.is_some()
