@@ -83,6 +83,13 @@ pub struct BusConfig {
     /// services may start before their router). Zenoh's
     /// `connect/timeout_ms` in `zenoh_config` wins over it.
     pub connect_timeout_ms: i64,
+    /// The longest wait, in ms, between attempts to link a `connect`
+    /// endpoint again after its link was lost (Zenoh's
+    /// `connect/retry/period_max_ms`, whose own default is 4000; applied
+    /// over `zenoh_config`). Default 1000: a router mesh is linked again
+    /// within about a second of a healed partition or a restarted router
+    /// (docs/scaling.md, "Network faults").
+    pub reconnect_max_ms: u64,
     /// Mutual TLS (`[bus.tls]`): this service's certificate and key and the
     /// CA that signs every identity on the bus. Default off (plain TCP).
     /// See docs/security.md.
@@ -192,6 +199,7 @@ impl Default for BusConfig {
             multicast_scouting: false,
             zenoh_config: None,
             connect_timeout_ms: -1,
+            reconnect_max_ms: 1000,
             tls: TlsConfig::default(),
             host: None,
         }

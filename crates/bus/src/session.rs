@@ -63,6 +63,22 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, BusError> {
         // a peer does, so the services may start in any order.
         set(&mut cfg, "connect/timeout_ms", &bus.connect_timeout_ms)?;
     }
+    if bus.reconnect_max_ms == 0 {
+        return Err(BusError::Config(
+            "bus.reconnect_max_ms = 0: expected at least 1 (ms)".into(),
+        ));
+    }
+    // Zenoh starts at 1 s and doubles up to the maximum; a maximum below
+    // the start would be refused.
+    set(
+        &mut cfg,
+        "connect/retry",
+        &serde_json::json!({
+            "period_init_ms": bus.reconnect_max_ms.min(1000),
+            "period_max_ms": bus.reconnect_max_ms,
+            "period_increase_factor": 2.0,
+        }),
+    )?;
     set(
         &mut cfg,
         "scouting/multicast/enabled",
@@ -258,6 +274,27 @@ mod tests {
             serde_json::json!(["tcp/127.0.0.1:7447"])
         );
         assert_eq!(get(&cfg, "connect/timeout_ms"), serde_json::json!(-1));
+        // A lost link is tried again at least every second.
+        assert_eq!(
+            get(&cfg, "connect/retry")["period_max_ms"],
+            serde_json::json!(1000)
+        );
+        let slow = BusConfig {
+            reconnect_max_ms: 250,
+            ..BusConfig::default()
+        };
+        let cfg = zenoh_config(&slow).unwrap();
+        let retry = get(&cfg, "connect/retry");
+        assert_eq!(retry["period_init_ms"], serde_json::json!(250));
+        assert_eq!(retry["period_max_ms"], serde_json::json!(250));
+        let none = BusConfig {
+            reconnect_max_ms: 0,
+            ..BusConfig::default()
+        };
+        assert!(zenoh_config(&none)
+            .unwrap_err()
+            .to_string()
+            .contains("bus.reconnect_max_ms = 0"));
     }
 
     #[test]
