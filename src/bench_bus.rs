@@ -149,7 +149,7 @@ pub async fn main(a: &BenchBusArgs) -> anyhow::Result<()> {
         port(std::net::TcpListener::bind("127.0.0.1:0")?)?
     );
     let plain_router = open_router(&plain_ep).await?;
-    let tls_router = open_secure_router(&tls_ep, certs.path(), &keys).await?;
+    let tls_router = open_secure_router(&tls_ep, &[], certs.path(), &keys).await?;
     let plain = Pair::open(&plain_ep, None, &keys).await?;
     let tls = Pair::open(&tls_ep, Some(certs.path()), &keys).await?;
     eprintln!(

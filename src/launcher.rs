@@ -334,7 +334,7 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
                 "--certs: the router endpoint {} must be quic/ (e.g. {DEFAULT_SECURE_ROUTER_ENDPOINT})",
                 opts.router
             );
-            let r = open_secure_router(&opts.router, dir, &keys).await?;
+            let r = open_secure_router(&opts.router, &[], dir, &keys).await?;
             tracing::info!(
                 "router listening on {}: mutual TLS (QUIC) with {}",
                 opts.router,
@@ -729,9 +729,14 @@ pub async fn router_only(
     let listen = all[0].clone();
     let session = match &certs {
         Some(dir) => {
-            let s = open_secure_router(&listen, dir, &Keys::new(namespace)?).await?;
+            let s = open_secure_router(&listen, connect, dir, &Keys::new(namespace)?).await?;
+            let linked = if connect.is_empty() {
+                String::new()
+            } else {
+                format!(", linked to {}", connect.join(", "))
+            };
             tracing::info!(
-                "router listening on {listen}: mutual TLS (QUIC) with {}, access control by certificate \
+                "router listening on {listen}{linked}: mutual TLS (QUIC) with {}, access control by certificate \
                  for namespace {namespace}; Ctrl-C to stop",
                 dir.display()
             );
@@ -770,18 +775,20 @@ pub fn router_endpoint(given: Option<&str>, secure: bool) -> String {
 pub const DEFAULT_SECURE_ROUTER_ENDPOINT: &str = "quic/127.0.0.1:7447";
 
 /// A secure router's session: mutual TLS over QUIC on `listen` with the `router`
-/// identity of the `mast certs` directory `certs`, and access control by
-/// certificate common name for the namespace of `keys`
-/// ([`mast_bus::acl`]).
+/// identity of the `mast certs` directory `certs`, linked to the routers at
+/// `connect` (each must show a certificate of the same CA for its address:
+/// `mast certs --host ADDRESS`), and access control by certificate common
+/// name for the namespace of `keys` ([`mast_bus::acl`]).
 pub async fn open_secure_router(
     listen: &str,
+    connect: &[String],
     certs: &Path,
     keys: &Keys,
 ) -> Result<zenoh::Session, BusError> {
-    let cfg = mast_bus::acl::secure_router_config(&[listen.to_string()], certs, keys)?;
+    let cfg = mast_bus::acl::secure_router_config(&[listen.to_string()], connect, certs, keys)?;
     zenoh::open(cfg).await.map_err(|e| BusError::Open {
         mode: "router",
-        connect: vec![],
+        connect: connect.to_vec(),
         listen: vec![listen.to_string()],
         reason: e.to_string(),
     })

@@ -82,8 +82,9 @@ enum Command {
         #[arg(long, value_name = "FILE.json5", conflicts_with = "certs")]
         zenoh_config: Option<std::path::PathBuf>,
         /// Another router to link to (repeatable): routers linked so form
-        /// one bus across hosts (docs/scaling.md).
-        #[arg(long, value_name = "ENDPOINT", conflicts_with = "certs")]
+        /// one bus across hosts (docs/scaling.md); with --certs a `quic/`
+        /// endpoint whose router shows a certificate of the same CA.
+        #[arg(long, value_name = "ENDPOINT")]
         connect: Vec<String>,
         /// Secure mode: mutual TLS over QUIC with the `router` identity of this `mast
         /// certs` directory, and access control by certificate (who may

@@ -35,9 +35,10 @@ fn certs(dir: &Path) {
 /// A secure router on a free loopback port, and its endpoint.
 async fn secure_router(certs: &Path) -> (zenoh::Session, String) {
     let endpoint = format!("quic/127.0.0.1:{}", free_port());
-    let router = mast::launcher::open_secure_router(&endpoint, certs, &Keys::new("mast").unwrap())
-        .await
-        .expect("a secure router");
+    let router =
+        mast::launcher::open_secure_router(&endpoint, &[], certs, &Keys::new("mast").unwrap())
+            .await
+            .expect("a secure router");
     (router, endpoint)
 }
 

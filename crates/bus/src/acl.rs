@@ -242,13 +242,14 @@ pub fn access_control(keys: &Keys) -> Value {
 /// directory), and [`access_control`] for namespace `keys`.
 pub fn secure_router_config(
     listen: &[String],
+    connect: &[String],
     certs: &Path,
     keys: &Keys,
 ) -> Result<zenoh::Config, BusError> {
     let bus = BusConfig {
         mode: Mode::Router,
         listen: listen.to_vec(),
-        connect: vec![],
+        connect: connect.to_vec(),
         tls: TlsConfig::from_dir(certs, "router"),
         ..BusConfig::default()
     };
