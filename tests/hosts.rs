@@ -141,13 +141,38 @@ fn training_spans_hosts_and_survives_a_dead_host_and_a_cut_link() {
     hosts(&["down"]);
     // Everything the trainer host saw: no observation answered twice.
     let rec = mast_recording::Recording::open(&dir.path().join("recording.mcap")).unwrap();
-    let mut answers: HashMap<Header, usize> = HashMap::new();
+    // Per header: each recorded copy's log time and bytes.
+    let mut answers: HashMap<Header, Vec<(u64, &[u8])>> = HashMap::new();
     for m in rec.messages.iter().filter(|m| m.topic.ends_with("/action")) {
         if let Ok(a) = decode::<ActionMsg>(&m.data) {
-            *answers.entry(a.header).or_default() += 1;
+            answers
+                .entry(a.header)
+                .or_default()
+                .push((m.log_time, &m.data));
         }
     }
     assert!(answers.len() > 100, "{} actions recorded", answers.len());
-    let twice: Vec<_> = answers.iter().filter(|(_, &n)| n > 1).collect();
+    // Say whether a second copy is the same sample twice (the same bytes
+    // moments apart: delivered twice) or another answer.
+    let twice: Vec<String> = answers
+        .iter()
+        .filter(|(_, copies)| copies.len() > 1)
+        .map(|(h, copies)| {
+            let same = copies.iter().all(|c| c.1 == copies[0].1);
+            let ms = (copies[copies.len() - 1].0 - copies[0].0) as f64 / 1e6;
+            format!(
+                "env {} episode {} step {}: {} copies over {ms:.1} ms, {}",
+                h.env_id,
+                h.episode_id,
+                h.step,
+                copies.len(),
+                if same {
+                    "the same bytes"
+                } else {
+                    "different answers"
+                }
+            )
+        })
+        .collect();
     assert!(twice.is_empty(), "answered more than once: {twice:?}");
 }
