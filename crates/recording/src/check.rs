@@ -18,7 +18,7 @@
 //! recorded action no action.
 
 use crate::{matches_any, parse_patterns, Recording, RecordingError};
-use mast_msgs::{decode, mpcat40, ActionMsg, Header, Keys, MapMsg, Observation};
+use mast_msgs::{decode, decode_fields, mpcat40, ActionMsg, Header, Keys, MapMsg};
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
 
@@ -49,9 +49,14 @@ impl Answers {
         let mut seen = std::collections::HashSet::new();
         for m in &rec.messages {
             if matches_any(&obs, &m.topic) {
-                if let Ok(o) = decode::<Observation>(&m.data) {
-                    if seen.insert(o.header.clone()) {
-                        out.order.entry(o.header.env_id).or_default().push(o.header);
+                // The header alone: an observation's images are most of it.
+                #[derive(serde::Deserialize)]
+                struct Headed {
+                    header: Header,
+                }
+                if let Some(Headed { header }) = decode_fields::<Headed>(&m.data) {
+                    if seen.insert(header.clone()) {
+                        out.order.entry(header.env_id).or_default().push(header);
                     }
                 }
             } else if matches_any(&maps, &m.topic) {
