@@ -208,14 +208,17 @@ pub fn access_control(keys: &Keys) -> Value {
         }
         subjects.push(json!({ "id": identity.name, "cert_common_names": [identity.name] }));
         let own = rules_of(Some(identity.name), &mut rules);
-        // An identity that may put everything (the router) gets a rule
-        // that denies nothing, so that its subject has a policy at all.
+        // An identity that owns everything (the router) gets a rule that
+        // allows all it relays: samples, and the queryables, replies and
+        // liveliness tokens of the services behind another router (the
+        // wildcard subject's denials would otherwise stop those on a link
+        // between routers).
         let own = if own.is_empty() {
             rules.push(json!({
                 "id": format!("{}-relays", identity.name),
                 "permission": "allow",
                 "flows": ["ingress"],
-                "messages": ["put"],
+                "messages": ["put", "delete", "declare_queryable", "reply", "liveliness_token"],
                 "key_exprs": [format!("{}/**", keys.namespace())],
             }));
             vec![format!("{}-relays", identity.name)]
