@@ -14,6 +14,7 @@ recorder's last line: whether the file holds every message it counted.
 import json
 import re
 import sys
+from datetime import datetime, timezone
 from pathlib import Path
 
 import cbor2
@@ -96,7 +97,6 @@ w1_episodes = 0
 for line in (run / "w1-sim.log").read_text(errors="replace").splitlines():
     m = re.match(r"(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d+)Z\s+INFO env \d+ episode", line)
     if m:
-        from datetime import datetime, timezone
         t = datetime.strptime(m.group(1)[:26], "%Y-%m-%dT%H:%M:%S.%f").replace(tzinfo=timezone.utc).timestamp()
         if events["partition"] <= t < events["healed-partition"]:
             w1_episodes += 1

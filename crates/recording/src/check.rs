@@ -175,15 +175,9 @@ fn classes(bits: u64) -> String {
     if bits == 0 {
         return "{}".into();
     }
-    let names: Vec<&str> = (0..64)
-        .filter(|k| bits & (1u64 << k) != 0)
-        .map(|k| {
-            mpcat40::CLASSES
-                .iter()
-                .find(|c| c.id as u32 == k)
-                .map(|c| c.name)
-                .unwrap_or("?")
-        })
+    let names: Vec<&str> = (0..64u8)
+        .filter(|&k| bits & (1u64 << k) != 0)
+        .map(|k| mpcat40::class_name(k).unwrap_or("?"))
         .collect();
     format!("{{{}}}", names.join(", "))
 }
@@ -500,20 +494,28 @@ pub fn compare(
             check.steps += 1;
             let mut found = Vec::new();
             if has_maps && i < end_maps {
-                if let Some(d) = compare_maps(recorded.maps.get(h), replayed.maps.get(h), &mut maps)
-                {
-                    found.extend(d);
-                }
+                found.extend(compare_one(
+                    recorded.maps.get(h),
+                    replayed.maps.get(h),
+                    &mut maps,
+                    [Difference::MapMissing, Difference::MapExtra],
+                    |r, l| {
+                        if r == l {
+                            Vec::new()
+                        } else {
+                            map_differences(r, l)
+                        }
+                    },
+                ));
             }
             if has_actions && i < end_actions {
-                if let Some(d) = compare_actions(
+                found.extend(compare_one(
                     recorded.actions.get(h),
                     replayed.actions.get(h),
-                    tolerance,
                     &mut actions,
-                ) {
-                    found.extend(d);
-                }
+                    [Difference::ActionMissing, Difference::ActionExtra],
+                    |r, l| action_differences(r, l, tolerance),
+                ));
             }
             if !found.is_empty() {
                 check.differing_steps += 1;
@@ -537,31 +539,38 @@ pub fn compare(
     }
 }
 
-fn compare_maps(
-    recorded: Option<&Vec<u8>>,
-    replayed: Option<&Vec<u8>>,
+/// One topic's message at one step, recorded against replayed, counted
+/// into `count`: `absent` are the differences of a missing and of an extra
+/// message, `differences` what differs when both are there (none: equal).
+fn compare_one<T>(
+    recorded: Option<&T>,
+    replayed: Option<&T>,
     count: &mut TopicCount,
-) -> Option<Vec<Difference>> {
-    let (r, l) = match (recorded, replayed) {
-        (None, None) => return None,
+    absent: [Difference; 2],
+    differences: impl FnOnce(&T, &T) -> Vec<Difference>,
+) -> Vec<Difference> {
+    let [missing, extra] = absent;
+    match (recorded, replayed) {
+        (None, None) => Vec::new(),
         (Some(_), None) => {
             count.compared += 1;
             count.missing += 1;
-            return Some(vec![Difference::MapMissing]);
+            vec![missing]
         }
         (None, Some(_)) => {
             count.compared += 1;
             count.extra += 1;
-            return Some(vec![Difference::MapExtra]);
+            vec![extra]
         }
-        (Some(r), Some(l)) => (r, l),
-    };
-    count.compared += 1;
-    if r == l {
-        return None;
+        (Some(r), Some(l)) => {
+            count.compared += 1;
+            let found = differences(r, l);
+            if !found.is_empty() {
+                count.differ += 1;
+            }
+            found
+        }
     }
-    count.differ += 1;
-    Some(map_differences(r, l))
 }
 
 /// What differs between two map messages whose bytes differ.
@@ -626,36 +635,6 @@ pub fn map_differences(recorded: &[u8], replayed: &[u8]) -> Vec<Difference> {
         });
     }
     out
-}
-
-fn compare_actions(
-    recorded: Option<&ActionMsg>,
-    replayed: Option<&ActionMsg>,
-    tolerance: f32,
-    count: &mut TopicCount,
-) -> Option<Vec<Difference>> {
-    let (r, l) = match (recorded, replayed) {
-        (None, None) => return None,
-        (Some(_), None) => {
-            count.compared += 1;
-            count.missing += 1;
-            return Some(vec![Difference::ActionMissing]);
-        }
-        (None, Some(_)) => {
-            count.compared += 1;
-            count.extra += 1;
-            return Some(vec![Difference::ActionExtra]);
-        }
-        (Some(r), Some(l)) => (r, l),
-    };
-    count.compared += 1;
-    let found = action_differences(r, l, tolerance);
-    if found.is_empty() {
-        None
-    } else {
-        count.differ += 1;
-        Some(found)
-    }
 }
 
 /// What differs between two actions for the same step.
