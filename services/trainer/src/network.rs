@@ -151,7 +151,9 @@ impl PolicyNet {
     }
 
     fn linear(&self, x: &Tensor, name: &str) -> Tensor {
-        x.matmul(self.p(&format!("{name}.weight"))) + self.p(&format!("{name}.bias"))
+        let w = self.p(&format!("{name}.weight"));
+        let b = self.p(&format!("{name}.bias"));
+        affine(x, w, b)
     }
 
     fn cnn(&self, x: &Tensor, name: &str, spec: &CnnSpec) -> Tensor {
@@ -212,10 +214,20 @@ impl PolicyNet {
         let mut probs = None;
         for l in 0..cfg.layers {
             let p = format!("map.layer{l}");
-            let split = |y: Tensor| y.reshape([n, t, heads, dh]).permute([0, 2, 1, 3]);
-            let q = split(self.linear(&x, &format!("{p}.q")));
-            let k = split(self.linear(&x, &format!("{p}.k")));
-            let v = split(self.linear(&x, &format!("{p}.v")));
+            // Q, K and V in one product: `[N·T,D] × [D,3D]`, then split
+            // into `[N,heads,T,dh]` views.
+            let qkv_w = Tensor::cat(
+                &["q", "k", "v"].map(|m| self.p(&format!("{p}.{m}.weight"))),
+                1,
+            );
+            let qkv_b = Tensor::cat(
+                &["q", "k", "v"].map(|m| self.p(&format!("{p}.{m}.bias"))),
+                0,
+            );
+            let qkv = affine(&x, &qkv_w, &qkv_b)
+                .reshape([n, t, 3, heads, dh])
+                .permute([2, 0, 3, 1, 4]);
+            let (q, k, v) = (qkv.get(0), qkv.get(1), qkv.get(2));
             let last = l + 1 == cfg.layers;
             let ctx = if want_attention && last {
                 let att = (q.matmul(&k.transpose(-2, -1)) * scale).softmax(-1, Kind::Float);
@@ -251,14 +263,21 @@ impl PolicyNet {
     /// the input's gate pre-activations `gx = x Wᵀ + b_x` (computed for
     /// every step at once by the caller: one large product instead of one
     /// per step). `r_t` is the recurrent weight transposed, `b_h` its bias.
+    /// Written in the fewest kernels libtorch has for it (the bias fused
+    /// into the product, one sigmoid for both gates, `addcmul`, `lerp`):
+    /// the recurrence runs step by step, so on a CPU its cost is the number
+    /// of operations, forward and backward, more than their arithmetic.
     fn gru_step(&self, gx: &Tensor, h: &Tensor, r_t: &Tensor, b_h: &Tensor) -> Tensor {
-        let gh = h.matmul(r_t) + b_h;
-        let gx = gx.chunk(3, -1);
-        let gh = gh.chunk(3, -1);
-        let z = (&gx[0] + &gh[0]).sigmoid();
-        let rg = (&gx[1] + &gh[1]).sigmoid();
-        let cand = (&gx[2] + rg * &gh[2]).tanh();
-        (1.0 - &z) * cand + z * h
+        let hid = h.size()[1];
+        let gh = b_h.addmm(h, r_t);
+        let gates = (gx.narrow(1, 0, 2 * hid) + gh.narrow(1, 0, 2 * hid)).sigmoid();
+        let (z, rg) = (gates.narrow(1, 0, hid), gates.narrow(1, hid, hid));
+        let cand = gx
+            .narrow(1, 2 * hid, hid)
+            .addcmul(&rg, &gh.narrow(1, 2 * hid, hid))
+            .tanh();
+        // (1 − z)·cand + z·h
+        cand.lerp_tensor(h, &z)
     }
 
     /// Runs `steps` time steps of `batch` envs: `inputs` hold `N = steps ·
@@ -345,6 +364,20 @@ impl PolicyNet {
             attention,
         }
     }
+}
+
+/// `x·w + b` over the last axis of `x` (`[…,in]` by `w` `[in,out]`), as
+/// one `addmm`: the bias added inside the matrix product rather than by a
+/// second pass over the output.
+fn affine(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
+    let size = x.size();
+    let (inner, lead) = size.split_last().expect("at least one axis");
+    if lead.len() == 1 {
+        return b.addmm(x, w);
+    }
+    let mut out: Vec<i64> = lead.to_vec();
+    out.push(w.size()[1]);
+    b.addmm(&x.reshape([-1, *inner]), w).reshape(out.as_slice())
 }
 
 /// Tensors from flat row-major values.

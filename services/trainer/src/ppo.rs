@@ -257,10 +257,22 @@ pub fn ppo_loss(logits: &Tensor, value: &Tensor, t: &Targets, cfg: &PpoConfig) -
 /// Adam with PyTorch's update rule (`torch.optim.Adam`, no weight decay):
 /// `p ← p − lr/(1−β₁ᵗ) · m / (√v/√(1−β₂ᵗ) + ε)`. Written out so its state
 /// (step, first and second moments) goes into checkpoints as plain tensors.
+///
+/// The moments of all parameters live in one flat buffer each, and a step
+/// is a handful of whole-buffer operations on the flat gradient
+/// ([`flat_grad`]) and one subtraction per parameter: PyTorch's
+/// `foreach`/`fused` Adam in spirit. Per parameter the same arithmetic,
+/// but a MaAST network has about 60 parameter tensors, and ten small
+/// operations for each of them cost more than the arithmetic itself.
 pub struct Adam {
     pub step: u64,
+    /// First moments: one view of `m_flat` per parameter, shaped like it
+    /// (what checkpoints save and load into).
     pub m: Vec<Tensor>,
+    /// Second moments, as `m`.
     pub v: Vec<Tensor>,
+    m_flat: Tensor,
+    v_flat: Tensor,
     pub beta1: f64,
     pub beta2: f64,
     pub eps: f64,
@@ -268,39 +280,84 @@ pub struct Adam {
 
 impl Adam {
     pub fn new(params: &[&Tensor], eps: f64) -> Adam {
+        let total: i64 = params.iter().map(|p| p.numel() as i64).sum();
+        let opts = params
+            .first()
+            .map_or((Kind::Float, tch::Device::Cpu), |p| (p.kind(), p.device()));
+        let m_flat = Tensor::zeros([total], opts);
+        let v_flat = Tensor::zeros([total], opts);
+        let views = |flat: &Tensor| -> Vec<Tensor> {
+            let mut offset = 0;
+            params
+                .iter()
+                .map(|p| {
+                    let n = p.numel() as i64;
+                    let view = flat.narrow(0, offset, n).view(p.size().as_slice());
+                    offset += n;
+                    view
+                })
+                .collect()
+        };
         Adam {
             step: 0,
-            m: params.iter().map(|p| p.zeros_like()).collect(),
-            v: params.iter().map(|p| p.zeros_like()).collect(),
+            m: views(&m_flat),
+            v: views(&v_flat),
+            m_flat,
+            v_flat,
             beta1: 0.9,
             beta2: 0.999,
             eps,
         }
     }
 
-    /// One step on the parameters' current gradients.
-    pub fn update(&mut self, params: &[&Tensor], lr: f64) {
+    /// One step with `grad`, the gradient of `params` flattened in their
+    /// order ([`flat_grad`]).
+    pub fn update(&mut self, params: &[&Tensor], grad: &Tensor, lr: f64) {
+        assert_eq!(
+            grad.numel(),
+            self.m_flat.numel(),
+            "one gradient value per parameter value"
+        );
         self.step += 1;
         let bias1 = 1.0 - self.beta1.powi(self.step as i32);
         let bias2 = 1.0 - self.beta2.powi(self.step as i32);
         tch::no_grad(|| {
-            for ((p, m), v) in params.iter().zip(&mut self.m).zip(&mut self.v) {
-                let g = p.grad();
-                if !g.defined() {
-                    continue;
-                }
-                let _ = m
-                    .g_mul_scalar_(self.beta1)
-                    .g_add_(&(&g * (1.0 - self.beta1)));
-                let _ = v
-                    .g_mul_scalar_(self.beta2)
-                    .g_add_(&(g.square() * (1.0 - self.beta2)));
-                let denom = v.sqrt() / bias2.sqrt() + self.eps;
+            // m ← β₁m + (1−β₁)g, v ← β₂v + (1−β₂)g², in place: `m` and
+            // `v` are views of these buffers.
+            let _ = self.m_flat.lerp_(grad, 1.0 - self.beta1);
+            let _ = self.v_flat.g_mul_scalar_(self.beta2);
+            let _ = self.v_flat.addcmul_(&(grad * (1.0 - self.beta2)), grad);
+            let denom = (self.v_flat.sqrt() / bias2.sqrt()) + self.eps;
+            let step = &self.m_flat / denom * (lr / bias1);
+            let mut offset = 0;
+            for p in params {
+                let n = p.numel() as i64;
                 let mut p = p.shallow_clone();
-                let _ = p.g_sub_(&(m.shallow_clone() / denom * (lr / bias1)));
+                let _ = p.g_sub_(&step.narrow(0, offset, n).view(p.size().as_slice()));
+                offset += n;
             }
         });
     }
+}
+
+/// The gradients of `loss` with respect to `params`, flattened into one
+/// vector in their order (zeros for a parameter the loss does not reach).
+/// Computed by autograd directly, not accumulated into each parameter's
+/// `.grad`: nothing to zero before the next minibatch.
+pub fn flat_grad(loss: &Tensor, params: &[&Tensor]) -> Tensor {
+    let grads = Tensor::run_backward(&[loss], params, false, false);
+    let flat: Vec<Tensor> = grads
+        .iter()
+        .zip(params)
+        .map(|(g, p)| {
+            if g.defined() {
+                g.reshape([-1])
+            } else {
+                p.zeros_like().reshape([-1])
+            }
+        })
+        .collect();
+    Tensor::cat(&flat, 0)
 }
 
 /// The parts of the network whose gradient norms are logged apart
@@ -402,33 +459,40 @@ pub struct GradNorms {
     pub groups: PerGroup,
 }
 
-/// Rescales all gradients so their global L2 norm is at most `max_norm`
-/// (like `torch.nn.utils.clip_grad_norm_`); returns the norms before,
-/// overall and per group (`groups[i]` is the group of `params[i]`).
-pub fn clip_grad_norm(params: &[&Tensor], groups: &[ParamGroup], max_norm: f64) -> GradNorms {
+/// Rescales `grad`, the flat gradient of `params` ([`flat_grad`]), so its
+/// L2 norm is at most `max_norm` (like `torch.nn.utils.clip_grad_norm_`);
+/// returns the norms before, overall and per group (`groups[i]` is the
+/// group of `params[i]`). One reduction for all parameters (a segment sum
+/// in f64) and one read of its result.
+pub fn clip_grad_norm(
+    grad: &mut Tensor,
+    params: &[&Tensor],
+    groups: &[ParamGroup],
+    max_norm: f64,
+) -> GradNorms {
     assert_eq!(params.len(), groups.len(), "one group per parameter");
     tch::no_grad(|| {
+        let lengths: Vec<i64> = params.iter().map(|p| p.numel() as i64).collect();
+        let lengths = Tensor::from_slice(&lengths).to_device(grad.device());
+        let per_param = Tensor::segment_reduce(
+            &grad.to_kind(Kind::Double).square(),
+            "sum",
+            Some(&lengths),
+            None,
+            None,
+            0,
+            false,
+            0.0,
+        );
+        let per_param = Vec::<f64>::try_from(&per_param).expect("f64 sums");
         let mut group_sq = PerGroup::default();
-        let mut sq = 0f64;
-        for (p, group) in params.iter().zip(groups) {
-            let g = p.grad();
-            let s = if g.defined() {
-                g.square().sum(Kind::Double).double_value(&[])
-            } else {
-                0.0
-            };
-            sq += s;
+        for (s, group) in per_param.iter().zip(groups) {
             *group_sq.get_mut(*group).get_or_insert(0.0) += s;
         }
-        let norm = sq.sqrt();
+        let norm = per_param.iter().sum::<f64>().sqrt();
         let coef = max_norm / (norm + 1e-6);
         if coef < 1.0 {
-            for p in params {
-                let mut g = p.grad();
-                if g.defined() {
-                    let _ = g.g_mul_scalar_(coef);
-                }
-            }
+            let _ = grad.g_mul_scalar_(coef);
         }
         for g in ParamGroup::ALL {
             let s = group_sq.get_mut(g);
@@ -632,21 +696,15 @@ impl Learner {
                     returns: &pick(&returns),
                 };
                 let losses = ppo_loss(&out.logits, &out.value, &targets, &cfg);
-                for p in &refs {
-                    let mut g = p.grad();
-                    if g.defined() {
-                        let _ = g.zero_();
-                    }
-                }
-                losses.total.backward();
-                let norms = clip_grad_norm(&refs, &groups, cfg.max_grad_norm as f64);
+                let mut grad = flat_grad(&losses.total, &refs);
+                let norms = clip_grad_norm(&mut grad, &refs, &groups, cfg.max_grad_norm as f64);
                 stats.grad_norm += norms.total;
                 for g in ParamGroup::ALL {
                     if let Some(norm) = norms.groups.get(g) {
                         *stats.grad_norm_groups.get_mut(g).get_or_insert(0.0) += norm;
                     }
                 }
-                self.adam.update(&refs, lr);
+                self.adam.update(&refs, &grad, lr);
                 stats.policy_loss += losses.policy;
                 stats.value_loss += losses.value;
                 stats.entropy += losses.entropy;
@@ -747,13 +805,9 @@ mod tests {
         let p = Tensor::from_slice(&[1.0f64]).set_requires_grad(true);
         let mut adam = Adam::new(&[&p], 1e-8);
         for g in [2.0, -1.0] {
-            let loss = &p * g;
-            let mut grad = p.grad();
-            if grad.defined() {
-                let _ = grad.zero_();
-            }
-            loss.sum(Kind::Double).backward();
-            adam.update(&[&p], 0.1);
+            let loss = (&p * g).sum(Kind::Double);
+            let grad = flat_grad(&loss, &[&p]);
+            adam.update(&[&p], &grad, 0.1);
             if g == 2.0 {
                 assert!((p.double_value(&[0]) - 0.9).abs() < 1e-9);
             }
@@ -770,8 +824,8 @@ mod tests {
     fn gradient_clipping_rescales_to_the_limit() {
         let a = Tensor::from_slice(&[0.0f64, 0.0]).set_requires_grad(true);
         let loss = (&a * Tensor::from_slice(&[3.0f64, 4.0])).sum(Kind::Double);
-        loss.backward();
-        let norms = clip_grad_norm(&[&a], &[ParamGroup::Heads], 1.0);
+        let mut grad = flat_grad(&loss, &[&a]);
+        let norms = clip_grad_norm(&mut grad, &[&a], &[ParamGroup::Heads], 1.0);
         assert!((norms.total - 5.0).abs() < 1e-12);
         assert_eq!(
             norms.groups,
@@ -780,10 +834,71 @@ mod tests {
                 ..PerGroup::default()
             }
         );
-        let g = Vec::<f64>::try_from(&a.grad()).unwrap();
+        let g = Vec::<f64>::try_from(&grad).unwrap();
         assert!(
             (g[0] - 0.6).abs() < 1e-6 && (g[1] - 0.8).abs() < 1e-6,
             "{g:?}"
+        );
+    }
+
+    #[test]
+    fn flat_adam_steps_every_parameter_as_its_own_adam_would() {
+        // Three parameters of different shapes, one the loss never reaches
+        // (its gradient is zero), three steps: each must move exactly as
+        // the per-parameter rule moves it, and the moment views must hold
+        // the per-parameter moments.
+        let a = Tensor::from_slice(&[1.0f64, -2.0, 0.5, 3.0])
+            .reshape([2, 2])
+            .set_requires_grad(true);
+        let b = Tensor::from_slice(&[0.25f64, 4.0, -1.0]).set_requires_grad(true);
+        let unused = Tensor::from_slice(&[7.0f64]).set_requires_grad(true);
+        let params = [&a, &b, &unused];
+        let mut adam = Adam::new(&params, 1e-8);
+        let values = |t: &Tensor| Vec::<f64>::try_from(&t.detach().reshape([-1])).unwrap();
+        let mut want: Vec<Vec<f64>> = params.iter().map(|p| values(p)).collect();
+        let mut m: Vec<Vec<f64>> = want.iter().map(|w| vec![0.0; w.len()]).collect();
+        let mut v = m.clone();
+        for step in 1..=3 {
+            let loss = (a.square().sum(Kind::Double) * 0.5 + (&b * step as f64).sum(Kind::Double))
+                .sum(Kind::Double);
+            let grad = flat_grad(&loss, &params);
+            let g = values(&grad);
+            adam.update(&params, &grad, 0.05);
+            let (b1, b2) = (1.0 - 0.9f64.powi(step), 1.0 - 0.999f64.powi(step));
+            let mut off = 0;
+            for i in 0..3 {
+                for j in 0..want[i].len() {
+                    let gj = g[off + j];
+                    m[i][j] = 0.9 * m[i][j] + 0.1 * gj;
+                    v[i][j] = 0.999 * v[i][j] + 0.001 * gj * gj;
+                    want[i][j] -= 0.05 / b1 * m[i][j] / (v[i][j].sqrt() / b2.sqrt() + 1e-8);
+                }
+                off += want[i].len();
+            }
+        }
+        for i in 0..3 {
+            for (got, w) in [
+                (values(params[i]), &want[i]),
+                (values(&adam.m[i]), &m[i]),
+                (values(&adam.v[i]), &v[i]),
+            ] {
+                for (x, y) in got.iter().zip(w.iter()) {
+                    assert!(
+                        (x - y).abs() < 1e-12,
+                        "parameter {i}: {got:?} against {w:?}"
+                    );
+                }
+            }
+        }
+        assert_eq!(
+            adam.m[0].size(),
+            vec![2, 2],
+            "views keep their parameter's shape"
+        );
+        assert_eq!(
+            values(&unused),
+            vec![7.0],
+            "a zero gradient leaves a fresh moment at zero"
         );
     }
 
