@@ -369,7 +369,11 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
             return Err(e);
         }
     };
-    let status = mast_bus::subscribe(system.router(), &keys.status("trainer"), 64).await?;
+    // Every service's heartbeat: the trainer's for the progress bar, the
+    // sims' for where the pipeline waited (the closing lines).
+    let status = mast_bus::subscribe(system.router(), &keys.status_all(), 64).await?;
+    let mut sims: std::collections::BTreeMap<String, Status> = Default::default();
+    let stat_before = std::fs::read_to_string("/proc/stat").unwrap_or_default();
     // The launcher's queue of finished episodes (what `mast up` counts) is
     // not needed here: drained, so it never fills.
     let episodes: flume::Receiver<zenoh::sample::Sample> = (*system.episodes()).clone();
@@ -391,9 +395,15 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
             _ = episodes.recv_async() => {}
             s = status.recv_async() => {
                 if let Ok(s) = s {
-                    if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
-                        show_progress(&bar, &st, &a.out, &mut shown_update);
-                        last = Some(st);
+                    match decode::<Status>(&s.payload().to_bytes()) {
+                        Ok(st) if st.service == "trainer" => {
+                            show_progress(&bar, &st, &a.out, &mut shown_update);
+                            last = Some(st);
+                        }
+                        Ok(st) if st.service == "sim" => {
+                            sims.insert(st.replica.clone(), st);
+                        }
+                        _ => {}
                     }
                 }
             }
@@ -414,6 +424,7 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
             }
         }
     }
+    let stat_after = std::fs::read_to_string("/proc/stat").unwrap_or_default();
     system.stop().await;
     console::clear();
     outcome?;
@@ -438,6 +449,21 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
             {
                 eprintln!("{line}");
             }
+            let sim_count = |k: &str| -> u64 {
+                sims.values()
+                    .map(|st| st.counters.get(k).copied().unwrap_or(0))
+                    .sum()
+            };
+            let waits = PipelineReport {
+                cores_busy: cores_busy(&stat_before, &stat_after),
+                run_seconds: m["seconds"].as_f64().unwrap_or(0.0),
+                learner_idle_seconds: m["learner_idle_seconds"].as_f64(),
+                rollout_wait_seconds: m["rollout_wait_seconds"].as_f64(),
+                sim_steps: sim_count("steps"),
+                action_wait_us: sim_count("action_wait_us"),
+                sim_step_us: sim_count("step_us"),
+            };
+            eprintln!("{}", waits.line());
         }
         None => {
             if let Some(st) = last {
@@ -531,6 +557,93 @@ pub fn cpu_per_step_line(
         "mast train: CPU-ms per env step: {} | total {total:.2} (launcher = the router and this console; /proc, over {env_steps} env steps)",
         parts.join(", ")
     ))
+}
+
+/// Each core's busy share between two readings of `/proc/stat`: of its
+/// jiffies, those not idle or waiting for I/O. Every process counts (the
+/// machine's, not only this run's); a core missing from either reading,
+/// or without jiffies between them, is left out.
+pub fn cores_busy(before: &str, after: &str) -> Vec<f64> {
+    fn per_core(stat: &str) -> std::collections::BTreeMap<u32, (u64, u64)> {
+        stat.lines()
+            .filter_map(|l| {
+                let mut f = l.split_whitespace();
+                let core: u32 = f.next()?.strip_prefix("cpu")?.parse().ok()?;
+                // user nice system idle iowait irq softirq steal (guest
+                // time is inside user already).
+                let v: Vec<u64> = f.take(8).map(|x| x.parse().unwrap_or(0)).collect();
+                (v.len() == 8).then(|| {
+                    let idle = v[3] + v[4];
+                    (core, (v.iter().sum::<u64>() - idle, v.iter().sum::<u64>()))
+                })
+            })
+            .collect()
+    }
+    let (b, a) = (per_core(before), per_core(after));
+    a.iter()
+        .filter_map(|(core, &(busy1, total1))| {
+            let &(busy0, total0) = b.get(core)?;
+            let total = total1.checked_sub(total0).filter(|&t| t > 0)?;
+            Some(busy1.saturating_sub(busy0) as f64 / total as f64)
+        })
+        .collect()
+}
+
+/// What the closing line on the pipeline reports: how busy the cores were
+/// and where the pipeline waited (the trainer's PipelineWaits in
+/// metrics.jsonl, the sims' heartbeat counters).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PipelineReport {
+    pub cores_busy: Vec<f64>,
+    /// The trainer's seconds at its last update.
+    pub run_seconds: f64,
+    /// `None` from a trainer that does not report it.
+    pub learner_idle_seconds: Option<f64>,
+    pub rollout_wait_seconds: Option<f64>,
+    /// Env steps the sims took, and in all how long the envs waited for
+    /// their actions and the sims took to step them (µs).
+    pub sim_steps: u64,
+    pub action_wait_us: u64,
+    pub sim_step_us: u64,
+}
+
+impl PipelineReport {
+    /// `mast train: cores busy 81 % 74 % | learner idle 23 % of the run, …`.
+    pub fn line(&self) -> String {
+        let mut parts = Vec::new();
+        if !self.cores_busy.is_empty() {
+            let cores: Vec<String> = self
+                .cores_busy
+                .iter()
+                .map(|b| format!("{:.0} %", b * 100.0))
+                .collect();
+            parts.push(format!(
+                "cores busy {} (/proc/stat: every process on the machine)",
+                cores.join(" ")
+            ));
+        }
+        if let (Some(idle), Some(held)) = (self.learner_idle_seconds, self.rollout_wait_seconds) {
+            if self.run_seconds > 0.0 {
+                parts.push(format!(
+                    "learner idle {:.0} % of the run (waiting for a rollout), a complete rollout waiting for the learner {:.0} %",
+                    100.0 * idle / self.run_seconds,
+                    100.0 * held / self.run_seconds
+                ));
+            }
+        }
+        if self.sim_steps > 0 {
+            let per = |us: u64| us as f64 / 1e3 / self.sim_steps as f64;
+            parts.push(format!(
+                "an env waited {:.2} ms a step for its action (mapper, policy, bus) and {:.2} ms for the sim to step it",
+                per(self.action_wait_us),
+                per(self.sim_step_us)
+            ));
+        }
+        if parts.is_empty() {
+            return "mast train: pipeline: nothing measured".into();
+        }
+        format!("mast train: {}", parts.join(" | "))
+    }
 }
 
 /// The `mast eval` command line that scores `model` on the task it was
@@ -878,6 +991,45 @@ mod tests {
         );
         assert_eq!(shell_quote("a b"), "'a b'");
         assert_eq!(shell_quote(""), "''");
+    }
+
+    #[test]
+    fn cores_busy_reads_each_cores_jiffies_between_two_readings() {
+        let before = "cpu  10 0 10 80 0 0 0 0 0 0\ncpu0 5 0 5 40 0 0 0 0 0 0\ncpu1 5 0 5 40 0 0 0 0 0 0\nintr 1 2\n";
+        // cpu0: 60 more jiffies, 45 of them busy (user, system, irq,
+        // steal), 15 idle or iowait; cpu1: 100 more, 10 busy.
+        let after = "cpu  x\ncpu0 35 0 15 50 5 3 0 2 0 0\ncpu1 10 0 10 130 0 0 0 0 0 0\ncpu2 1 1 1 1 1 1 1 1 0 0\n";
+        let got = cores_busy(before, after);
+        assert_eq!(got.len(), 2, "cpu2 was not in the first reading: {got:?}");
+        assert!((got[0] - 45.0 / 60.0).abs() < 1e-12, "{got:?}");
+        assert!((got[1] - 0.1).abs() < 1e-12, "{got:?}");
+        assert!(cores_busy("", after).is_empty());
+    }
+
+    #[test]
+    fn the_pipeline_line_says_where_the_run_waited() {
+        let r = PipelineReport {
+            cores_busy: vec![0.812, 0.74],
+            run_seconds: 50.0,
+            learner_idle_seconds: Some(10.0),
+            rollout_wait_seconds: Some(5.0),
+            sim_steps: 1000,
+            action_wait_us: 3_100_000,
+            sim_step_us: 690_000,
+        };
+        assert_eq!(
+            r.line(),
+            "mast train: cores busy 81 % 74 % (/proc/stat: every process on the machine) | \
+             learner idle 20 % of the run (waiting for a rollout), a complete rollout waiting for the learner 10 % | \
+             an env waited 3.10 ms a step for its action (mapper, policy, bus) and 0.69 ms for the sim to step it"
+        );
+        let none = PipelineReport {
+            cores_busy: vec![],
+            learner_idle_seconds: None,
+            sim_steps: 0,
+            ..r
+        };
+        assert_eq!(none.line(), "mast train: pipeline: nothing measured");
     }
 
     #[test]

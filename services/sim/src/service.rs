@@ -391,7 +391,19 @@ impl SimService {
     /// Steps every env of `actions` and publishes what follows.
     async fn step(&mut self, actions: Vec<(u32, mast_msgs::Action)>) -> Result<(), ServiceError> {
         self.node.count("steps", actions.len() as u64);
+        // How long each env waited for its action since its observation
+        // went out (mapper, policy and the bus between), and the sim's own
+        // time per step: `mast train`'s closing line on where the
+        // pipeline waits reads both from the heartbeat's counters.
+        let waited: u128 = actions
+            .iter()
+            .map(|(env, _)| self.since[self.slot(*env)].elapsed().as_micros())
+            .sum();
+        self.node.count("action_wait_us", waited as u64);
+        let started = Instant::now();
         let out = tokio::task::block_in_place(|| self.sim.step(&actions))?;
+        self.node
+            .count("step_us", started.elapsed().as_micros() as u64);
         for obs in out {
             if let Some(m) = &obs.metrics {
                 self.episode_ended(EpisodeEnd {

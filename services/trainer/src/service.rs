@@ -464,6 +464,7 @@ pub async fn run(
         last_wait_note: Instant::now(),
         last_republish: Instant::now() - Duration::from_secs(60),
         starved_since: None,
+        waits: PipelineWaits::new(Instant::now()),
     };
     if trainer.first_published {
         trainer.publish_current().await?;
@@ -550,6 +551,67 @@ struct TrainerService {
     /// Sync mode: since when the policy holds every env with no rollout
     /// complete.
     starved_since: Option<Instant>,
+    waits: PipelineWaits,
+}
+
+/// Where the learner and the rollouts wait for each other: the learner
+/// thread idle (no complete rollout to learn from) and a complete rollout
+/// held back (the learner still busy with the one before). Cumulative;
+/// in metrics.jsonl (`learner_idle_seconds`, `rollout_wait_seconds`) and
+/// the heartbeat's counters (`learner_idle_ms`, `rollout_wait_ms`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PipelineWaits {
+    /// Since when the learner has had nothing to do; `None` while it has a
+    /// rollout.
+    idle_since: Option<Instant>,
+    /// Since when a complete rollout has waited for the busy learner.
+    ready_since: Option<Instant>,
+    idle: Duration,
+    held: Duration,
+}
+
+impl PipelineWaits {
+    /// A learner idle from `now` on.
+    pub fn new(now: Instant) -> PipelineWaits {
+        PipelineWaits {
+            idle_since: Some(now),
+            ready_since: None,
+            idle: Duration::ZERO,
+            held: Duration::ZERO,
+        }
+    }
+
+    /// A complete rollout is there while the learner is busy (called on
+    /// every event; the first call starts the wait).
+    pub fn rollout_ready_while_busy(&mut self, now: Instant) {
+        self.ready_since.get_or_insert(now);
+    }
+
+    /// The learner takes a rollout: its idle spell and the rollout's wait end.
+    pub fn handed_over(&mut self, now: Instant) {
+        if let Some(t) = self.idle_since.take() {
+            self.idle += now.saturating_duration_since(t);
+        }
+        if let Some(t) = self.ready_since.take() {
+            self.held += now.saturating_duration_since(t);
+        }
+    }
+
+    /// The learner finished an update: idle from `now` on.
+    pub fn update_done(&mut self, now: Instant) {
+        self.idle_since.get_or_insert(now);
+    }
+
+    /// (learner idle, rollouts held) up to `now`, spells still open included.
+    pub fn totals(&self, now: Instant) -> (Duration, Duration) {
+        let open = |since: Option<Instant>| {
+            since.map_or(Duration::ZERO, |t| now.saturating_duration_since(t))
+        };
+        (
+            self.idle + open(self.idle_since),
+            self.held + open(self.ready_since),
+        )
+    }
 }
 
 impl TrainerService {
@@ -574,12 +636,19 @@ impl TrainerService {
     /// Hands a complete rollout to the learner thread, when it is idle
     /// and budget is left (before each event).
     async fn hand_over_rollout(&mut self) -> Result<(), BusError> {
-        if self.busy || self.budget_spent() {
+        if self.busy {
+            if self.collector.rollout_ready() {
+                self.waits.rollout_ready_while_busy(Instant::now());
+            }
+            return Ok(());
+        }
+        if self.budget_spent() {
             return Ok(());
         }
         let Some(r) = self.collector.take_rollout(Device::Cpu) else {
             return Ok(());
         };
+        self.waits.handed_over(Instant::now());
         self.busy = true;
         self.in_flight_steps = (r.steps * r.envs) as u64;
         self.in_flight_envs = r.envs;
@@ -690,7 +759,9 @@ impl TrainerService {
     /// file, Rerun, the log line), and stop when the budget is spent.
     async fn on_update(&mut self, done: Result<Updated, String>) -> Result<Flow, BusError> {
         self.busy = false;
+        self.waits.update_done(Instant::now());
         let u = done.map_err(BusError::Service)?;
+        let (learner_idle, rollout_wait) = self.waits.totals(Instant::now());
         self.updates = u.stats.update;
         self.env_steps += self.in_flight_steps;
         self.current = (self.updates, u.model);
@@ -709,6 +780,9 @@ impl TrainerService {
             "seconds": self.started.elapsed().as_secs_f64(),
             "steps_per_second": rate,
             "update_seconds": u.seconds,
+            // Cumulative over this start of the trainer (PipelineWaits).
+            "learner_idle_seconds": learner_idle.as_secs_f64(),
+            "rollout_wait_seconds": rollout_wait.as_secs_f64(),
             "episodes": self.episodes.total,
             "success": success,
             "spl": spl,
@@ -794,6 +868,9 @@ impl TrainerService {
         counters.insert("episodes".into(), self.episodes.total);
         counters.insert("weights_version".into(), self.current.0);
         counters.insert("transitions".into(), self.collector.transitions);
+        let (learner_idle, rollout_wait) = self.waits.totals(Instant::now());
+        counters.insert("learner_idle_ms".into(), learner_idle.as_millis() as u64);
+        counters.insert("rollout_wait_ms".into(), rollout_wait.as_millis() as u64);
         // Steps of the rollout being collected (all envs), not yet learned from.
         counters.insert("rollout_steps".into(), have as u64);
         // Why messages or steps went unused (gaps, restarted sims).
@@ -914,5 +991,30 @@ mod tests {
         std::fs::write(dir.path().join("checkpoints/latest"), "update-000009").unwrap();
         let err = build_learner(&mast).err().unwrap();
         assert!(err.contains("checkpoints/latest"), "{err}");
+    }
+
+    #[test]
+    fn pipeline_waits_add_up_idle_spells_and_held_rollouts() {
+        let t0 = Instant::now();
+        let ms = |n: u64| t0 + Duration::from_millis(n);
+        let mut w = PipelineWaits::new(t0);
+        // Idle 0–100 ms (the first rollout being collected), then busy.
+        w.handed_over(ms(100));
+        // A rollout is complete at 150 ms and on every event after it,
+        // while the learner still works: one wait, from its first report.
+        w.rollout_ready_while_busy(ms(150));
+        w.rollout_ready_while_busy(ms(180));
+        assert_eq!(
+            w.totals(ms(190)),
+            (Duration::from_millis(100), Duration::from_millis(40))
+        );
+        w.update_done(ms(200));
+        w.handed_over(ms(200));
+        // Busy again at once; done at 300, idle until read at 350.
+        w.update_done(ms(300));
+        assert_eq!(
+            w.totals(ms(350)),
+            (Duration::from_millis(150), Duration::from_millis(50))
+        );
     }
 }
