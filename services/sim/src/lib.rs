@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod dataset;
+pub mod frame;
 pub mod navgrid;
 pub mod raster;
 pub mod routes;

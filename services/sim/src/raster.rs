@@ -14,7 +14,7 @@
 //! differ only where a pixel centre lies on the shared edge of two
 //! surfaces at the same depth (tests below measure how often).
 
-use crate::camera::{camera_frame, floor_i32, shade_frame, CameraSpec, Frame, Row};
+use crate::frame::{camera_frame, floor_i32, shade_frame, CameraSpec, Frame, Row};
 use crate::world::{Frustum, World};
 use mast_msgs::Pose;
 
