@@ -218,8 +218,8 @@ pub fn service_args(a: &TrainArgs, defaults: Vec<String>) -> Vec<String> {
 /// use about as much CPU per env step as the learner with its two PPO
 /// passes, and libtorch's threads spin between operations, so a learner
 /// thread per core takes cores the env side needs: on 2 cores one thread
-/// trained MaAST 1.15× and rgbd 1.11× faster than two, over four runs each
-/// (docs/trainer.md, "End to end").
+/// trained both MaAST and rgbd faster than two (docs/trainer.md, "End to
+/// end", has the runs).
 pub fn learner_threads(cores: usize) -> usize {
     (cores / 2).max(1)
 }

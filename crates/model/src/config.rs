@@ -241,9 +241,9 @@ impl ModelConfig {
             },
             // 64² images, the mapper's default 8-cell map (64 tokens of
             // 0.5 m: ±2 m around the agent), N_h 128 and a 64-wide
-            // Transformer. A 16-cell map (256 tokens) made a PPO update of
-            // MaAST 6.6× slower (14.0 s against 2.1 s for 4 envs × 64 steps,
-            // `mast-trainer bench`): attention is quadratic in the tokens.
+            // Transformer. A 16-cell map (256 tokens) is too slow to train
+            // on 2 cores: attention is quadratic in the tokens
+            // (docs/mapper.md, `radius`, has the measurement).
             Preset::Cpu => ModelConfig {
                 variant,
                 image_size: 64,

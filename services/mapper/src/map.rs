@@ -33,8 +33,8 @@ use crate::predicted::{predict_with, PredictedSemantics, Similar, NO_LABEL};
 #[serde(deny_unknown_fields, default)]
 pub struct MapperConfig {
     /// `r`: the egocentric map is `2r × 2r` cells. Default 4: 64 cells, the
-    /// cpu model preset's map (attention is quadratic in the cells: a
-    /// 16 × 16 map made a MaAST PPO update 6.6× slower). The paper preset
+    /// cpu model preset's map (attention is quadratic in the cells:
+    /// docs/mapper.md has what a 16 × 16 map costs). The paper preset
     /// reads `r = 16` (with `cell_size = 0.25`).
     pub radius: u32,
     /// Side of a map cell, metres. Default 0.5: `2r · cell` = 4 m of view

@@ -36,7 +36,8 @@ pub struct CameraSpec {
     /// tree), `"raster"` (the triangles drawn into a depth buffer, then
     /// the exact hit per pixel; the same images but at edges, see
     /// docs/sim.md "Cameras") or `"auto"`, the default: raster for worlds
-    /// with triangles (scene files, where it is 3–4× faster), rays for
+    /// with triangles (scene files, where it is the faster: docs/sim.md,
+    /// "Cameras", has the figures), rays for
     /// generated houses (boxes, where recordings replay against it).
     pub renderer: Renderer,
 }
@@ -440,7 +441,8 @@ fn unit_of(h: u32) -> f32 {
 /// included), without the call to libm's `floorf` that `f32::floor`
 /// becomes on the baseline x86-64 target (no SSE4.1 `roundss`). Not
 /// built on `mast_scene`'s f32 `floor`: going back and forth through f32
-/// added 55 instructions a pixel to the rasteriser's shading (callgrind).
+/// costs instructions on every pixel of the rasteriser's shading
+/// (docs/sim.md, "Cameras", has callgrind's counts).
 #[inline]
 pub(crate) fn floor_i32(x: f32) -> i32 {
     let i = x as i32; // toward zero, saturating; NaN is 0

@@ -190,8 +190,8 @@ impl PolicyNet {
     /// The map Transformer: `[N,C,S,S]` → (`[N,N_h]`, the last layer's
     /// attention if `want_attention`). Without it the attention runs as one
     /// fused kernel (`scaled_dot_product_attention`), which never builds the
-    /// `[N,heads,T,T]` probabilities: the same function, in a third less
-    /// time per MaAST update (`mast-trainer bench`).
+    /// `[N,heads,T,T]` probabilities: the same function, in less time
+    /// (docs/trainer.md, "End to end", has the measurement).
     fn transformer(&self, map: &Tensor, want_attention: bool) -> (Tensor, Option<Tensor>) {
         let cfg = &self.cfg;
         let n = map.size()[0];
