@@ -15,6 +15,7 @@ pub mod eval;
 pub mod health;
 pub mod launcher;
 pub mod oracle;
+pub mod plan;
 pub mod plot;
 pub mod recorder;
 pub mod train;

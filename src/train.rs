@@ -96,6 +96,10 @@ pub struct TrainArgs {
     /// exits ends the run.
     #[arg(long)]
     pub respawn: bool,
+    /// Start nothing: print the run's predicted CPU-ms per env step,
+    /// env-steps/s and wall time from the cost model (docs/performance.md).
+    #[arg(long)]
+    pub dry_run: bool,
 }
 
 /// `--respawn` gives up on a service that dies this often ...
@@ -298,6 +302,23 @@ pub fn needs_mapper(v: Variant) -> bool {
 /// Runs `mast train` until the trainer is done, Ctrl-C, or a service fails.
 pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.steps > 0, "--steps must be positive");
+    if a.dry_run {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let model = crate::plan::CostModel::builtin().map_err(anyhow::Error::msg)?;
+        let lines = crate::plan::dry_run_lines(
+            &model,
+            a.variant,
+            a.preset,
+            a.envs * a.workers.max(1),
+            a.steps,
+            cores,
+        )
+        .map_err(|e| anyhow::anyhow!("mast train --dry-run: {e}"))?;
+        for l in lines {
+            println!("{l}");
+        }
+        return Ok(());
+    }
     anyhow::ensure!(a.envs > 0, "--envs must be positive");
     anyhow::ensure!(a.workers > 0, "--workers must be positive");
     anyhow::ensure!(
