@@ -19,3 +19,4 @@ pub mod plan;
 pub mod plot;
 pub mod recorder;
 pub mod train;
+pub mod up;
