@@ -75,8 +75,7 @@ impl CostModel {
             .map(|(s, [a, b])| (s.clone(), (a + b / envs).max(0.0)))
             .collect();
         // The loop's order, as `mast train`'s closing line has it.
-        let order = ["sim", "mapper", "policy", "trainer", "launcher"];
-        ms.sort_by_key(|(s, _)| order.iter().position(|o| o == s).unwrap_or(order.len()));
+        ms.sort_by_key(|(s, _)| crate::train::loop_position(s));
         let total: f64 = ms.iter().map(|(_, m)| m).sum();
         let learner = ms
             .iter()

@@ -302,23 +302,6 @@ pub fn needs_mapper(v: Variant) -> bool {
 /// Runs `mast train` until the trainer is done, Ctrl-C, or a service fails.
 pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.steps > 0, "--steps must be positive");
-    if a.dry_run {
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let model = crate::plan::CostModel::builtin().map_err(anyhow::Error::msg)?;
-        let lines = crate::plan::dry_run_lines(
-            &model,
-            a.variant,
-            a.preset,
-            a.envs * a.workers.max(1),
-            a.steps,
-            cores,
-        )
-        .map_err(|e| anyhow::anyhow!("mast train --dry-run: {e}"))?;
-        for l in lines {
-            println!("{l}");
-        }
-        return Ok(());
-    }
     anyhow::ensure!(a.envs > 0, "--envs must be positive");
     anyhow::ensure!(a.workers > 0, "--workers must be positive");
     anyhow::ensure!(
@@ -327,6 +310,23 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     );
     if let Some(c) = &a.config {
         anyhow::ensure!(c.is_file(), "--config {}: no such file", c.display());
+    }
+    if a.dry_run {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let model = crate::plan::CostModel::builtin().map_err(anyhow::Error::msg)?;
+        let lines = crate::plan::dry_run_lines(
+            &model,
+            a.variant,
+            a.preset,
+            a.envs * a.workers,
+            a.steps,
+            cores,
+        )
+        .map_err(|e| anyhow::anyhow!("mast train --dry-run: {e}"))?;
+        for l in lines {
+            println!("{l}");
+        }
+        return Ok(());
     }
     if let Some(r) = &a.resume {
         anyhow::ensure!(
@@ -555,6 +555,14 @@ fn respawn_or_fail(
     Ok(())
 }
 
+/// Where service `name` stands in the loop's order (sim, mapper, policy,
+/// trainer, recorder, launcher; others after them): the order of every
+/// per-service figure `mast train` prints.
+pub fn loop_position(name: &str) -> usize {
+    const ORDER: [&str; 6] = ["sim", "mapper", "policy", "trainer", "recorder", "launcher"];
+    ORDER.iter().position(|o| *o == name).unwrap_or(ORDER.len())
+}
+
 /// The closing line on CPU cost: each service's CPU time (user + system,
 /// start-up included) divided by the env steps learned from, in ms, in
 /// the launcher's order of services; `None` without steps or samples.
@@ -565,9 +573,8 @@ pub fn cpu_per_step_line(
     if env_steps == 0 || cpu.is_empty() {
         return None;
     }
-    let order = ["sim", "mapper", "policy", "trainer", "recorder", "launcher"];
     let mut names: Vec<&String> = cpu.keys().collect();
-    names.sort_by_key(|n| order.iter().position(|o| o == n).unwrap_or(order.len()));
+    names.sort_by_key(|n| loop_position(n));
     let per_step = |t: &Duration| t.as_secs_f64() * 1e3 / env_steps as f64;
     let parts: Vec<String> = names
         .iter()
@@ -594,8 +601,8 @@ pub fn cores_busy(before: &str, after: &str) -> Vec<f64> {
                 // time is inside user already).
                 let v: Vec<u64> = f.take(8).map(|x| x.parse().unwrap_or(0)).collect();
                 (v.len() == 8).then(|| {
-                    let idle = v[3] + v[4];
-                    (core, (v.iter().sum::<u64>() - idle, v.iter().sum::<u64>()))
+                    let total: u64 = v.iter().sum();
+                    (core, (total - v[3] - v[4], total))
                 })
             })
             .collect()

@@ -286,22 +286,10 @@ impl Adam {
             .map_or((Kind::Float, tch::Device::Cpu), |p| (p.kind(), p.device()));
         let m_flat = Tensor::zeros([total], opts);
         let v_flat = Tensor::zeros([total], opts);
-        let views = |flat: &Tensor| -> Vec<Tensor> {
-            let mut offset = 0;
-            params
-                .iter()
-                .map(|p| {
-                    let n = p.numel() as i64;
-                    let view = flat.narrow(0, offset, n).view(p.size().as_slice());
-                    offset += n;
-                    view
-                })
-                .collect()
-        };
         Adam {
             step: 0,
-            m: views(&m_flat),
-            v: views(&v_flat),
+            m: views_per_param(&m_flat, params),
+            v: views_per_param(&v_flat, params),
             m_flat,
             v_flat,
             beta1: 0.9,
@@ -329,15 +317,26 @@ impl Adam {
             let _ = self.v_flat.addcmul_(&(grad * (1.0 - self.beta2)), grad);
             let denom = (self.v_flat.sqrt() / bias2.sqrt()) + self.eps;
             let step = &self.m_flat / denom * (lr / bias1);
-            let mut offset = 0;
-            for p in params {
-                let n = p.numel() as i64;
-                let mut p = p.shallow_clone();
-                let _ = p.g_sub_(&step.narrow(0, offset, n).view(p.size().as_slice()));
-                offset += n;
+            for (p, d) in params.iter().zip(views_per_param(&step, params)) {
+                let _ = p.shallow_clone().g_sub_(&d);
             }
         });
     }
+}
+
+/// `flat`, which holds one value per parameter value in `params`' order,
+/// as one view per parameter, shaped like it (no copy).
+fn views_per_param(flat: &Tensor, params: &[&Tensor]) -> Vec<Tensor> {
+    let mut offset = 0;
+    params
+        .iter()
+        .map(|p| {
+            let n = p.numel() as i64;
+            let view = flat.narrow(0, offset, n).view(p.size().as_slice());
+            offset += n;
+            view
+        })
+        .collect()
 }
 
 /// The gradients of `loss` with respect to `params`, flattened into one
