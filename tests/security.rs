@@ -10,6 +10,10 @@
 //!   weights, observations or another service's status; the trainer's weights and the sim's
 //!   observations pass; a real `mast-sim` with the sim's certificate
 //!   publishes and one with the policy's does not.
+//! - `linked_secure_routers_carry_the_bus_between_hosts`: two secured
+//!   routers linked as two hosts' routers are (`--certs` with `--connect`):
+//!   observations cross one way and weights the other, and a sim's forged
+//!   weights are still stopped.
 //!
 //! That a secured run trains bit for bit as a plain one is in tests/train.rs.
 
@@ -274,6 +278,91 @@ async fn rights_follow_the_certificate_not_the_zenoh_id() {
     assert!(!runs.contains_key("intruder"), "{runs:?}");
 
     for s in [intruder, trainer, sim, observer, listener, router] {
+        let _ = s.close().await;
+    }
+}
+
+/// Two secured routers, one per "host", the second linked to the first
+/// (`mast router --certs … --connect quic/…`), each with its own services:
+/// what a service puts on one router reaches a subscriber on the other,
+/// and the access control still stops a forged put made on the far side.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn linked_secure_routers_carry_the_bus_between_hosts() {
+    let dir = tempfile::tempdir().unwrap();
+    let ours = dir.path().join("bus");
+    certs(&ours);
+    let keys = Keys::new("mast").unwrap();
+    let (first, first_endpoint) = secure_router(&ours).await;
+    let second_endpoint = format!("quic/127.0.0.1:{}", free_port());
+    let second = mast::launcher::open_secure_router(
+        &second_endpoint,
+        std::slice::from_ref(&first_endpoint),
+        &ours,
+        &keys,
+    )
+    .await
+    .expect("a secure router linked to the first");
+
+    let on =
+        |endpoint: &str, identity: &str| bus(endpoint, TlsConfig::from_dir(&ours, identity), None);
+    let trainer = join(&on(&first_endpoint, "trainer")).await.unwrap();
+    let trainer_obs = mast_bus::subscribe(&trainer, &keys.obs_all(), 256)
+        .await
+        .unwrap();
+    let policy = join(&on(&second_endpoint, "policy")).await.unwrap();
+    let weights = mast_bus::subscribe(&policy, &keys.weights(), 64)
+        .await
+        .unwrap();
+    let policy_obs = mast_bus::subscribe(&policy, &keys.obs_all(), 256)
+        .await
+        .unwrap();
+    let far_sim = join(&on(&second_endpoint, "sim")).await.unwrap();
+    let near_sim = join(&on(&first_endpoint, "sim")).await.unwrap();
+
+    // Until the routers have linked and exchanged their subscriptions a
+    // put may find nobody: put again each 100 ms until one arrives.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut crossed = None;
+    while crossed.is_none() && Instant::now() < deadline {
+        put(&far_sim, keys.obs(3), "far").await;
+        if let Ok(Ok(s)) =
+            tokio::time::timeout(Duration::from_millis(100), trainer_obs.recv_async()).await
+        {
+            crossed = Some(String::from_utf8_lossy(&s.payload().to_bytes()).into_owned());
+        }
+    }
+    assert_eq!(
+        crossed.as_deref(),
+        Some("far"),
+        "an observation put on the second router reaches the trainer on the first"
+    );
+
+    // The other way, with a forgery first: the sim may not put weights.
+    // Its observation, sent after on the same links, arrives after
+    // anything it sent before.
+    put(&near_sim, keys.weights(), "forged by the sim").await;
+    put(&near_sim, keys.obs(5), "near").await;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut near = false;
+    while !near && Instant::now() < deadline {
+        near = next_text(&policy_obs).await == "near";
+    }
+    assert!(
+        near,
+        "the first router's observation reached the second's policy"
+    );
+    assert!(
+        weights.try_recv().is_err(),
+        "the sim's weights were stopped"
+    );
+    put(&trainer, keys.weights(), "trainer").await;
+    assert_eq!(
+        next_text(&weights).await,
+        "trainer",
+        "the trainer's weights crossed"
+    );
+
+    for s in [near_sim, far_sim, policy, trainer, second, first] {
         let _ = s.close().await;
     }
 }

@@ -149,18 +149,16 @@ pub fn access_control(keys: &Keys) -> Value {
     let mut rules: Vec<Value> = Vec::new();
     let rules_of = |identity: Option<&str>, rules: &mut Vec<Value>| -> Vec<String> {
         let own = identity.and_then(|i| rights(i, keys)).unwrap_or_default();
-        let put: Vec<&String> = protected_put
-            .iter()
-            .filter(|k| !own.put.contains(k))
-            .collect();
-        let answer: Vec<&String> = protected_answer
-            .iter()
-            .filter(|k| !own.answer.contains(k))
-            .collect();
-        let announce: Vec<&String> = protected_announce
-            .iter()
-            .filter(|k| !own.announce.contains(k))
-            .collect();
+        let not_owned = |protected: &[String], owned: &[String]| -> Vec<String> {
+            protected
+                .iter()
+                .filter(|k| !owned.iter().any(|o| includes(o, k)))
+                .cloned()
+                .collect()
+        };
+        let put = not_owned(&protected_put, &own.put);
+        let answer = not_owned(&protected_answer, &own.answer);
+        let announce = not_owned(&protected_announce, &own.announce);
         let name = identity.unwrap_or("others");
         let mut ids = Vec::new();
         if !put.is_empty() {
@@ -240,6 +238,20 @@ pub fn access_control(keys: &Keys) -> Value {
     })
 }
 
+/// Whether key expression `owned` covers every key `protected` matches
+/// (`mast/**` covers `mast/sim/*/obs`): ownership is by inclusion, not by
+/// spelling, or the router, which owns `NS/**`, would be denied every
+/// protected key on the links between routers.
+fn includes(owned: &str, protected: &str) -> bool {
+    match (
+        zenoh::key_expr::KeyExpr::new(owned),
+        zenoh::key_expr::KeyExpr::new(protected),
+    ) {
+        (Ok(o), Ok(p)) => o.includes(&p),
+        _ => owned == protected,
+    }
+}
+
 /// The Zenoh config of a secure router: mutual TLS over QUIC on `listen`
 /// (`quic/` endpoints) with the `router` identity of `certs` (a `mast certs`
 /// directory), and [`access_control`] for namespace `keys`.
@@ -313,6 +325,31 @@ mod tests {
                 .collect();
             assert_eq!(holders, owners, "{key}");
         }
+    }
+
+    #[test]
+    fn a_router_link_relays_every_protected_key() {
+        // The links between routers carry every service's messages: the
+        // router's subject denies nothing and allows all it relays.
+        let acl = access_control(&Keys::new("lab/a").unwrap());
+        let rules = acl["rules"].as_array().unwrap();
+        let policy = acl["policies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["subjects"] == json!(["router"]))
+            .unwrap();
+        assert_eq!(policy["rules"], json!(["router-relays"]));
+        assert!(!rules
+            .iter()
+            .any(|r| r["id"].as_str().unwrap().starts_with("router-may-not")));
+        let relays = rules.iter().find(|r| r["id"] == "router-relays").unwrap();
+        assert_eq!(relays["permission"], "allow");
+        assert_eq!(relays["key_exprs"], json!(["lab/a/**"]));
+        // Ownership is by inclusion: the sim owns each env's observations.
+        assert!(includes("lab/a/sim/*/obs", "lab/a/sim/*/obs"));
+        assert!(includes("lab/a/**", "lab/a/sim/*/obs"));
+        assert!(!includes("lab/a/sim/*/obs", "lab/a/trainer/weights"));
     }
 
     #[test]
