@@ -79,6 +79,9 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, BusError> {
             "period_increase_factor": 2.0,
         }),
     )?;
+    if bus.mode == Mode::Router {
+        bound_blocked_links(&mut cfg)?;
+    }
     set(
         &mut cfg,
         "scouting/multicast/enabled",
@@ -88,6 +91,43 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, BusError> {
         apply_tls(&mut cfg, tls, bus.connect.iter().chain(&listen))?;
     }
     Ok(cfg)
+}
+
+/// How long a router waits for room on one link for a message sent with
+/// blocking congestion control (every protocol message is) before it
+/// closes that link: 1 s, where Zenoh's default is 5 s.
+///
+/// A router forwards a sample to its subscribers' links one after the
+/// other, on the task that received it. When one link is dead but not yet
+/// known to be (a cut cable: its lease of 10 s has not run out), its queue
+/// fills and the push waits, so the sample reaches nobody after it, and
+/// nothing more from the same sender is routed meanwhile: in a 10 s
+/// partition of one worker host the other hosts got no model for 8.5 s
+/// (docs/scaling.md, "Network faults"). The bound is the longest such
+/// stall; the closed link is linked again when the host comes back
+/// (`bus.reconnect_max_ms`).
+pub const ROUTER_BLOCK_CLOSE: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// Zenoh's key for [`ROUTER_BLOCK_CLOSE`], and its default there (µs).
+const BLOCK_CLOSE_KEY: &str = "transport/link/tx/queue/congestion_control/block/wait_before_close";
+const ZENOH_BLOCK_CLOSE_US: u64 = 5_000_000;
+
+/// Sets [`ROUTER_BLOCK_CLOSE`] in a router's config, unless a
+/// `zenoh_config` file chose a value of its own (one other than Zenoh's
+/// default).
+fn bound_blocked_links(cfg: &mut zenoh::Config) -> Result<(), BusError> {
+    let current = cfg
+        .get_json(BLOCK_CLOSE_KEY)
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok());
+    if current.is_none_or(|us| us == ZENOH_BLOCK_CLOSE_US) {
+        set(
+            cfg,
+            BLOCK_CLOSE_KEY,
+            &(ROUTER_BLOCK_CLOSE.as_micros() as u64),
+        )?;
+    }
+    Ok(())
 }
 
 /// Mutual TLS on every link, over QUIC: only `quic/` endpoints, this service's
@@ -295,6 +335,37 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("bus.reconnect_max_ms = 0"));
+    }
+
+    #[test]
+    fn a_router_closes_a_link_blocked_for_a_second_unless_its_file_says_otherwise() {
+        let router = BusConfig {
+            mode: Mode::Router,
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            ..BusConfig::default()
+        };
+        let cfg = zenoh_config(&router).unwrap();
+        assert_eq!(get(&cfg, BLOCK_CLOSE_KEY), serde_json::json!(1_000_000));
+        // A service's own link, to its router, keeps Zenoh's default: a
+        // blocked push there is back-pressure, not a dead host.
+        let cfg = zenoh_config(&BusConfig::default()).unwrap();
+        assert_eq!(
+            get(&cfg, BLOCK_CLOSE_KEY),
+            serde_json::json!(ZENOH_BLOCK_CLOSE_US)
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("z.json5");
+        std::fs::write(
+            &file,
+            "{ transport: { link: { tx: { queue: { congestion_control: { block: { wait_before_close: 3000000 } } } } } } }",
+        )
+        .unwrap();
+        let cfg = zenoh_config(&BusConfig {
+            zenoh_config: Some(file),
+            ..router
+        })
+        .unwrap();
+        assert_eq!(get(&cfg, BLOCK_CLOSE_KEY), serde_json::json!(3_000_000));
     }
 
     #[test]
