@@ -12,7 +12,8 @@
 //! surface texture and two lights, so it is informative without being a copy
 //! of the labels (porcelain, wood and fabric classes share colours).
 
-use crate::world::{Facet, World};
+use crate::bvh::Facet;
+use crate::world::World;
 use mast_msgs::mpcat40 as c;
 use mast_msgs::{CameraInfo, Pose};
 use rayon::prelude::*;

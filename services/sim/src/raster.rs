@@ -14,8 +14,9 @@
 //! differ only where a pixel centre lies on the shared edge of two
 //! surfaces at the same depth (tests below measure how often).
 
+use crate::bvh::Frustum;
 use crate::frame::{camera_frame, floor_i32, shade_frame, CameraSpec, Frame, Row};
-use crate::world::{Frustum, World};
+use crate::world::World;
 use mast_msgs::Pose;
 
 /// Nearest depth drawn, metres: what lies closer is clipped away. The
