@@ -62,30 +62,28 @@ pub fn render_view(
         .iter()
         .flat_map(|d| ((d * 1000.0).round().clamp(0.0, 65535.0) as u16).to_be_bytes())
         .collect();
-    write_png(
-        &out.join("rgb.png"),
-        size,
-        size,
-        png::ColorType::Rgb,
-        png::BitDepth::Eight,
-        &frame.rgb,
-    )?;
-    write_png(
-        &out.join("depth.png"),
-        size,
-        size,
-        png::ColorType::Grayscale,
-        png::BitDepth::Sixteen,
-        &mm,
-    )?;
-    write_png(
-        &out.join("semantic.png"),
-        size,
-        size,
-        png::ColorType::Grayscale,
-        png::BitDepth::Eight,
-        &frame.semantic,
-    )?;
+    for (name, colour, depth, bytes) in [
+        (
+            "rgb.png",
+            png::ColorType::Rgb,
+            png::BitDepth::Eight,
+            &frame.rgb[..],
+        ),
+        (
+            "depth.png",
+            png::ColorType::Grayscale,
+            png::BitDepth::Sixteen,
+            &mm[..],
+        ),
+        (
+            "semantic.png",
+            png::ColorType::Grayscale,
+            png::BitDepth::Eight,
+            &frame.semantic[..],
+        ),
+    ] {
+        write_png(&out.join(name), size, size, colour, depth, bytes)?;
+    }
     let info = spec.info();
     let json = CameraJson {
         width: info.width,
