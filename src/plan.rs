@@ -105,16 +105,14 @@ pub fn dry_run_lines(
     cores: usize,
 ) -> Result<Vec<String>, String> {
     let p = model.predict(variant, preset, envs, cores)?;
-    let ms: Vec<String> = p.ms.iter().map(|(s, m)| format!("{s} {m:.2}")).collect();
     let secs = steps as f64 / p.env_steps_per_s;
     Ok(vec![
         format!(
             "mast train --dry-run: {variant}, {envs} envs, {steps} env steps on {cores} cores"
         ),
         format!(
-            "predicted CPU-ms per env step: {} | total {:.2}",
-            ms.join(", "),
-            p.ms.iter().map(|(_, m)| m).sum::<f64>()
+            "predicted CPU-ms per env step: {}",
+            crate::train::ms_per_service(&p.ms)
         ),
         format!(
             "predicted {:.0} env-steps/s ({}), {} for the run, start-up and evaluation not included",

@@ -573,18 +573,25 @@ pub fn cpu_per_step_line(
     if env_steps == 0 || cpu.is_empty() {
         return None;
     }
-    let mut names: Vec<&String> = cpu.keys().collect();
-    names.sort_by_key(|n| loop_position(n));
-    let per_step = |t: &Duration| t.as_secs_f64() * 1e3 / env_steps as f64;
-    let parts: Vec<String> = names
+    let per_step: Vec<(String, f64)> = cpu
         .iter()
-        .map(|n| format!("{n} {:.2}", per_step(&cpu[*n])))
+        .map(|(n, t)| (n.clone(), t.as_secs_f64() * 1e3 / env_steps as f64))
         .collect();
-    let total: f64 = cpu.values().map(per_step).sum();
     Some(format!(
-        "mast train: CPU-ms per env step: {} | total {total:.2} (launcher = the router and this console; /proc, over {env_steps} env steps)",
-        parts.join(", ")
+        "mast train: CPU-ms per env step: {} (launcher = the router and this console; /proc, over {env_steps} env steps)",
+        ms_per_service(&per_step)
     ))
+}
+
+/// `sim 1.96, mapper 0.29, … | total 9.01`: per-service milliseconds in
+/// the loop's order ([`loop_position`]) and their sum, as the closing line
+/// and `mast train --dry-run` print them.
+pub fn ms_per_service(ms: &[(String, f64)]) -> String {
+    let mut sorted: Vec<&(String, f64)> = ms.iter().collect();
+    sorted.sort_by_key(|(n, _)| loop_position(n));
+    let parts: Vec<String> = sorted.iter().map(|(n, m)| format!("{n} {m:.2}")).collect();
+    let total: f64 = ms.iter().map(|(_, m)| m).sum();
+    format!("{} | total {total:.2}", parts.join(", "))
 }
 
 /// Each core's busy share between two readings of `/proc/stat`: of its
