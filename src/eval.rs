@@ -16,6 +16,7 @@
 //! in the episodes. See docs/evaluation.md.
 
 use crate::launcher::{self, System, UpOptions};
+use crate::run::RunDescription;
 use mast_bus::CommonArgs;
 use mast_msgs::{decode, EpisodeEnd, Keys, Status};
 use serde::ser::{SerializeStruct, Serializer};
@@ -638,23 +639,20 @@ impl Plan {
         }
     }
 
-    /// The child arguments of one bring-up: the user's `--config`/`--set`,
-    /// then the settings `mast eval` manages.
-    fn child_args(&self, job: &Job) -> Vec<String> {
-        let mut args = vec![
-            "--run-id".to_string(),
-            job.run_id.clone(),
-            "--namespace".into(),
-            job.namespace.clone(),
+    /// The run description of one bring-up: the user's `--config`/`--set`,
+    /// then the settings `mast eval` manages, which win.
+    fn run_description(&self, job: &Job) -> anyhow::Result<RunDescription> {
+        let mut run = RunDescription::resolve(
+            self.config.as_deref(),
+            &self.set,
+            &job.run_id,
+            &job.namespace,
+        )?;
+        let mut set = vec![
+            format!("sim.split={}", toml_string(&self.split)),
+            format!("sim.num_envs={}", self.envs),
+            format!("sim.episode_offset={}", job.offset),
         ];
-        if let Some(c) = &self.config {
-            args.push("--config".into());
-            args.push(c.display().to_string());
-        }
-        let mut set: Vec<String> = self.set.clone();
-        set.push(format!("sim.split={}", toml_string(&self.split)));
-        set.push(format!("sim.num_envs={}", self.envs));
-        set.push(format!("sim.episode_offset={}", job.offset));
         if let Some(agent) = job.agent.policy_agent() {
             set.push(format!("policy.agent={}", toml_string(agent)));
             set.push(format!("policy.seed={}", job.seed));
@@ -667,11 +665,8 @@ impl Plan {
                 set.push(format!("policy.deterministic={}", self.deterministic));
             }
         }
-        for s in set {
-            args.push("--set".into());
-            args.push(s);
-        }
-        args
+        run.agree(&set)?;
+        Ok(run)
     }
 }
 
@@ -736,7 +731,8 @@ async fn run_job(plan: &Plan, job: &Job) -> anyhow::Result<SeedRun> {
         without,
         agent: (job.agent == Agent::Oracle).then(|| "oracle".to_string()),
         episodes: None,
-        child_args: plan.child_args(job),
+        run: plan.run_description(job)?,
+        run_file: None,
         namespace: job.namespace.clone(),
         record: None,
         record_topics: Vec::new(),

@@ -4,6 +4,7 @@
 //! [`start`] brings such a system up for callers that drive it themselves
 //! (`mast eval` brings one up per agent and seed).
 
+use crate::run::RunDescription;
 use mast_bus::config::DEFAULT_ROUTER_ENDPOINT;
 use mast_bus::{BusConfig, BusError, Mode, QueuedSubscriber, TlsConfig};
 use mast_msgs::{decode, EpisodeEnd, Keys};
@@ -37,8 +38,13 @@ pub struct UpOptions {
     pub agent: Option<String>,
     /// Stop everything after this many finished episodes.
     pub episodes: Option<u64>,
-    /// Passed to every child: `--config`, `--run-id`, `--namespace`, `--set`.
-    pub child_args: Vec<String>,
+    /// Every setting of the run: written to [`UpOptions::run_file`] and
+    /// passed to every child as its `--config` (with the launcher's
+    /// telemetry and recording settings agreed on top).
+    pub run: RunDescription,
+    /// Where the run's description is written; default a temporary file
+    /// that lives as long as the [`System`].
+    pub run_file: Option<PathBuf>,
     /// Namespace (for the launcher's own subscriptions).
     pub namespace: String,
     /// Record the session into this MCAP file: `mast record` starts first
@@ -137,22 +143,30 @@ pub fn service_binary(dir: &Path, name: &str) -> Option<PathBuf> {
 }
 
 /// The settings that make the sim and the mapper serve what the policy's
-/// start model reads, as `--set`s to come after the user's (they win, as
-/// `mast train`'s agreed settings do): the camera's size is the model's
-/// image size, the mapper's `radius` half its map side. Asked of the policy
-/// itself (`mast-policy … interface` with the run's `args`), so a model
-/// file, a preset and `[model]` count as they will in the run; a policy
-/// that cannot say (a missing model file, a bad config) stops `mast up`
-/// before anything starts, with its message.
-pub fn settings_for_the_policys_model(dir: &Path, args: &[String]) -> anyhow::Result<Vec<String>> {
+/// start model reads, to be agreed over the user's: the camera's size is
+/// the model's image size, the mapper's `radius` half its map side. Asked
+/// of the policy itself (`mast-policy --config RUN interface` with the
+/// run's description), so a model file, a preset and `[model]` count as
+/// they will in the run; a policy that cannot say (a missing model file, a
+/// bad config) stops `mast up` before anything starts, with its message.
+pub fn settings_for_the_policys_model(
+    dir: &Path,
+    run: &RunDescription,
+) -> anyhow::Result<Vec<String>> {
     let policy = service_binary(dir, "policy").ok_or_else(|| {
         anyhow::anyhow!(
             "no mast-policy binary next to {} (build the workspace: ./scripts/mast builds it)",
             dir.display()
         )
     })?;
-    let out = std::process::Command::new(&policy)
-        .args(args)
+    let (_dir, file) = run.write_temporary()?;
+    let mut cmd = std::process::Command::new(&policy);
+    for k in crate::run::setting_variables() {
+        cmd.env_remove(k);
+    }
+    let out = cmd
+        .arg("--config")
+        .arg(&file)
         .arg("interface")
         .stdin(std::process::Stdio::null())
         .output()
@@ -261,6 +275,11 @@ impl ChildSpec {
     fn command(&self, extra: &[String]) -> Command {
         let mut cmd = Command::new(&self.program);
         cmd.args(&self.args).args(extra);
+        // The run's description holds them already (crate::run); in the
+        // child they would win over its agreed settings.
+        for k in crate::run::setting_variables() {
+            cmd.env_remove(k);
+        }
         for (k, v) in &self.env {
             cmd.env(k, v);
         }
@@ -288,6 +307,10 @@ pub struct System {
     mute: Arc<AtomicBool>,
     /// When [`return_free_memory`] last ran (from [`System::reap`]).
     trimmed: std::time::Instant,
+    /// The temporary directory of the run's description, when
+    /// [`UpOptions::run_file`] named none: the children read it at
+    /// start, a respawned one again.
+    _run_dir: Option<tempfile::TempDir>,
 }
 
 /// How often [`System::reap`] hands freed heap memory back to the OS.
@@ -356,18 +379,13 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
     // same recording id.
     let recording_id = format!(
         "{}-{}",
-        opts.child_args
-            .iter()
-            .position(|a| a == "--run-id")
-            .and_then(|i| opts.child_args.get(i + 1))
-            .map(String::as_str)
-            .unwrap_or("run"),
+        opts.run.run_id(),
         std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.as_secs())
             .unwrap_or(0)
     );
-    let mut child_args = opts.child_args.clone();
+    let mut run = opts.run.clone();
     match &opts.telemetry {
         None => {}
         Some(TelemetryTarget::Viewer) => {
@@ -378,21 +396,38 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
                 )
             })?;
             start_viewer(&viewer)?;
-            child_args.extend(["--set".into(), "telemetry.sink=\"connect\"".into()]);
+            run.agree(&["telemetry.sink=\"connect\"".into()])?;
         }
         Some(TelemetryTarget::Save(dir)) => {
-            child_args.extend([
-                "--set".into(),
+            run.agree(&[
                 "telemetry.sink=\"save\"".into(),
-                "--set".into(),
-                format!("telemetry.save_dir={:?}", dir.display().to_string()),
-            ]);
+                format!(
+                    "telemetry.save_dir={}",
+                    toml::Value::String(dir.display().to_string())
+                ),
+            ])?;
         }
     }
-    let opts = &UpOptions {
-        child_args,
-        ..opts.clone()
+    if opts.record.is_some() {
+        // --record names this run's file: replace an older one there (a
+        // recorder started on its own picks a free name instead).
+        run.agree(&["recorder.overwrite=true".into()])?;
+    }
+    let (run_dir, run_file) = match &opts.run_file {
+        Some(f) => {
+            run.write(f)?;
+            (None, f.clone())
+        }
+        None => {
+            let (d, f) = run.write_temporary()?;
+            (Some(d), f)
+        }
     };
+    tracing::info!(
+        "every service reads the run's description {}",
+        run_file.display()
+    );
+    let child_args = vec!["--config".to_string(), run_file.display().to_string()];
     if let Some(out) = &opts.record {
         // The recorder's first status comes after its subscriptions are
         // declared; Zenoh gives them to each service as it connects.
@@ -403,11 +438,8 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
             .arg(&opts.router)
             .arg("--out")
             .arg(out)
-            .args(&opts.child_args)
-            .args(opts.tls_args("recorder"))
-            // --record names this run's file: replace an older one there
-            // (a recorder started on its own picks a free name instead).
-            .args(["--set", "recorder.overwrite=true"]);
+            .args(&child_args)
+            .args(opts.tls_args("recorder"));
         for t in &opts.record_topics {
             spec = spec.arg("--topics").arg(t);
         }
@@ -445,7 +477,7 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
             .env(mast_telemetry::RECORDING_ID_ENV, &recording_id)
             .arg("--connect")
             .arg(&opts.router)
-            .args(&opts.child_args)
+            .args(&child_args)
             .args(opts.tls_args(name));
         // Replicas share one name: their CPU adds up under it.
         let copies = if REPLICATED.contains(&name) {
@@ -463,7 +495,7 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
             .arg("oracle")
             .arg("--connect")
             .arg(&opts.router)
-            .args(&opts.child_args)
+            .args(&child_args)
             .args(opts.tls_args("policy"));
         running.push(spawn("oracle", spec, &[], &mute)?);
     }
@@ -478,6 +510,7 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
         episodes,
         mute,
         trimmed: std::time::Instant::now(),
+        _run_dir: run_dir,
     })
 }
 

@@ -18,5 +18,6 @@ pub mod oracle;
 pub mod plan;
 pub mod plot;
 pub mod recorder;
+pub mod run;
 pub mod train;
 pub mod up;

@@ -138,6 +138,22 @@ const CONFIG_SETS: &str = "config_sets";
 /// viewer; a replay has its own.
 const NOT_REPLAYED: &[&str] = &["bus.", "recorder.", "telemetry."];
 
+/// A recorded config file without its [`NOT_REPLAYED`] tables (a run
+/// description, docs/configuration.md, holds the recording run's own);
+/// a text that does not parse is given as it is, for the services to
+/// refuse with their message.
+fn replayable_config(text: &str) -> String {
+    match toml::from_str::<toml::Table>(text) {
+        Ok(mut t) => {
+            for section in NOT_REPLAYED {
+                t.remove(section.trim_end_matches('.'));
+            }
+            toml::to_string(&t).unwrap_or_else(|_| text.to_string())
+        }
+        Err(_) => text.to_string(),
+    }
+}
+
 /// Runs `mast replay`.
 pub async fn replay(args: &ReplayArgs) -> anyhow::Result<()> {
     #[derive(Debug, Default, Serialize, Deserialize)]
@@ -344,7 +360,7 @@ fn start_services(rec: &Recording, args: &ReplayArgs, namespace: &str) -> anyhow
                 .and_then(|p| std::path::Path::new(p).file_name().map(|n| n.to_owned()))
                 .unwrap_or_else(|| "recorded.toml".into());
             let path = dir.path().join(name);
-            std::fs::write(&path, text)?;
+            std::fs::write(&path, replayable_config(text))?;
             up.arg("--config").arg(&path);
         }
         (None, None) => tracing::warn!(
@@ -430,4 +446,21 @@ fn write_divergence(
         .flush_with_timeout(Duration::from_secs(30))
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_replay_leaves_out_the_recorded_runs_own_bus_recorder_and_viewer() {
+        let recorded = "run_id = \"r\"\n[bus]\nnamespace = \"ns\"\n[recorder]\noverwrite = true\n\
+                        [telemetry]\nsink = \"save\"\n[mapper]\ncell_size = 0.3\n";
+        let kept: toml::Table = toml::from_str(&replayable_config(recorded)).unwrap();
+        let want: toml::Table =
+            toml::from_str("run_id = \"r\"\n[mapper]\ncell_size = 0.3\n").unwrap();
+        assert_eq!(kept, want);
+        // Not TOML: given as it is, for the services to refuse.
+        assert_eq!(replayable_config("[mapper"), "[mapper");
+    }
 }

@@ -14,6 +14,7 @@
 
 use crate::console;
 use crate::launcher::{self, TelemetryTarget, UpOptions};
+use crate::run::RunDescription;
 use indicatif::{ProgressBar, ProgressStyle};
 use mast_model::{ModelConfig, Preset, Variant};
 use mast_msgs::{decode, Keys, Status};
@@ -172,8 +173,9 @@ pub fn agreed_settings(a: &TrainArgs) -> Vec<String> {
     s
 }
 
-/// Settings `mast train` chooses for a run that the user's `--set`s may
-/// change (they come before them): in an asynchronous run the envs run at
+/// Settings `mast train` chooses for a run that the user's file and
+/// `--set`s may change (they are the run description's lowest layer,
+/// [`RunDescription::default_to`]): in an asynchronous run the envs run at
 /// most one rollout of `rollout_length` steps ahead of the learner (the
 /// policy's `LagBound`, docs/policy.md; [`trainer_rollout_length`] gives
 /// the trainer's) and the learner has [`learner_threads`] libtorch
@@ -190,31 +192,15 @@ pub fn default_settings(a: &TrainArgs, rollout_length: u32) -> Vec<String> {
     ]
 }
 
-/// The arguments every service of the run gets (the launcher adds
-/// `--connect` and the TLS files): run id, namespace, `--config`, then as
-/// `--set`s the run's `defaults` ([`default_settings`]), the user's
-/// settings over them, and the agreed ones last ([`agreed_settings`]: they
-/// win).
-pub fn service_args(a: &TrainArgs, defaults: Vec<String>) -> Vec<String> {
-    let mut args = vec![
-        "--run-id".to_string(),
-        a.run_id.clone(),
-        "--namespace".into(),
-        a.namespace.clone(),
-    ];
-    if let Some(c) = &a.config {
-        args.push("--config".into());
-        args.push(c.display().to_string());
-    }
-    for s in defaults
-        .into_iter()
-        .chain(a.set.iter().cloned())
-        .chain(agreed_settings(a))
-    {
-        args.push("--set".into());
-        args.push(s);
-    }
-    args
+/// The run's description, the one file every service of the run reads
+/// (crate::run): the `defaults` ([`default_settings`]), the user's file,
+/// environment and `--set`s over them, and the agreed settings last
+/// ([`agreed_settings`]: they win).
+pub fn run_description(a: &TrainArgs, defaults: &[String]) -> anyhow::Result<RunDescription> {
+    let mut run = RunDescription::resolve(a.config.as_deref(), &a.set, &a.run_id, &a.namespace)?;
+    run.default_to(defaults)?;
+    run.agree(&agreed_settings(a))?;
+    Ok(run)
 }
 
 /// libtorch threads for the learner of an asynchronous run on `cores`
@@ -229,10 +215,10 @@ pub fn learner_threads(cores: usize) -> usize {
 }
 
 /// `ppo.rollout_length` as the run's trainer will read it, from the
-/// trainer itself: `trainer print-config` with the arguments the trainer
-/// child gets ([`service_args`], less [`default_settings`], which set no
-/// `ppo.*` key), so its preset's defaults, the config file, the
-/// environment and every `--set` count as they will in the run.
+/// trainer itself: `trainer --config RUN print-config` with the run's
+/// description (less [`default_settings`], which set no `ppo.*` key), so
+/// its preset's defaults, the config file, the environment and every
+/// `--set` count as they will in the run.
 ///
 /// A trainer that does not answer is an error, not a fallback value: the
 /// trainer is the one place its defaults live (a copy here would drift
@@ -241,9 +227,15 @@ pub fn learner_threads(cores: usize) -> usize {
 /// Failing here, before any service starts, shows the trainer's own
 /// message once instead of a run that brings up the router, the sim and
 /// the policy only to end when the trainer exits.
-pub fn trainer_rollout_length(trainer: &Path, a: &TrainArgs) -> anyhow::Result<u32> {
-    let out = std::process::Command::new(trainer)
-        .args(service_args(a, Vec::new()))
+pub fn trainer_rollout_length(trainer: &Path, run: &RunDescription) -> anyhow::Result<u32> {
+    let (_dir, file) = run.write_temporary()?;
+    let mut cmd = std::process::Command::new(trainer);
+    for k in crate::run::setting_variables() {
+        cmd.env_remove(k);
+    }
+    let out = cmd
+        .arg("--config")
+        .arg(&file)
         .arg("print-config")
         .stdin(std::process::Stdio::null())
         .output()
@@ -348,8 +340,8 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     }
     // Asked even with --sync (which bounds nothing): a configuration the
     // trainer refuses stops the run here, before any service starts.
-    let rollout_length = trainer_rollout_length(&trainer, a)?;
-    let child_args = service_args(a, default_settings(a, rollout_length));
+    let rollout_length = trainer_rollout_length(&trainer, &run_description(a, &[])?)?;
+    let run = run_description(a, &default_settings(a, rollout_length))?;
     let mut without = vec![];
     if !needs_mapper(a.variant) {
         without.push("mapper".to_string());
@@ -359,7 +351,8 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
         without,
         agent: None,
         episodes: None,
-        child_args,
+        run,
+        run_file: Some(a.out.join(crate::run::FILE_NAME)),
         namespace: a.namespace.clone(),
         record: a.record.clone(),
         record_topics: Vec::new(),
@@ -875,41 +868,53 @@ mod tests {
     }
 
     #[test]
-    fn every_service_gets_the_defaults_then_the_users_settings_then_the_agreed_ones() {
+    fn the_run_description_holds_the_defaults_under_the_users_settings_under_the_agreed_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let user = dir.path().join("user.toml");
+        std::fs::write(
+            &user,
+            "[trainer]\nthreads = 2\n[sim.task]\nmax_steps = 80\n",
+        )
+        .unwrap();
         let a = args(&[
             "--config",
-            "configs/tiny.toml",
+            user.to_str().unwrap(),
             "--set",
             "sim.num_envs=9",
+            "--set",
+            "policy.max_actions_per_version=16",
             "--run-id",
             "r7",
         ]);
-        let got = service_args(&a, vec!["trainer.threads=1".into()]);
-        assert_eq!(
-            got[..8],
-            [
-                "--run-id",
-                "r7",
-                "--namespace",
-                "mast",
-                "--config",
-                "configs/tiny.toml",
-                "--set",
-                "trainer.threads=1"
-            ]
-        );
-        assert_eq!(got[8..10], ["--set", "sim.num_envs=9"]);
-        let agreed: Vec<String> = agreed_settings(&a)
-            .into_iter()
-            .flat_map(|s| ["--set".to_string(), s])
-            .collect();
-        assert_eq!(got[10..], agreed[..]);
-        // The agreed envs come after the user's, so they win.
-        assert!(got[10..].iter().any(|x| x == "sim.num_envs=4"), "{got:?}");
-        assert_eq!(
-            service_args(&args(&[]), Vec::new())[4..6],
-            ["--set", "sim.num_envs=4"]
-        );
+        let run = run_description(
+            &a,
+            &[
+                "trainer.threads=1".into(),
+                "policy.max_actions_per_version=64".into(),
+            ],
+        )
+        .unwrap();
+        let int = |k: &str| run.get(k).and_then(toml::Value::as_integer);
+        // The user's file and --set beat the launcher's defaults ...
+        assert_eq!(int("trainer.threads"), Some(2));
+        assert_eq!(int("policy.max_actions_per_version"), Some(16));
+        assert_eq!(int("sim.task.max_steps"), Some(80));
+        // ... and the agreed envs beat the user's.
+        assert_eq!(int("sim.num_envs"), Some(4));
+        assert_eq!(int("trainer.envs"), Some(4));
+        assert_eq!(run.run_id(), "r7");
+        // Every agreed setting is in it as agreed.
+        let mut agreed = RunDescription::resolve(None, &[], "r7", "mast").unwrap();
+        agreed.agree(&agreed_settings(&a)).unwrap();
+        for key in [
+            "policy.variant",
+            "trainer.out_dir",
+            "sim.camera.width",
+            "mapper.radius",
+        ] {
+            assert_eq!(run.get(key), agreed.get(key), "{key}");
+            assert!(run.get(key).is_some(), "{key}");
+        }
     }
 
     fn has(settings: &[String], s: &str) -> bool {

@@ -5,6 +5,7 @@
 //! failing for good.
 
 use crate::launcher::{self, UpOptions};
+use crate::run::RunDescription;
 
 /// `mast up` flags.
 #[derive(Debug, Clone, clap::Args)]
@@ -35,7 +36,8 @@ pub struct UpArgs {
     /// Key-expression namespace.
     #[arg(long, default_value = "mast")]
     pub namespace: String,
-    /// Setting passed to every service as `--set KEY=VALUE` (repeatable).
+    /// A setting for every service, `KEY=VALUE` as a service's `--set`
+    /// takes it (repeatable); it goes into the run's description.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Record the session into this MCAP file (a `mast record` started
@@ -70,29 +72,15 @@ pub async fn main(a: UpArgs) -> anyhow::Result<()> {
         rrd,
         certs,
     } = a;
-    let mut child_args = vec![
-        "--run-id".to_string(),
-        run_id,
-        "--namespace".into(),
-        namespace.clone(),
-    ];
-    if let Some(c) = config {
+    if let Some(c) = &config {
         anyhow::ensure!(c.exists(), "--config {}: no such file", c.display());
-        child_args.push("--config".into());
-        child_args.push(c.display().to_string());
     }
-    for s in set {
-        child_args.push("--set".into());
-        child_args.push(s);
-    }
+    let mut run = RunDescription::resolve(config.as_deref(), &set, &run_id, &namespace)?;
     // The camera and the map follow the learned policy's model,
     // as in `mast train`.
     if agent.is_none() && !without.iter().any(|w| w == "policy") {
         let dir = launcher::service_dir()?;
-        for s in launcher::settings_for_the_policys_model(&dir, &child_args)? {
-            child_args.push("--set".into());
-            child_args.push(s);
-        }
+        run.agree(&launcher::settings_for_the_policys_model(&dir, &run)?)?;
     }
     // `mast up` runs the control loop; `mast train` adds the trainer.
     let mut without = without;
@@ -105,7 +93,8 @@ pub async fn main(a: UpArgs) -> anyhow::Result<()> {
         without,
         agent,
         episodes,
-        child_args,
+        run,
+        run_file: None,
         namespace,
         record,
         record_topics,

@@ -399,7 +399,8 @@ fn the_launcher_reads_the_rollout_length_the_trainer_will_use() {
             .train
     };
     let trainer = common::binary("mast-trainer");
-    let length = |extra: &[&str]| mast::train::trainer_rollout_length(&trainer, &args(extra));
+    let run = |extra: &[&str]| mast::train::run_description(&args(extra), &[]).unwrap();
+    let length = |extra: &[&str]| mast::train::trainer_rollout_length(&trainer, &run(extra));
     assert_eq!(length(&[]).unwrap(), 64, "the cpu preset's default");
     assert_eq!(length(&["--preset", "paper"]).unwrap(), 256);
     let paper_32 = ["--preset", "paper", "--set", "ppo.rollout_length=32"];
@@ -418,7 +419,7 @@ fn the_launcher_reads_the_rollout_length_the_trainer_will_use() {
         .to_string();
     assert!(err.contains("rollout_lenght"), "{err}");
     let err =
-        mast::train::trainer_rollout_length(Path::new("/nonexistent/mast-trainer"), &args(&[]))
+        mast::train::trainer_rollout_length(Path::new("/nonexistent/mast-trainer"), &run(&[]))
             .unwrap_err()
             .to_string();
     assert!(

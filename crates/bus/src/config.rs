@@ -293,7 +293,92 @@ where
     T: Serialize + DeserializeOwned,
 {
     let known = known_sections(&defaults);
-    let mut fig = Figment::from(Serialized::defaults(defaults));
+    let fig = Figment::from(Serialized::defaults(defaults)).merge(layers(
+        args,
+        &known,
+        Env::prefixed("MAST_").ignore(&["config"]).split("__"),
+    )?);
+    extract(&fig)
+}
+
+/// What `args` set, before any service's defaults: the file, the
+/// `MAST_<SECTION>__<KEY>` environment ([`is_setting_variable`]) and the
+/// flags, merged as [`load`] merges them into one TOML table, each
+/// top-level key checked against [`SECTIONS`].
+///
+/// A launcher writes it (with its own settings on top, [`set`]) as the
+/// run's description, the one file every service it starts reads
+/// (docs/configuration.md, "One description of a run").
+pub fn merged_settings(args: &CommonArgs) -> Result<toml::Table, ConfigError> {
+    let known: Vec<String> = SECTIONS.iter().map(|s| s.to_string()).collect();
+    let env = Env::prefixed("MAST_")
+        .ignore(&["config"])
+        .filter(|k| is_setting_variable(&format!("MAST_{k}")))
+        .split("__");
+    extract(&Figment::from(layers(args, &known, env)?))
+}
+
+/// Whether an environment variable is a setting ([`load`] reads it):
+/// `MAST_<SECTION>__<KEY>` for a section of [`SECTIONS`], or
+/// `MAST_RUN_ID` / `MAST_STATUS_PERIOD_MS`; not `MAST_CONFIG`, nor the
+/// tools' own `MAST_PYTHON` and the like.
+pub fn is_setting_variable(name: &str) -> bool {
+    let Some(rest) = name
+        .get(..5)
+        .filter(|p| p.eq_ignore_ascii_case("MAST_"))
+        .and_then(|_| name.get(5..))
+    else {
+        return false;
+    };
+    let rest = rest.to_ascii_lowercase();
+    let top = rest.split("__").next().unwrap_or_default();
+    let sectioned = rest.contains("__");
+    SECTIONS
+        .iter()
+        .any(|s| *s == top && (sectioned || matches!(*s, "run_id" | "status_period_ms")))
+}
+
+/// Sets one `KEY=VALUE` (as `--set` takes it: a dotted key, the value
+/// parsed as TOML) in `table`, over what it holds; with `only_if_absent`,
+/// a key already there is kept. The top-level key is checked against
+/// [`SECTIONS`].
+pub fn set(table: &mut toml::Table, kv: &str, only_if_absent: bool) -> Result<(), ConfigError> {
+    let (key, value) = kv
+        .split_once('=')
+        .filter(|(k, _)| !k.trim().is_empty())
+        .ok_or_else(|| ConfigError::BadOverride(kv.to_string()))?;
+    let known: Vec<String> = SECTIONS.iter().map(|s| s.to_string()).collect();
+    let path: Vec<&str> = key.trim().split('.').collect();
+    check_section(path[0], &format!("--set {kv}"), &known)?;
+    let value = parse_toml_value(value.trim());
+    let mut at = table;
+    for (i, part) in path.iter().enumerate() {
+        if i + 1 == path.len() {
+            if !(only_if_absent && at.contains_key(*part)) {
+                at.insert(part.to_string(), value);
+            }
+            return Ok(());
+        }
+        let next = at
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        at = match next {
+            toml::Value::Table(t) => t,
+            other => {
+                return Err(ConfigError::Invalid(format!(
+                    "--set {kv}: `{}` is {other}, not a table",
+                    path[..=i].join(".")
+                )))
+            }
+        };
+    }
+    Ok(())
+}
+
+/// The file, the environment and the flags of `args` over nothing, each
+/// top-level key of the file and of `--set` checked against `known`.
+fn layers(args: &CommonArgs, known: &[String], env: Env) -> Result<Figment, ConfigError> {
+    let mut fig = Figment::new();
     if let Some(path) = &args.config {
         if !path.exists() {
             return Err(ConfigError::MissingFile(path.clone()));
@@ -305,20 +390,20 @@ where
             .and_then(|t| toml::from_str::<toml::Table>(&t).map_err(|_| ()))
         {
             for name in table.keys() {
-                check_section(name, &path.display().to_string(), &known)?;
+                check_section(name, &path.display().to_string(), known)?;
             }
         }
         fig = fig.merge(Toml::file_exact(path));
     }
     check_environment(std::env::vars_os())?;
-    fig = fig.merge(Env::prefixed("MAST_").ignore(&["config"]).split("__"));
+    fig = fig.merge(env);
     for kv in &args.set {
         let (key, value) = kv
             .split_once('=')
             .filter(|(k, _)| !k.trim().is_empty())
             .ok_or_else(|| ConfigError::BadOverride(kv.clone()))?;
         let section = key.trim().split('.').next().unwrap_or_default();
-        check_section(section, &format!("--set {kv}"), &known)?;
+        check_section(section, &format!("--set {kv}"), known)?;
         let value = parse_toml_value(value.trim());
         fig = fig.merge(Serialized::global(key.trim(), value));
     }
@@ -337,8 +422,13 @@ where
     if let Some(run) = &args.run_id {
         fig = fig.merge(Serialized::global("run_id", run));
     }
-    // A safety net over figment's parsers (one panic is known and checked
-    // for above): a panic there is a bad setting, not a crash.
+    Ok(fig)
+}
+
+/// `fig` as `T`, with a safety net over figment's parsers (one panic is
+/// known and checked for in [`check_environment`]): a panic there is a
+/// bad setting, not a crash.
+fn extract<T: DeserializeOwned>(fig: &Figment) -> Result<T, ConfigError> {
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| fig.extract::<T>())) {
         Ok(r) => Ok(r?),
         Err(panic) => Err(ConfigError::Invalid(format!(
@@ -683,5 +773,68 @@ mod tests {
             load::<TestConfig>(&args),
             Err(ConfigError::BadOverride(_))
         ));
+    }
+
+    #[test]
+    fn merged_settings_hold_what_the_file_and_the_flags_set_and_nothing_else() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("user.toml");
+        std::fs::write(&file, "[sim]\nnum_envs = 2\nsplit = \"val\"\n").unwrap();
+        let args = CommonArgs {
+            config: Some(file),
+            set: vec!["sim.num_envs=3".into(), "mapper.radius=8".into()],
+            run_id: Some("r1".into()),
+            ..Default::default()
+        };
+        let t = merged_settings(&args).unwrap();
+        let back: toml::Table = toml::from_str(
+            "run_id = \"r1\"\n[sim]\nnum_envs = 3\nsplit = \"val\"\n[mapper]\nradius = 8\n",
+        )
+        .unwrap();
+        assert_eq!(t, back);
+        // A misspelt section is refused here as a service refuses it.
+        let bad = CommonArgs {
+            set: vec!["mappr.radius=8".into()],
+            ..Default::default()
+        };
+        let err = merged_settings(&bad).unwrap_err().to_string();
+        assert!(err.contains("did you mean `mapper`?"), "{err}");
+    }
+
+    #[test]
+    fn set_writes_a_dotted_key_over_or_under_what_the_table_holds() {
+        let mut t: toml::Table = toml::from_str("[sim]\nnum_envs = 2\n").unwrap();
+        set(&mut t, "sim.num_envs=4", true).unwrap();
+        set(&mut t, "sim.camera.width=64", true).unwrap();
+        set(&mut t, "policy.variant=\"mast\"", false).unwrap();
+        assert_eq!(t["sim"]["num_envs"].as_integer(), Some(2));
+        assert_eq!(t["sim"]["camera"]["width"].as_integer(), Some(64));
+        assert_eq!(t["policy"]["variant"].as_str(), Some("mast"));
+        set(&mut t, "sim.num_envs=4", false).unwrap();
+        assert_eq!(t["sim"]["num_envs"].as_integer(), Some(4));
+        // Through a value that is not a table, or a key no service reads.
+        let err = set(&mut t, "sim.num_envs.x=1", false)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("`sim.num_envs` is 4, not a table"), "{err}");
+        assert!(set(&mut t, "simm.a=1", false).is_err());
+        assert!(set(&mut t, "no-equals-sign", false).is_err());
+    }
+
+    #[test]
+    fn setting_variables_are_those_of_a_section() {
+        for v in ["MAST_SIM__NUM_ENVS", "mast_bus__mode", "MAST_RUN_ID"] {
+            assert!(is_setting_variable(v), "{v}");
+        }
+        for v in [
+            "MAST_PYTHON",
+            "MAST_CONFIG",
+            "MAST_SIMS__A",
+            "MAST_SIM",
+            "PATH",
+            "MAST",
+        ] {
+            assert!(!is_setting_variable(v), "{v}");
+        }
     }
 }
