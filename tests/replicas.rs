@@ -146,6 +146,83 @@ async fn replicas_started_alike_split_the_envs_and_take_over_from_the_dead() {
     }
 }
 
+/// A sim that finds another holding its env ids with the smaller replica
+/// id (what a healed partition leaves behind) claims free ids in the same
+/// process and serves them; one whose `sim.first_env` fixes its ids stops
+/// instead, naming the setting. Replica ids are random, so which of the
+/// two yields is drawn anew each round, until the claiming sim has.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_displaced_sim_claims_free_ids_in_place_and_a_fixed_one_stops() {
+    let w = Watched::new("e2e/displaced").await;
+    let (seen, a) = (w.seen.clone(), w.args.clone());
+    let mut fixed_args = a.clone();
+    fixed_args.extend(["--set".to_string(), "sim.first_env=0".to_string()]);
+    let _mapper = Service::spawn_logged("mast-mapper", &a, &w.log("mapper"));
+    let _policy = Service::spawn_logged("mast-policy", &a, &w.log("policy"));
+    let (mut stopped, mut reclaimed) = (0, false);
+    for round in 0..16 {
+        // A claiming sim takes the lowest free ids, 0..2 ...
+        let claim_log = w.log(&format!("claiming-{round}"));
+        let mut claiming = Service::spawn_logged("mast-sim", &a, &claim_log);
+        all_advance(&seen, &[0, 1], 3, "the claiming sim's envs").await;
+        // ... then a sim fixed on 0..2 joins: one of the two yields.
+        let fixed_log = w.log(&format!("fixed-{round}"));
+        let mut fixed = Service::spawn_logged("mast-sim", &fixed_args, &fixed_log);
+        let read = |p: &PathBuf| std::fs::read_to_string(p).unwrap_or_default();
+        let mut waited = 0;
+        while fixed.running() && !read(&claim_log).contains("claiming free env ids") {
+            assert!(
+                waited < 600,
+                "neither sim yielded in 60 s:\n{}\n{}",
+                read(&claim_log),
+                read(&fixed_log)
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            waited += 1;
+        }
+        if !fixed.running() {
+            // The claiming sim has the smaller id: the fixed one stops,
+            // saying why, and the claiming one serves on.
+            let log = read(&fixed_log);
+            assert!(
+                log.contains("overlap") && log.contains("since sim.first_env fixes"),
+                "{log}"
+            );
+            assert!(claiming.running(), "{}", read(&claim_log));
+            all_advance(
+                &seen,
+                &[0, 1],
+                3,
+                "the claiming sim after the fixed one stopped",
+            )
+            .await;
+            stopped += 1;
+            claiming.kill();
+            continue;
+        }
+        // The fixed sim has the smaller id: the claiming one moved to the
+        // next free ids, in place, and both sims' envs step.
+        all_advance(
+            &seen,
+            &[0, 1, 2, 3],
+            5,
+            "both sims' envs after the re-claim",
+        )
+        .await;
+        let log = read(&claim_log);
+        assert!(log.contains("serving envs 2..4"), "{log}");
+        assert!(claiming.running(), "{log}");
+        assert!(fixed.running(), "{}", read(&fixed_log));
+        reclaimed = true;
+        break;
+    }
+    println!("rounds where the fixed sim stopped first: {stopped}");
+    assert!(
+        reclaimed,
+        "in 16 rounds the claiming sim never had the larger id"
+    );
+}
+
 /// The trainer's status counters, once they pass `ok`.
 async fn trainer_until(
     sub: &common::Sub,

@@ -54,8 +54,9 @@ pub enum ServiceError {
     #[error("invalid config: {0}")]
     Config(String),
     /// Another sim holds some of this one's env ids (after a network
-    /// partition healed, or `sim.first_env` set on both); the one with the
-    /// larger replica id stops, so that a restart claims free ids.
+    /// partition healed, or `sim.first_env` set on both) and has the
+    /// smaller replica id. [`run`] claims free ids in its place and serves
+    /// on; a sim whose `sim.first_env` fixes its ids stops with it.
     #[error("{0}")]
     Displaced(String),
 }
@@ -95,103 +96,123 @@ pub async fn run(
         .into(),
     )
     .await?;
-    let mut sim_cfg = cfg.sim.clone();
-    let block = claim(&mut node, &mut sim_cfg).await?;
-    tracing::info!(
-        "building {} envs (ids {}..{}; {} split, {} houses, {}x{} camera) ...",
-        cfg.sim.num_envs,
-        block.first,
-        block.end(),
-        cfg.sim.split,
-        cfg.sim.houses,
-        cfg.sim.camera.width,
-        cfg.sim.camera.height
-    );
-    let rid = run_id.clone();
-    let sim = tokio::task::spawn_blocking(move || Simulator::new(sim_cfg, &rid))
-        .await
-        .expect("simulator construction panicked")?;
-    let telemetry = Telemetry::start("sim", &run_id, &cfg.telemetry)
+    let mut telemetry = Telemetry::start("sim", &run_id, &cfg.telemetry)
         .map_err(|e| ServiceError::Config(e.to_string()))?;
-
-    let (tx, mut rx) = mpsc::channel::<Inbound>(INBOX);
-    let inputs = Inputs::declare(&node, sim.env_ids(), tx).await?;
-    let mut publishers = Vec::new();
-    let mut episode_pubs = Vec::new();
-    for env in sim.env_ids() {
-        publishers.push(node.publisher::<Observation>(keys.obs(env)).await?);
-        episode_pubs.push(node.publisher::<EpisodeEnd>(keys.episode_end(env)).await?);
-    }
-    let n = sim.num_envs() as usize;
-    let mut service = SimService {
-        mappers: Pool::new(sim.env_ids(), node.replica()),
-        policies: Pool::new(sim.env_ids(), node.replica()),
-        block,
-        sim,
-        node,
-        telemetry,
-        publishers,
-        episode_pubs,
-        last: vec![Vec::new(); n],
-        since: vec![Instant::now(); n],
-        stats: EpisodeStats::default(),
-        timeout: Duration::from_millis(cfg.sim.action_timeout_ms.max(1)),
-    };
-    service.start().await?;
-    tracing::info!(
-        "serving envs {}..{} on {} (replica {} on host {})",
-        block.first,
-        block.end(),
-        keys.obs_all(),
-        service.node.replica(),
-        service.node.host()
-    );
-
-    let mut tick = service.node.heartbeat();
-    let mut resend = tokio::time::interval(service.timeout.min(Duration::from_millis(250)));
-    let mut result = Ok(());
+    let mut stats = EpisodeStats::default();
     tokio::pin!(shutdown);
-    loop {
-        tokio::select! {
-            _ = &mut shutdown => break,
-            msg = rx.recv() => {
-                let Some(first) = msg else { break };
-                // Take everything that has arrived, so ready envs step together.
-                let mut batch = vec![first];
-                while let Ok(m) = rx.try_recv() {
-                    batch.push(m);
-                }
-                if let Err(e) = service.on_inbound(batch).await {
-                    result = Err(e);
-                    break;
-                }
-            }
-            _ = resend.tick() => service.on_resend_tick().await?,
-            _ = tick.tick() => service.on_heartbeat().await?,
+    // One pass per block of env ids: a sim displaced from its ids (another
+    // sim with the smaller replica id holds them, after a healed
+    // partition) claims free ones and serves them, in the same process.
+    let result = loop {
+        let mut sim_cfg = cfg.sim.clone();
+        let block = claim(&mut node, &mut sim_cfg).await?;
+        tracing::info!(
+            "building {} envs (ids {}..{}; {} split, {} houses, {}x{} camera) ...",
+            cfg.sim.num_envs,
+            block.first,
+            block.end(),
+            cfg.sim.split,
+            cfg.sim.houses,
+            cfg.sim.camera.width,
+            cfg.sim.camera.height
+        );
+        let rid = run_id.clone();
+        let sim = tokio::task::spawn_blocking(move || Simulator::new(sim_cfg, &rid))
+            .await
+            .expect("simulator construction panicked")?;
+        let (tx, rx) = mpsc::channel::<Inbound>(INBOX);
+        let inputs = Inputs::declare(&node, sim.env_ids(), tx).await?;
+        let mut publishers = Vec::new();
+        let mut episode_pubs = Vec::new();
+        for env in sim.env_ids() {
+            publishers.push(node.publisher::<Observation>(keys.obs(env)).await?);
+            episode_pubs.push(node.publisher::<EpisodeEnd>(keys.episode_end(env)).await?);
         }
-    }
-    let stats = &service.stats;
+        let n = sim.num_envs() as usize;
+        let mut service = SimService {
+            mappers: Pool::new(sim.env_ids(), node.replica()),
+            policies: Pool::new(sim.env_ids(), node.replica()),
+            block,
+            sim,
+            node,
+            telemetry,
+            publishers,
+            episode_pubs,
+            last: vec![Vec::new(); n],
+            since: vec![Instant::now(); n],
+            stats,
+            timeout: Duration::from_millis(cfg.sim.action_timeout_ms.max(1)),
+            fixed_ids: cfg.sim.first_env.is_some(),
+        };
+        let result = service.serve(rx, &mut shutdown).await;
+        // Nothing more reaches this block's envs.
+        drop(inputs);
+        let SimService {
+            node: n,
+            telemetry: t,
+            stats: st,
+            publishers,
+            episode_pubs,
+            ..
+        } = service;
+        drop((publishers, episode_pubs));
+        (node, telemetry, stats) = (n, t, st);
+        match result {
+            Err(ServiceError::Displaced(msg)) if cfg.sim.first_env.is_none() => {
+                tracing::warn!("{msg}; claiming free env ids");
+            }
+            r => break r,
+        }
+    };
     tracing::info!(
         "stopping: {} episodes, success {:.2}, SPL {:.2}",
         stats.episodes,
         stats.success(),
         stats.spl()
     );
-    let status = service
-        .node
-        .status(ServiceState::Stopping, "shutting down".into());
-    let _ = service.node.send_status(&status).await;
-    service.telemetry.close();
-    drop(inputs);
-    let SimService {
-        node,
-        publishers,
-        episode_pubs,
-        ..
-    } = service;
-    drop((publishers, episode_pubs));
+    let status = node.status(ServiceState::Stopping, "shutting down".into());
+    let _ = node.send_status(&status).await;
+    telemetry.close();
     node.close().await;
     result
+}
+
+impl SimService {
+    /// Serves this block's envs until `shutdown`, the inbox closing, or an
+    /// error ([`ServiceError::Displaced`] among them).
+    async fn serve(
+        &mut self,
+        mut rx: mpsc::Receiver<Inbound>,
+        shutdown: &mut std::pin::Pin<&mut impl std::future::Future<Output = ()>>,
+    ) -> Result<(), ServiceError> {
+        self.start().await?;
+        tracing::info!(
+            "serving envs {}..{} on {} (replica {} on host {})",
+            self.block.first,
+            self.block.end(),
+            self.node.keys().obs_all(),
+            self.node.replica(),
+            self.node.host()
+        );
+        let mut tick = self.node.heartbeat();
+        let mut resend = tokio::time::interval(self.timeout.min(Duration::from_millis(250)));
+        loop {
+            tokio::select! {
+                _ = &mut *shutdown => return Ok(()),
+                msg = rx.recv() => {
+                    let Some(first) = msg else { return Ok(()) };
+                    // Take everything that has arrived, so ready envs step together.
+                    let mut batch = vec![first];
+                    while let Ok(m) = rx.try_recv() {
+                        batch.push(m);
+                    }
+                    self.on_inbound(batch).await?;
+                }
+                _ = resend.tick() => self.on_resend_tick().await?,
+                _ = tick.tick() => self.on_heartbeat().await?,
+            }
+        }
+    }
 }
 
 /// What feeds the sim's inbox: per env an action subscriber and a scene
@@ -319,6 +340,9 @@ struct SimService {
     /// When each env's observation was last published.
     since: Vec<Instant>,
     stats: EpisodeStats,
+    /// `sim.first_env` fixes this sim's ids: displaced, it stops instead
+    /// of claiming others.
+    fixed_ids: bool,
     /// How long an env waits for its action before its observation is
     /// published again (`sim.action_timeout_ms`).
     timeout: Duration,
@@ -467,12 +491,16 @@ impl SimService {
                         r.host
                     );
                     if id < *self.node.replica() {
-                        return Err(ServiceError::Displaced(format!(
-                            "{msg}; that one has the smaller id and keeps them: stopping, so that a restart claims free ids"
-                        )));
+                        return Err(ServiceError::Displaced(if self.fixed_ids {
+                            format!(
+                                "{msg}; that one has the smaller id and keeps them: stopping, since sim.first_env fixes this one's"
+                            )
+                        } else {
+                            format!("{msg}; that one has the smaller id and keeps them")
+                        }));
                     }
                     tracing::warn!(
-                        "{msg}; this one has the smaller id and keeps them (the other stops)"
+                        "{msg}; this one has the smaller id and keeps them (the other claims free ids, or stops if its sim.first_env fixes them)"
                     );
                 }
                 Vec::new()
