@@ -57,7 +57,7 @@ phases = [
     ("clean", "clean", "degraded"),
     ("degraded", "degraded", "healed-degraded"),
     ("after degraded", "healed-degraded", "partition"),
-    ("partition (w1 cut off 10 s)", "partition", "healed-partition"),
+    (f"partition (w1 cut off {events['healed-partition'] - events['partition']:.0f} s)", "partition", "healed-partition"),
     ("after partition", "healed-partition", "router"),
     ("router restart", "router", "healed-router"),
     ("after router restart", "healed-router", "end"),
