@@ -101,6 +101,33 @@ for line in (run / "w1-sim.log").read_text(errors="replace").splitlines():
         if events["partition"] <= t < events["healed-partition"]:
             w1_episodes += 1
 
+
+
+def tcp_counter(snapshot, name):
+    """A TcpExt counter of a /proc/net/netstat copy, or None."""
+    path = run / f"netstat-{snapshot}"
+    if not path.exists():
+        return None
+    lines = path.read_text().splitlines()
+    for head, values in zip(lines[::2], lines[1::2]):
+        if head.startswith("TcpExt:"):
+            row = dict(zip(head.split()[1:], values.split()[1:]))
+            return int(row[name]) if name in row else None
+    return None
+
+
+def out_of_order(a, b):
+    x, y = tcp_counter(a, "TCPOFOQueue"), tcp_counter(b, "TCPOFOQueue")
+    return None if x is None or y is None else y - x
+
+
+held = {}
+for log in sorted(run.glob("w*-reorder.log")):
+    m = re.findall(r"held (\d+) packets", log.read_text(errors="replace"))
+    if m:
+        held[log.name.split("-")[0]] = int(m[-1])
+ofo = {"clean": out_of_order("clean", "degraded"), "degraded": out_of_order("degraded", "healed-degraded")}
+
 status = (run / "status.txt").read_text().splitlines()
 not_running = [line for line in status if "exited" in line]
 panics = sorted(p.name for p in run.glob("*.log") if "panicked" in p.read_text(errors="replace"))
@@ -118,6 +145,8 @@ report = {
     "panicked": panics,
     "w1_episodes_ended_while_cut_off": w1_episodes,
     "recorder_counted": counted,
+    "reordered_packets_by_worker": held,
+    "out_of_order_segments_on_t": ofo,
     "recording_holds": messages,
 }
 out.mkdir(parents=True, exist_ok=True)
@@ -138,6 +167,10 @@ md += ["",
        f"Processes still running at the end: {len(status) - len(not_running)} of {len(status)}"
        + (f" (not: {', '.join(not_running)})" if not_running else "") + ".",
        f"Logs with a panic: {', '.join(panics) if panics else 'none'}.",
+       "Packets held back (reordered) during the degraded phase, by worker: "
+       + (", ".join(f"{w} {n}" for w, n in held.items()) if held else "none") + "; "
+       f"out-of-order segments the trainer host's TCP queued: {ofo['clean']} in the clean phase, "
+       f"{ofo['degraded']} in the degraded one.",
        f"Episodes w1's sim ended while it was cut off (on its own mapper and policy): {w1_episodes}.",
        f"The recorder counted {counted} messages; the file holds {messages}."]
 (out / "report.md").write_text("\n".join(md) + "\n")
