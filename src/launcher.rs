@@ -311,6 +311,27 @@ pub struct System {
     /// [`UpOptions::run_file`] named none: the children read it at
     /// start, a respawned one again.
     _run_dir: Option<tempfile::TempDir>,
+    /// Answers `{ns}/run/description` until the system stops.
+    _description: tokio::task::JoinHandle<()>,
+}
+
+/// Answers every query on the run's description key with `text` (for
+/// services started with `--run-from-bus`), from the router's session,
+/// until the session closes.
+async fn answer_run_description(
+    router: &zenoh::Session,
+    keys: &Keys,
+    text: String,
+) -> Result<tokio::task::JoinHandle<()>, BusError> {
+    let queryable = router
+        .declare_queryable(keys.run_description())
+        .await
+        .map_err(|e| BusError::Zenoh(e.to_string()))?;
+    Ok(tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            let _ = query.reply(query.key_expr().clone(), text.clone()).await;
+        }
+    }))
 }
 
 /// How often [`System::reap`] hands freed heap memory back to the OS.
@@ -424,9 +445,10 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
         }
     };
     tracing::info!(
-        "every service reads the run's description {}",
+        "every service reads the run's description {}; a service started by hand gets it with --run-from-bus",
         run_file.display()
     );
+    let description = answer_run_description(&router, &keys, run.to_toml()).await?;
     let child_args = vec!["--config".to_string(), run_file.display().to_string()];
     if let Some(out) = &opts.record {
         // The recorder's first status comes after its subscriptions are
@@ -511,6 +533,7 @@ pub async fn start(opts: &UpOptions) -> anyhow::Result<System> {
         mute,
         trimmed: std::time::Instant::now(),
         _run_dir: run_dir,
+        _description: description,
     })
 }
 

@@ -151,6 +151,79 @@ fn mast_up_without_sim_lets_another_sim_take_its_place() {
     assert!(stdout.contains("episodes: 2  success: 1.000"), "{stdout}");
 }
 
+/// docs/configuration.md, "One description of a run": a service started by
+/// hand with `--run-from-bus` takes the run's settings from its launcher
+/// (the user's `--set`s and the agreed ones alike) and serves the run.
+#[test]
+fn a_service_started_by_hand_takes_the_runs_description_from_the_bus() {
+    let sim = common::binary("mast-sim");
+    let port = common::free_port();
+    let router = format!("tcp/127.0.0.1:{port}");
+    let up = Command::new(env!("CARGO_BIN_EXE_mast"))
+        .args([
+            "up",
+            "--without",
+            "sim",
+            "--agent",
+            "oracle",
+            "--episodes",
+            "2",
+        ])
+        .args(["--namespace", "e2e/described", "--run-id", "described"])
+        .args(["--router", &router])
+        .args(["--set", "sim.num_envs=1", "--set", "sim.task.max_steps=40"])
+        .args([
+            "--set",
+            "sim.camera.width=32",
+            "--set",
+            "sim.camera.height=32",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let from_bus: Vec<String> = ["--connect", &router, "--namespace", "e2e/described"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(["--run-from-bus".to_string()])
+        .collect();
+    // What the stand-in will read: the run's settings, not its defaults.
+    let printed = Command::new(&sim)
+        .args(&from_bus)
+        .arg("print-config")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&printed.stdout);
+    assert!(
+        printed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&printed.stderr)
+    );
+    for want in [
+        "run_id = \"described\"",
+        "num_envs = 1",
+        "max_steps = 40",
+        "width = 32",
+    ] {
+        assert!(text.lines().any(|l| l == want), "{want} not in:\n{text}");
+    }
+    // The file and the bus are two sources of one layer: not both.
+    let both = Command::new(&sim)
+        .args(&from_bus)
+        .args(["--config", "configs/tiny.toml", "print-config"])
+        .output()
+        .unwrap();
+    assert_eq!(both.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&both.stderr).contains("--config"));
+
+    let _sim = common::Service::spawn("mast-sim", &from_bus);
+    let out = up.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("episodes: 2 "), "{stdout}");
+}
+
 /// The seeded MaAST policy reads 64² images, the sim renders 128² by
 /// default: `mast up` sets the camera from the policy's model, as `mast
 /// train` does, so a plain bring-up on a config file runs.

@@ -141,6 +141,10 @@ pub fn access_control(keys: &Keys) -> Value {
         protected_answer.extend(r.answer);
         protected_announce.extend(r.announce);
     }
+    // The run's description is the launcher's, whose process holds the
+    // router: a stranger answering there could hand every service
+    // started with --run-from-bus its own settings.
+    protected_answer.push(keys.run_description());
     // The rules a holder of `identity` is subject to: every protected key
     // it does not own. (Within one subject a matching deny wins; across the
     // subjects a link matches, one that allows is enough, so the wildcard
@@ -346,6 +350,24 @@ mod tests {
         let relays = rules.iter().find(|r| r["id"] == "router-relays").unwrap();
         assert_eq!(relays["permission"], "allow");
         assert_eq!(relays["key_exprs"], json!(["lab/a/**"]));
+        // Only the router (the launcher's process) answers with the run's
+        // description: every other subject denies it.
+        for p in acl["policies"].as_array().unwrap() {
+            if p["subjects"] == json!(["router"]) {
+                continue;
+            }
+            let denied = p["rules"].as_array().unwrap().iter().any(|id| {
+                rules.iter().any(|r| {
+                    r["id"] == *id
+                        && r["messages"] == json!(["declare_queryable", "reply"])
+                        && r["key_exprs"]
+                            .as_array()
+                            .unwrap()
+                            .contains(&json!("lab/a/run/description"))
+                })
+            });
+            assert!(denied, "{} may answer the run description", p["id"]);
+        }
         // Ownership is by inclusion: the sim owns each env's observations.
         assert!(includes("lab/a/sim/*/obs", "lab/a/sim/*/obs"));
         assert!(includes("lab/a/**", "lab/a/sim/*/obs"));

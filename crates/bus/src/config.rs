@@ -230,6 +230,17 @@ pub struct CommonArgs {
     /// Any setting as `section.key=value` (value parsed as TOML), repeatable.
     #[arg(long = "set", value_name = "KEY=VALUE", global = true)]
     pub set: Vec<String>,
+    /// Take the run's description from its launcher on the bus
+    /// (`{ns}/run/description`) in place of `--config`, waiting for it as
+    /// for the router: a service started by hand joins a `mast train` or
+    /// `mast up` run with the settings the launcher's children have
+    /// (docs/configuration.md, "One description of a run").
+    #[arg(long, global = true, conflicts_with = "config")]
+    pub run_from_bus: bool,
+    /// The run description's text once fetched (`--run-from-bus`,
+    /// [`crate::main_support`]): it is the file layer when set.
+    #[arg(skip)]
+    pub run_description: Option<String>,
 }
 
 /// Every top-level key a service of the project reads (`print-config`
@@ -379,7 +390,14 @@ pub fn set(table: &mut toml::Table, kv: &str, only_if_absent: bool) -> Result<()
 /// top-level key of the file and of `--set` checked against `known`.
 fn layers(args: &CommonArgs, known: &[String], env: Env) -> Result<Figment, ConfigError> {
     let mut fig = Figment::new();
-    if let Some(path) = &args.config {
+    if let Some(text) = &args.run_description {
+        if let Ok(table) = toml::from_str::<toml::Table>(text) {
+            for name in table.keys() {
+                check_section(name, "the run description from the bus", known)?;
+            }
+        }
+        fig = fig.merge(Toml::string(text));
+    } else if let Some(path) = &args.config {
         if !path.exists() {
             return Err(ConfigError::MissingFile(path.clone()));
         }

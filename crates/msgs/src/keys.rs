@@ -162,6 +162,14 @@ impl Keys {
         format!("{}/settings/{service}/{host}/{replica}", self.ns)
     }
 
+    /// `{ns}/run/description`: the queryable where the launcher of a run
+    /// (`mast train`, `mast up`) answers with the run's description, the
+    /// TOML every service of the run is started with; `--run-from-bus`
+    /// takes it from there (docs/configuration.md).
+    pub fn run_description(&self) -> String {
+        format!("{}/run/description", self.ns)
+    }
+
     /// `{ns}/settings/**`: every replica's settings.
     pub fn settings_all(&self) -> String {
         format!("{}/settings/**", self.ns)
