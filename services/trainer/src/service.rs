@@ -431,42 +431,48 @@ pub async fn run(
     );
     let mut tick = node.heartbeat();
     let mut trainer = TrainerService {
-        // Sync mode, a fresh run: the first model goes out once every env's
-        // first observation is here (the sim re-sends it while it waits), so
-        // the first rollout starts at every env's first step whenever this
-        // trainer came up. A resumed run cannot wait for that (the sim is
-        // mid episode) and publishes at once.
-        first_published: !(t.sync && resumed.is_none()),
+        publishing: Publishing {
+            // Sync mode, a fresh run: the first model goes out once every
+            // env's first observation is here (the sim re-sends it while it
+            // waits), so the first rollout starts at every env's first step
+            // whenever this trainer came up. A resumed run cannot wait for
+            // that (the sim is mid episode) and publishes at once.
+            first_published: !(t.sync && resumed.is_none()),
+            current: (updates, first_model),
+            rollout_steps: steps,
+            // Tells this trainer start's models from a restarted one's
+            // (sync mode): any value that differs between starts will do;
+            // results never read it.
+            publication: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64)
+                ^ ((std::process::id() as u64) << 32),
+            last_republish: Instant::now() - Duration::from_secs(60),
+            starved_since: None,
+        },
         t,
-        steps,
         node,
         telemetry,
         collector,
         episodes,
         learner,
-        metrics,
-        updates,
-        total_updates,
-        env_steps,
-        current: (updates, first_model),
-        // Tells this trainer start's models from a restarted one's (sync
-        // mode): any value that differs between starts will do; results
-        // never read it.
-        publication: std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64)
-            ^ ((std::process::id() as u64) << 32),
-        busy: false,
-        in_flight_steps: 0,
-        in_flight_envs: 0,
-        started: Instant::now(),
-        steps_at_last: (env_steps, Instant::now()),
-        last_wait_note: Instant::now(),
-        last_republish: Instant::now() - Duration::from_secs(60),
-        starved_since: None,
-        waits: PipelineWaits::new(Instant::now()),
+        learning: Learning {
+            busy: false,
+            steps: 0,
+            envs: 0,
+            waits: PipelineWaits::new(Instant::now()),
+        },
+        progress: Progress {
+            updates,
+            total_updates,
+            env_steps,
+            metrics,
+            started: Instant::now(),
+            steps_at_last: (env_steps, Instant::now()),
+            last_wait_note: Instant::now(),
+        },
     };
-    if trainer.first_published {
+    if trainer.publishing.first_published {
         trainer.publish_current().await?;
     }
     let mut result = Ok(());
@@ -521,37 +527,58 @@ enum Flow {
 /// `learner.rs` and `ppo.rs`) → publish and log (`on_update`).
 struct TrainerService {
     t: TrainerConfig,
-    /// Steps of each env in one rollout (`ppo.rollout_length`).
-    steps: usize,
     node: Node,
     telemetry: Telemetry,
     collector: Collector,
     episodes: EpisodeStats,
     learner: LearnerThread,
-    /// `metrics.jsonl`, one line per update.
-    metrics: std::fs::File,
-    updates: u64,
-    total_updates: u64,
-    env_steps: u64,
-    /// The model the policy should serve: (weights version, ONNX).
-    current: (u64, Vec<u8>),
-    /// The sync schedule's publication id (see [`SyncSchedule`]).
-    publication: u64,
-    first_published: bool,
+    /// The rollout the learner thread has, and where either side waited.
+    learning: Learning,
+    /// The model the policy should serve, and when it went out.
+    publishing: Publishing,
+    /// The run's counts and its metrics file.
+    progress: Progress,
+}
+
+/// The learner thread's side of the pipeline.
+struct Learning {
     /// The learner thread has a rollout.
     busy: bool,
     /// Env steps of the rollout the learner has, and its envs.
-    in_flight_steps: u64,
-    in_flight_envs: usize,
-    started: Instant,
-    /// (env steps, when) at the last update, for the rate.
-    steps_at_last: (u64, Instant),
-    last_wait_note: Instant,
+    steps: u64,
+    envs: usize,
+    waits: PipelineWaits,
+}
+
+/// The model the policy should serve and how it is paced out: the
+/// republication when the policy lags, and in sync mode the schedule.
+struct Publishing {
+    /// (weights version, ONNX).
+    current: (u64, Vec<u8>),
+    /// Steps of each env in one rollout (`ppo.rollout_length`), which a
+    /// sync schedule gives the policy.
+    rollout_steps: usize,
+    /// The sync schedule's publication id (see [`SyncSchedule`]).
+    publication: u64,
+    first_published: bool,
     last_republish: Instant,
     /// Sync mode: since when the policy holds every env with no rollout
     /// complete.
     starved_since: Option<Instant>,
-    waits: PipelineWaits,
+}
+
+/// The run's counts, for the budget, the status and `metrics.jsonl`.
+struct Progress {
+    updates: u64,
+    total_updates: u64,
+    env_steps: u64,
+    /// `metrics.jsonl`, one line per update.
+    metrics: std::fs::File,
+    started: Instant,
+    /// (env steps, when) at the last update, for the rate.
+    steps_at_last: (u64, Instant),
+    /// When "waiting for data" was last logged.
+    last_wait_note: Instant,
 }
 
 /// Where the learner and the rollouts wait for each other: the learner
@@ -617,7 +644,7 @@ impl PipelineWaits {
 impl TrainerService {
     /// Publishes the current model; in sync mode with its schedule.
     async fn publish_current(&self) -> Result<(), BusError> {
-        let (version, model) = (&self.current.0, &self.current.1);
+        let (version, model) = (&self.publishing.current.0, &self.publishing.current.1);
         let msg = WeightsMsg {
             version: PROTOCOL_VERSION,
             run_id: self.node.run_id().to_string(),
@@ -626,8 +653,8 @@ impl TrainerService {
             model: model.clone(),
             sha256: sha256_hex(model),
             sync: self.t.sync.then_some(SyncSchedule {
-                steps: self.steps as u32,
-                publication: self.publication,
+                steps: self.publishing.rollout_steps as u32,
+                publication: self.publishing.publication,
             }),
         };
         self.node.put(&self.node.keys().weights(), &msg).await
@@ -636,9 +663,9 @@ impl TrainerService {
     /// Hands a complete rollout to the learner thread, when it is idle
     /// and budget is left (before each event).
     async fn hand_over_rollout(&mut self) -> Result<(), BusError> {
-        if self.busy {
+        if self.learning.busy {
             if self.collector.rollout_ready() {
-                self.waits.rollout_ready_while_busy(Instant::now());
+                self.learning.waits.rollout_ready_while_busy(Instant::now());
             }
             return Ok(());
         }
@@ -648,10 +675,10 @@ impl TrainerService {
         let Some(r) = self.collector.take_rollout(Device::Cpu) else {
             return Ok(());
         };
-        self.waits.handed_over(Instant::now());
-        self.busy = true;
-        self.in_flight_steps = (r.steps * r.envs) as u64;
-        self.in_flight_envs = r.envs;
+        self.learning.waits.handed_over(Instant::now());
+        self.learning.busy = true;
+        self.learning.steps = (r.steps * r.envs) as u64;
+        self.learning.envs = r.envs;
         if !self.learner.submit(r, self.episodes.total).await {
             return Err(BusError::Service("the learner thread stopped".into()));
         }
@@ -669,10 +696,10 @@ impl TrainerService {
             },
             Err(e) => self.node.reject(&format!("obs/{}", e.kind()), &e),
         }
-        if !self.first_published && self.collector.every_env_at_a_start() {
+        if !self.publishing.first_published && self.collector.every_env_at_a_start() {
             tracing::info!("synchronous weights (trainer.sync): every env is at an episode start; publishing the first model");
             self.publish_current().await?;
-            self.first_published = true;
+            self.publishing.first_published = true;
         }
         Ok(Flow::Go)
     }
@@ -724,33 +751,36 @@ impl TrainerService {
         // (Between a policy's last action of a rollout and the update the
         // trainer starts, it is starved for milliseconds only.)
         let starved = self.t.sync
-            && self.first_published
-            && !self.busy
+            && self.publishing.first_published
+            && !self.learning.busy
             && awaiting
             && !self.collector.rollout_ready();
         if !starved {
-            self.starved_since = None;
+            self.publishing.starved_since = None;
         } else if schedules > 0 {
-            let since = *self.starved_since.get_or_insert_with(Instant::now);
+            let since = *self
+                .publishing
+                .starved_since
+                .get_or_insert_with(Instant::now);
             if since.elapsed() > SYNC_STARVED {
-                self.publication = self.publication.wrapping_add(1);
-                tracing::warn!("the policy holds every env and no rollout is complete for {SYNC_STARVED:?} (a lost message, or a restarted trainer): publishing version {} for one more rollout", self.current.0);
+                self.publishing.publication = self.publishing.publication.wrapping_add(1);
+                tracing::warn!("the policy holds every env and no rollout is complete for {SYNC_STARVED:?} (a lost message, or a restarted trainer): publishing version {} for one more rollout", self.publishing.current.0);
                 self.publish_current().await?;
-                self.starved_since = None;
-                self.last_republish = Instant::now();
+                self.publishing.starved_since = None;
+                self.publishing.last_republish = Instant::now();
             }
         }
         let never_got = starved && schedules == 0;
-        if self.first_published
-            && (serving < self.current.0 || never_got)
-            && self.last_republish.elapsed() > Duration::from_secs(2)
+        if self.publishing.first_published
+            && (serving < self.publishing.current.0 || never_got)
+            && self.publishing.last_republish.elapsed() > Duration::from_secs(2)
         {
             tracing::info!(
                 "the policy serves version {serving}; publishing version {} again",
-                self.current.0
+                self.publishing.current.0
             );
             self.publish_current().await?;
-            self.last_republish = Instant::now();
+            self.publishing.last_republish = Instant::now();
         }
         Ok(Flow::Go)
     }
@@ -758,26 +788,32 @@ impl TrainerService {
     /// An update finished: publish the new model, log the update (metrics
     /// file, Rerun, the log line), and stop when the budget is spent.
     async fn on_update(&mut self, done: Result<Updated, String>) -> Result<Flow, BusError> {
-        self.busy = false;
-        self.waits.update_done(Instant::now());
+        self.learning.busy = false;
+        self.learning.waits.update_done(Instant::now());
         let u = done.map_err(BusError::Service)?;
-        let (learner_idle, rollout_wait) = self.waits.totals(Instant::now());
-        self.updates = u.stats.update;
-        self.env_steps += self.in_flight_steps;
-        self.current = (self.updates, u.model);
+        let (learner_idle, rollout_wait) = self.learning.waits.totals(Instant::now());
+        self.progress.updates = u.stats.update;
+        self.progress.env_steps += self.learning.steps;
+        self.publishing.current = (self.progress.updates, u.model);
         self.publish_current().await?;
-        let (updates, env_steps) = (self.updates, self.env_steps);
+        let (updates, env_steps) = (self.progress.updates, self.progress.env_steps);
         let (success, spl, reward) = self.episodes.means();
-        let rate = (env_steps - self.steps_at_last.0) as f64
-            / self.steps_at_last.1.elapsed().as_secs_f64().max(1e-9);
-        self.steps_at_last = (env_steps, Instant::now());
+        let rate = (env_steps - self.progress.steps_at_last.0) as f64
+            / self
+                .progress
+                .steps_at_last
+                .1
+                .elapsed()
+                .as_secs_f64()
+                .max(1e-9);
+        self.progress.steps_at_last = (env_steps, Instant::now());
         let st = &u.stats;
         let line = serde_json::json!({
             "update": updates,
             "env_steps": env_steps,
             // The envs this update learned from (replicas come and go).
-            "rollout_envs": self.in_flight_envs,
-            "seconds": self.started.elapsed().as_secs_f64(),
+            "rollout_envs": self.learning.envs,
+            "seconds": self.progress.started.elapsed().as_secs_f64(),
             "steps_per_second": rate,
             "update_seconds": u.seconds,
             // Cumulative over this start of the trainer (PipelineWaits).
@@ -806,8 +842,8 @@ impl TrainerService {
             "learning_rate": st.learning_rate,
             "weights_version": updates,
         });
-        let _ = writeln!(self.metrics, "{line}");
-        let _ = self.metrics.flush();
+        let _ = writeln!(self.progress.metrics, "{line}");
+        let _ = self.progress.metrics.flush();
         let scalars = [
             ("loss/policy", st.policy_loss as f64),
             ("loss/value", st.value_loss as f64),
@@ -823,7 +859,7 @@ impl TrainerService {
             .log(move |l| entities::log_trainer(l, updates, env_steps, &scalars));
         tracing::info!(
             "update {updates}/{} | {env_steps} steps | {rate:.0} steps/s | episodes {} | success {success:.2} SPL {spl:.2} reward {reward:.2} | loss π {:.3} v {:.3} H {:.3} kl {:.4} | {:.1}s{}",
-            self.total_updates, self.episodes.total, st.policy_loss, st.value_loss, st.entropy, st.approx_kl, u.seconds,
+            self.progress.total_updates, self.episodes.total, st.policy_loss, st.value_loss, st.entropy, st.approx_kl, u.seconds,
             u.checkpoint.as_ref().map(|c| format!(" | {}", c.display())).unwrap_or_default()
         );
         if self.budget_spent() && self.t.exit_when_done {
@@ -837,7 +873,7 @@ impl TrainerService {
     /// (or done its updates: with envs coming and going a rollout may hold
     /// more or fewer steps than `trainer.envs` of them).
     fn budget_spent(&self) -> bool {
-        self.env_steps >= self.t.total_steps
+        self.progress.env_steps >= self.t.total_steps
     }
 
     /// The status heartbeat, with the run's counts.
@@ -845,30 +881,33 @@ impl TrainerService {
         self.collector
             .retire_silent(Instant::now(), Duration::from_millis(self.t.env_silence_ms));
         let (have, need) = self.collector.progress();
-        if !self.busy && have == 0 && self.last_wait_note.elapsed() > Duration::from_secs(10) {
+        if !self.learning.busy
+            && have == 0
+            && self.progress.last_wait_note.elapsed() > Duration::from_secs(10)
+        {
             tracing::info!("waiting for data: no complete transition yet from {} (are the sim and a learning policy running?)", self.node.keys().obs_all());
-            self.last_wait_note = Instant::now();
+            self.progress.last_wait_note = Instant::now();
         }
-        let (state, doing) = if self.busy {
+        let (state, doing) = if self.learning.busy {
             (ServiceState::Running, "updating")
         } else if have == 0 {
             (ServiceState::Waiting, "waiting for steps")
         } else {
             (ServiceState::Running, "collecting")
         };
-        let (updates, total) = (self.updates, self.total_updates);
+        let (updates, total) = (self.progress.updates, self.progress.total_updates);
         let detail = format!("{doing}: update {updates}/{total}, rollout {have}/{need} steps");
         let mut status = self.node.status(state, detail);
         let counters = &mut status.counters;
         self.telemetry.count_into(counters);
         counters.insert("updates".into(), updates);
         counters.insert("total_updates".into(), total);
-        counters.insert("env_steps".into(), self.env_steps);
+        counters.insert("env_steps".into(), self.progress.env_steps);
         counters.insert("total_steps".into(), self.t.total_steps);
         counters.insert("episodes".into(), self.episodes.total);
-        counters.insert("weights_version".into(), self.current.0);
+        counters.insert("weights_version".into(), self.publishing.current.0);
         counters.insert("transitions".into(), self.collector.transitions);
-        let (learner_idle, rollout_wait) = self.waits.totals(Instant::now());
+        let (learner_idle, rollout_wait) = self.learning.waits.totals(Instant::now());
         counters.insert("learner_idle_ms".into(), learner_idle.as_millis() as u64);
         counters.insert("rollout_wait_ms".into(), rollout_wait.as_millis() as u64);
         // Steps of the rollout being collected (all envs), not yet learned from.
