@@ -354,14 +354,9 @@ pub fn is_setting_variable(name: &str) -> bool {
 /// a key already there is kept. The top-level key is checked against
 /// [`SECTIONS`].
 pub fn set(table: &mut toml::Table, kv: &str, only_if_absent: bool) -> Result<(), ConfigError> {
-    let (key, value) = kv
-        .split_once('=')
-        .filter(|(k, _)| !k.trim().is_empty())
-        .ok_or_else(|| ConfigError::BadOverride(kv.to_string()))?;
     let known: Vec<String> = SECTIONS.iter().map(|s| s.to_string()).collect();
-    let path: Vec<&str> = key.trim().split('.').collect();
-    check_section(path[0], &format!("--set {kv}"), &known)?;
-    let value = parse_toml_value(value.trim());
+    let (key, value) = parse_setting(kv, &known)?;
+    let path: Vec<&str> = key.split('.').collect();
     let mut at = table;
     for (i, part) in path.iter().enumerate() {
         if i + 1 == path.len() {
@@ -416,14 +411,8 @@ fn layers(args: &CommonArgs, known: &[String], env: Env) -> Result<Figment, Conf
     check_environment(std::env::vars_os())?;
     fig = fig.merge(env);
     for kv in &args.set {
-        let (key, value) = kv
-            .split_once('=')
-            .filter(|(k, _)| !k.trim().is_empty())
-            .ok_or_else(|| ConfigError::BadOverride(kv.clone()))?;
-        let section = key.trim().split('.').next().unwrap_or_default();
-        check_section(section, &format!("--set {kv}"), known)?;
-        let value = parse_toml_value(value.trim());
-        fig = fig.merge(Serialized::global(key.trim(), value));
+        let (key, value) = parse_setting(kv, known)?;
+        fig = fig.merge(Serialized::global(key, value));
     }
     if let Some(mode) = args.mode {
         fig = fig.merge(Serialized::global("bus.mode", mode));
@@ -441,6 +430,18 @@ fn layers(args: &CommonArgs, known: &[String], env: Env) -> Result<Figment, Conf
         fig = fig.merge(Serialized::global("run_id", run));
     }
     Ok(fig)
+}
+
+/// A `--set` flag's dotted key and TOML value, its section checked
+/// against `known`.
+fn parse_setting<'a>(kv: &'a str, known: &[String]) -> Result<(&'a str, toml::Value), ConfigError> {
+    let (key, value) = kv
+        .split_once('=')
+        .filter(|(k, _)| !k.trim().is_empty())
+        .ok_or_else(|| ConfigError::BadOverride(kv.to_string()))?;
+    let section = key.trim().split('.').next().unwrap_or_default();
+    check_section(section, &format!("--set {kv}"), known)?;
+    Ok((key.trim(), parse_toml_value(value.trim())))
 }
 
 /// `fig` as `T`, with a safety net over figment's parsers (one panic is
