@@ -395,6 +395,22 @@ impl Collector {
         }
         let key = (h.episode_id, h.step);
         let q = self.env(h.env_id)?;
+        if let Some(&first) = q.last_actions.get(&key) {
+            // A second answer to one observation: the bus delivered one
+            // twice, or the env was routed to another policy replica
+            // while the first one's answer was on its way (a healed
+            // partition, tests/hosts.rs). The sim steps with whichever
+            // reaches it first, which this cannot see: the first here is
+            // kept (a cut-off host's late answer reaches both last), and
+            // an answer that differs from it is counted apart.
+            let kind = if first == a.action as i64 {
+                "action-twice"
+            } else {
+                "action-conflict"
+            };
+            *self.skipped.entry(kind).or_default() += 1;
+            return Ok(());
+        }
         q.last_actions.insert(key, a.action as i64);
         q.acts.insert(
             key,
@@ -854,6 +870,28 @@ mod tests {
         assert!((px(1, 0) - 1.0 / 255.0).abs() < 1e-6);
         assert!((px(1, 3) - 0.1).abs() < 1e-6);
         assert!((r.rewards[3] - (0.1 - 0.01)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_second_answer_to_one_observation_is_counted_and_the_first_kept() {
+        let (mut c, hidden) = collector(Variant::Rgbd, 2);
+        c.observation(&obs(0, 0, 0, 0.0, false)).unwrap();
+        c.action(&act(0, 0, 0, 1, hidden)).unwrap();
+        // Another replica's answer to the same observation, and the first
+        // one delivered again.
+        c.action(&act(0, 0, 0, 2, hidden)).unwrap();
+        c.action(&act(0, 0, 0, 1, hidden)).unwrap();
+        c.observation(&obs(0, 0, 1, 0.1, false)).unwrap();
+        c.action(&act(0, 0, 1, 0, hidden)).unwrap();
+        c.observation(&obs(0, 0, 2, 0.2, false)).unwrap();
+        assert_eq!(c.skipped.get("action-conflict"), Some(&1));
+        assert_eq!(c.skipped.get("action-twice"), Some(&1));
+        let r = c.take_rollout(Device::Cpu).unwrap();
+        let actions = Vec::<i64>::try_from(&r.actions).unwrap();
+        assert_eq!(actions, vec![1, 0], "the first answer of step 0");
+        let prev = Vec::<i64>::try_from(&r.inputs.prev_action).unwrap();
+        // Rows: step 0 (start), step 1, and the bootstrap row of step 2.
+        assert_eq!(prev, vec![NO_ACTION, 1, 0]);
     }
 
     #[test]
