@@ -101,27 +101,24 @@ fn mast_up_refuses_unknown_services_and_agents() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown service"));
 }
 
-#[test]
-fn mast_up_without_sim_lets_another_sim_take_its_place() {
-    let port = common::free_port();
-    let router = format!("tcp/127.0.0.1:{port}");
+/// `mast up --without sim --agent oracle --episodes 2` with `extra` on a
+/// router of its own, its output piped; and that router's endpoint.
+fn up_without_sim(extra: &[&str]) -> (std::process::Child, String) {
+    let router = format!("tcp/127.0.0.1:{}", common::free_port());
     let up = Command::new(env!("CARGO_BIN_EXE_mast"))
-        .args([
-            "up",
-            "--without",
-            "sim",
-            "--agent",
-            "oracle",
-            "--episodes",
-            "2",
-            "--namespace",
-            "e2e/swap",
-        ])
-        .args(["--router", &router])
+        .args(["up", "--without", "sim", "--agent", "oracle"])
+        .args(["--episodes", "2", "--router", &router])
+        .args(extra)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
+    (up, router)
+}
+
+#[test]
+fn mast_up_without_sim_lets_another_sim_take_its_place() {
+    let (up, router) = up_without_sim(&["--namespace", "e2e/swap"]);
     // The stand-in: a sim started by hand, connecting to the launcher's router.
     let args: Vec<String> = [
         "--connect",
@@ -157,31 +154,20 @@ fn mast_up_without_sim_lets_another_sim_take_its_place() {
 #[test]
 fn a_service_started_by_hand_takes_the_runs_description_from_the_bus() {
     let sim = common::binary("mast-sim");
-    let port = common::free_port();
-    let router = format!("tcp/127.0.0.1:{port}");
-    let up = Command::new(env!("CARGO_BIN_EXE_mast"))
-        .args([
-            "up",
-            "--without",
-            "sim",
-            "--agent",
-            "oracle",
-            "--episodes",
-            "2",
-        ])
-        .args(["--namespace", "e2e/described", "--run-id", "described"])
-        .args(["--router", &router])
-        .args(["--set", "sim.num_envs=1", "--set", "sim.task.max_steps=40"])
-        .args([
-            "--set",
-            "sim.camera.width=32",
-            "--set",
-            "sim.camera.height=32",
-        ])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let (up, router) = up_without_sim(&[
+        "--namespace",
+        "e2e/described",
+        "--run-id",
+        "described",
+        "--set",
+        "sim.num_envs=1",
+        "--set",
+        "sim.task.max_steps=40",
+        "--set",
+        "sim.camera.width=32",
+        "--set",
+        "sim.camera.height=32",
+    ]);
     let from_bus: Vec<String> = ["--connect", &router, "--namespace", "e2e/described"]
         .iter()
         .map(|s| s.to_string())
