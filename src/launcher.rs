@@ -159,18 +159,7 @@ pub fn settings_for_the_policys_model(
             dir.display()
         )
     })?;
-    let (_dir, file) = run.write_temporary()?;
-    let mut cmd = std::process::Command::new(&policy);
-    for k in crate::run::setting_variables() {
-        cmd.env_remove(k);
-    }
-    let out = cmd
-        .arg("--config")
-        .arg(&file)
-        .arg("interface")
-        .stdin(std::process::Stdio::null())
-        .output()
-        .map_err(|e| anyhow::anyhow!("cannot run {} interface: {e}", policy.display()))?;
+    let out = run.ask(&policy, "interface")?;
     anyhow::ensure!(
         out.status.success(),
         "the policy cannot serve this run: {}",
@@ -273,13 +262,8 @@ impl ChildSpec {
         self
     }
     fn command(&self, extra: &[String]) -> Command {
-        let mut cmd = Command::new(&self.program);
+        let mut cmd = Command::from(crate::run::child_command(&self.program));
         cmd.args(&self.args).args(extra);
-        // The run's description holds them already (crate::run); in the
-        // child they would win over its agreed settings.
-        for k in crate::run::setting_variables() {
-            cmd.env_remove(k);
-        }
         for (k, v) in &self.env {
             cmd.env(k, v);
         }

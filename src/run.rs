@@ -121,17 +121,36 @@ impl RunDescription {
     }
 }
 
-/// The variables of this process's environment that are settings
-/// ([`mast_bus::config::is_setting_variable`]): a launcher takes them out
-/// of a child's environment, since the run's description holds them.
-pub fn setting_variables() -> Vec<std::ffi::OsString> {
-    std::env::vars_os()
-        .map(|(k, _)| k)
-        .filter(|k| {
-            k.to_str()
-                .is_some_and(mast_bus::config::is_setting_variable)
-        })
-        .collect()
+/// A command for a child of the launcher: `program` without this
+/// process's setting variables ([`mast_bus::config::is_setting_variable`])
+/// in its environment. The run's description holds them already, and in
+/// the child they would win over its agreed settings.
+pub fn child_command(program: &Path) -> std::process::Command {
+    let mut cmd = std::process::Command::new(program);
+    for (k, _) in std::env::vars_os() {
+        if k.to_str()
+            .is_some_and(mast_bus::config::is_setting_variable)
+        {
+            cmd.env_remove(k);
+        }
+    }
+    cmd
+}
+
+impl RunDescription {
+    /// Runs `binary --config RUN subcommand` with this description in a
+    /// temporary file and returns what it printed: a service asked about
+    /// the run before anything starts (`print-config`, `interface`).
+    pub fn ask(&self, binary: &Path, subcommand: &str) -> anyhow::Result<std::process::Output> {
+        let (_dir, file) = self.write_temporary()?;
+        child_command(binary)
+            .arg("--config")
+            .arg(&file)
+            .arg(subcommand)
+            .stdin(std::process::Stdio::null())
+            .output()
+            .map_err(|e| anyhow::anyhow!("cannot run {} {subcommand}: {e}", binary.display()))
+    }
 }
 
 #[cfg(test)]

@@ -228,18 +228,7 @@ pub fn learner_threads(cores: usize) -> usize {
 /// message once instead of a run that brings up the router, the sim and
 /// the policy only to end when the trainer exits.
 pub fn trainer_rollout_length(trainer: &Path, run: &RunDescription) -> anyhow::Result<u32> {
-    let (_dir, file) = run.write_temporary()?;
-    let mut cmd = std::process::Command::new(trainer);
-    for k in crate::run::setting_variables() {
-        cmd.env_remove(k);
-    }
-    let out = cmd
-        .arg("--config")
-        .arg(&file)
-        .arg("print-config")
-        .stdin(std::process::Stdio::null())
-        .output()
-        .map_err(|e| anyhow::anyhow!("cannot run {} print-config: {e}", trainer.display()))?;
+    let out = run.ask(trainer, "print-config")?;
     if !out.status.success() {
         let err = String::from_utf8_lossy(&out.stderr);
         if out.status.code() == Some(mast_bus::main_support::BAD_CONFIG.into()) {
@@ -340,8 +329,11 @@ pub async fn main(a: &TrainArgs) -> anyhow::Result<()> {
     }
     // Asked even with --sync (which bounds nothing): a configuration the
     // trainer refuses stops the run here, before any service starts.
-    let rollout_length = trainer_rollout_length(&trainer, &run_description(a, &[])?)?;
-    let run = run_description(a, &default_settings(a, rollout_length))?;
+    let mut run = run_description(a, &[])?;
+    let rollout_length = trainer_rollout_length(&trainer, &run)?;
+    // Under the user's settings, as run_description puts them (the agreed
+    // ones hold none of these keys).
+    run.default_to(&default_settings(a, rollout_length))?;
     let mut without = vec![];
     if !needs_mapper(a.variant) {
         without.push("mapper".to_string());

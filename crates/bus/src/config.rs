@@ -321,7 +321,7 @@ where
 /// run's description, the one file every service it starts reads
 /// (docs/configuration.md, "One description of a run").
 pub fn merged_settings(args: &CommonArgs) -> Result<toml::Table, ConfigError> {
-    let known: Vec<String> = SECTIONS.iter().map(|s| s.to_string()).collect();
+    let known = sections();
     let env = Env::prefixed("MAST_")
         .ignore(&["config"])
         .filter(|k| is_setting_variable(&format!("MAST_{k}")))
@@ -354,8 +354,7 @@ pub fn is_setting_variable(name: &str) -> bool {
 /// a key already there is kept. The top-level key is checked against
 /// [`SECTIONS`].
 pub fn set(table: &mut toml::Table, kv: &str, only_if_absent: bool) -> Result<(), ConfigError> {
-    let known: Vec<String> = SECTIONS.iter().map(|s| s.to_string()).collect();
-    let (key, value) = parse_setting(kv, &known)?;
+    let (key, value) = parse_setting(kv, &sections())?;
     let path: Vec<&str> = key.split('.').collect();
     let mut at = table;
     for (i, part) in path.iter().enumerate() {
@@ -461,6 +460,11 @@ fn extract<T: DeserializeOwned>(fig: &Figment) -> Result<T, ConfigError> {
     }
 }
 
+/// [`SECTIONS`], owned, as [`check_section`] takes them.
+fn sections() -> Vec<String> {
+    SECTIONS.iter().map(|s| s.to_string()).collect()
+}
+
 /// [`SECTIONS`] and the top-level keys of the service's own configuration
 /// (an example or a tool may have sections of its own).
 fn known_sections<T: Serialize>(defaults: &T) -> Vec<String> {
@@ -468,7 +472,7 @@ fn known_sections<T: Serialize>(defaults: &T) -> Vec<String> {
         Ok(serde_json::Value::Object(m)) => m.keys().cloned().collect(),
         _ => Vec::new(),
     };
-    let mut all: Vec<String> = SECTIONS.iter().map(|s| s.to_string()).collect();
+    let mut all = sections();
     for k in own {
         if !all.contains(&k) {
             all.push(k);
