@@ -538,3 +538,81 @@ fn the_trained_agent_beats_the_random_baseline_on_the_tiny_task() {
         "trained {trained:.2} is not clearly above random {random:.2}"
     );
 }
+
+/// `scripts/experiment` (sweeps, throughput rounds, the ablation) reads
+/// what a real `mast train` prints: one throughput run of 256 steps leaves
+/// one row with its env steps and every service's CPU per env step, and a
+/// second call finds it done and trains nothing.
+#[test]
+fn the_experiment_runner_records_a_real_runs_figures_and_goes_on_where_it_stopped() {
+    for s in ["mast-sim", "mast-mapper", "mast-policy", "mast-trainer"] {
+        common::binary(s);
+    }
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = tempfile::tempdir().unwrap();
+    let extra = format!("--router {} --envs 2", router());
+    let label = format!("main={}", env!("CARGO_BIN_EXE_mast"));
+    let throughput = || {
+        Command::new("python3")
+            .arg(repo.join("scripts/experiment"))
+            .args([
+                "throughput",
+                out.path().to_str().unwrap(),
+                "256",
+                "rgbd",
+                "1",
+            ])
+            .arg(&label)
+            .env("THROUGHPUT_ARGS", &extra)
+            .output()
+            .expect("python3 runs")
+    };
+    let o = throughput();
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "the runner failed: {stderr}");
+    let rows = || -> Vec<serde_json::Value> {
+        std::fs::read_to_string(out.path().join("results.jsonl"))
+            .expect("results.jsonl")
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+            .collect()
+    };
+    let r = rows();
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert_eq!(r[0]["label"], "main");
+    assert_eq!(r[0]["variant"], "rgbd");
+    assert!(r[0]["env_steps"].as_u64().unwrap() >= 256, "{}", r[0]);
+    for service in ["sim", "policy", "trainer", "launcher"] {
+        let ms = r[0][format!("ms_{service}")].as_f64();
+        assert!(
+            ms.is_some_and(|ms| ms > 0.0),
+            "{service}'s CPU per step: {}",
+            r[0]
+        );
+    }
+    let busy = r[0]["cores_busy"].as_f64().unwrap();
+    assert!(busy > 0.0 && busy <= 1.0, "{}", r[0]);
+    let o = throughput();
+    assert!(o.status.success());
+    assert!(
+        !String::from_utf8_lossy(&o.stderr).contains("round 1, rgbd, main"),
+        "a done run ran again: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(rows().len(), 1);
+}
+
+/// The runner's own tests, against a stand-in `mast`: the order of a plan,
+/// resumption after a stop (a torn last row included), failed runs, the
+/// rows of older results.tsv files.
+#[test]
+fn the_experiment_runners_unit_tests_pass() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let o = Command::new("python3")
+        .args(["-m", "unittest", "discover", "-s"])
+        .arg(repo.join("scripts/experiment"))
+        .args(["-p", "test_*.py"])
+        .output()
+        .expect("python3 runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
