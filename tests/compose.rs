@@ -1025,8 +1025,10 @@ fn compose_secured_bus_trains_and_refuses_intruders() {
     let weights = rt
         .block_on(mast_bus::subscribe(&observer, &keys.weights(), 64))
         .unwrap();
-    let actions = rt
-        .block_on(mast_bus::subscribe(&observer, &keys.action_all(), 8192))
+    // Only the intruder's env: a subscriber to every action would fill
+    // with the system's own (hundreds a second) and drop the one looked for.
+    let intruder_actions = rt
+        .block_on(mast_bus::subscribe(&observer, &keys.action(99), 16))
         .unwrap();
     wait_healthy(
         &project,
@@ -1081,17 +1083,11 @@ fn compose_secured_bus_trains_and_refuses_intruders() {
             .put(keys.action(99), b"intruder".to_vec())
             .await
             .unwrap();
-        let deadline = Instant::now() + Duration::from_secs(30);
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            let s = tokio::time::timeout(left, actions.recv_async())
-                .await
-                .expect("the intruder's own action arrives")
-                .unwrap();
-            if s.key_expr().as_str() == keys.action(99) {
-                break;
-            }
-        }
+        let s = tokio::time::timeout(Duration::from_secs(30), intruder_actions.recv_async())
+            .await
+            .expect("the intruder's own action arrives")
+            .unwrap();
+        assert_eq!(s.payload().to_bytes().as_ref(), b"intruder");
         while let Ok(w) = weights.try_recv() {
             assert_ne!(
                 w.payload().to_bytes().as_ref(),
@@ -1100,7 +1096,7 @@ fn compose_secured_bus_trains_and_refuses_intruders() {
             );
         }
         let _ = intruder.close().await;
-        drop((trainer_status, policy_status, weights, actions));
+        drop((trainer_status, policy_status, weights, intruder_actions));
         let _ = observer.close().await;
     });
     println!(
