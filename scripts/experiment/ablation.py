@@ -42,7 +42,8 @@ success and reward per update), V-sS.run.json (budget, wall seconds,
 settings), V-sS.curves.png (the run's training curves and diagnostics),
 curve/V-sS-update-N.eval.json; baselines.eval.json; val-episodes.jsonl
 (the val episodes scored on) and val-geodesic.png (their geodesic
-distances); table.md, curve.md and curves.png. A run whose row is in
+distances); table.md, curve.md and curves.png (redrawn as each run is
+scored). A run whose row is in
 results.jsonl (or, from before that file, whose V-sS.eval.json is there)
 is not trained again, and a snapshot already scored is not scored again,
 so an interrupted ablation goes on where it stopped, on this machine or on
@@ -171,6 +172,10 @@ def main(argv: list[str]) -> None:
             part.rename(out / f"{run}.eval.json")
             results.add(scored_row(out, label, s))
             log(f"{run}: val success {results.rows[-1]['success']:.3f}, SPL {results.rows[-1]['spl']:.3f}")
+            # Redrawn as each run is scored, so a stopped ablation has its
+            # table and curves up to the last run.
+            write_table(results, out, steps, [r[0] for r in runs])
+            write_curves(results, out, steps)
 
     write_table(results, out, steps, [r[0] for r in runs])
     write_curves(results, out, steps)
