@@ -6,6 +6,7 @@
 //! oracle` waits for) and says when the observations stop and come back.
 
 use crate::oracle::{OracleGuide, OracleParams};
+use mast_bus::events::{self, Flow, Inputs, Service};
 use mast_bus::{BusConfig, BusError, IdleWatch, Node};
 use mast_msgs::{decode, ActionMsg, Header, Keys, Observation, SceneInfo, ServiceState};
 use std::collections::{BTreeMap, HashSet};
@@ -31,7 +32,7 @@ pub async fn run(
     node.count("actions", 0);
     node.count("episodes", 0);
     let obs_sub = node.subscribe(&node.keys().obs_all(), 4096).await?;
-    let mut tick = node.heartbeat();
+    let tick = node.heartbeat();
     tracing::info!(
         "oracle waiting for observations on {}",
         node.keys().obs_all()
@@ -44,30 +45,30 @@ pub async fn run(
         guides: BTreeMap::new(),
         answered: HashSet::new(),
     };
-    tokio::pin!(shutdown);
-    loop {
-        let flow = tokio::select! {
-            _ = &mut shutdown => break,
-            s = obs_sub.recv_async() => match s {
-                Ok(s) => oracle.on_observation(&s).await?,
-                Err(_) => break,
-            },
-            _ = tick.tick() => oracle.on_tick().await?,
-        };
-        if flow == Flow::Stop {
-            break;
-        }
-    }
+    let inputs = Inputs::new().with((*obs_sub).clone(), |s| s);
+    events::run(&mut oracle, inputs, tick, shutdown).await?;
     drop(obs_sub);
     oracle.node.close().await;
     Ok(())
 }
 
-/// Whether the loop goes on after an event.
-#[derive(Debug, PartialEq, Eq)]
-enum Flow {
-    Go,
-    Stop,
+impl Service for OracleService {
+    /// A sim's observation: the oracle hears nothing else.
+    type Input = zenoh::sample::Sample;
+    type Error = BusError;
+
+    async fn on_inputs(&mut self, inputs: Vec<zenoh::sample::Sample>) -> Result<Flow, BusError> {
+        for s in inputs {
+            if self.on_observation(&s).await? == Flow::Stop {
+                return Ok(Flow::Stop);
+            }
+        }
+        Ok(Flow::Go)
+    }
+
+    async fn on_heartbeat(&mut self) -> Result<Flow, BusError> {
+        self.on_tick().await
+    }
 }
 
 /// The oracle's state between events.

@@ -1,6 +1,8 @@
 //! What every service shares to sit on the bus. A service opens one
 //! [`Node`] (its session, keys, typed publishing, counters, reject counts
-//! and status heartbeat) and its `main` is [`main_support`]'s few lines.
+//! and status heartbeat), runs its loop with [`events::run`] (its inputs,
+//! heartbeat and shutdown as the events of its [`events::Service`]) and
+//! its `main` is [`main_support::service_main`].
 //! Beneath them: the layered configuration ([`config`]), opening a Zenoh
 //! session from it ([`session`]), who may publish what on a secured bus
 //! ([`acl`]), typed publishing with the right encoding ([`publish`]),
@@ -13,6 +15,7 @@
 pub mod acl;
 pub mod agreement;
 pub mod config;
+pub mod events;
 pub mod feed;
 pub mod idle;
 pub mod main_support;

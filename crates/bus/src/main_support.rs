@@ -1,20 +1,14 @@
-//! The lines every service binary's `main` shares: load the configuration
-//! from the command line and check it (a bad one exits with code 2, as a
-//! usage error does), and turn the command's outcome into an exit code
-//! with the error on stderr. A service's `main` then reads:
-//!
-//! ```ignore
-//! let cli = Cli::parse();
-//! let cfg: MapperServiceConfig = match main_support::load_config("mast-mapper", &cli.common, |c: &MapperServiceConfig| c.mapper.validate()) {
-//!     Ok(c) => c,
-//!     Err(code) => return code,
-//! };
-//! main_support::exit("mast-mapper", match cli.command { … })
-//! ```
+//! The `main` every service binary shares: the command line (`serve`, the
+//! default, and `print-config` beside the service's own tools; the common
+//! flags of [`CommonArgs`] and the service's own), the configuration
+//! loaded and checked (a bad one exits with code 2, as a usage error
+//! does), and the command's outcome as the exit code with the error on
+//! stderr. A service says what is its own in a [`ServiceBinary`] and its
+//! `main` is `main_support::service_main::<Mapper>()`.
 //!
 //! A service whose defaults depend on one of its settings loads with
-//! [`load_config_with_defaults`] instead (the trainer: its `[ppo]`
-//! defaults are its preset's).
+//! [`load_config_with_defaults`] in [`ServiceBinary::load`] (the trainer:
+//! its `[ppo]` defaults are its preset's).
 
 use crate::config::{self, CommonArgs};
 use serde::{de::DeserializeOwned, Serialize};
@@ -158,4 +152,100 @@ pub fn exit(binary: &str, result: Result<(), String>) -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// A service binary: its name, its configuration, its own flags and
+/// tools, and what serving and each tool do. [`service_main`] is the rest
+/// of its `main`: `serve` (the default) and `print-config` beside its
+/// tools, the common flags ([`CommonArgs`]), the configuration loaded and
+/// checked, and the exit code.
+pub trait ServiceBinary {
+    /// The binary's name, as `--help` and its errors give it (`mast-mapper`).
+    const NAME: &'static str;
+    /// `--help`'s one line.
+    const ABOUT: &'static str;
+    /// Everything the service reads from its configuration.
+    type Config: Serialize + DeserializeOwned + Default;
+    /// Flags of its own beside the common ones, for every subcommand
+    /// ([`NoFlags`] for none).
+    type Flags: clap::Args;
+    /// Its tools (subcommands beside `serve` and `print-config`).
+    type Tools: clap::Subcommand;
+    /// What serving fails with.
+    type Error: std::fmt::Display;
+
+    /// The configuration in force: by default [`load_config`] with
+    /// [`ServiceBinary::check`].
+    fn load(common: &CommonArgs) -> Result<Self::Config, ExitCode> {
+        load_config(Self::NAME, common, Self::check)
+    }
+
+    /// What the configuration must satisfy beyond its types.
+    fn check(_cfg: &Self::Config) -> Result<(), String> {
+        Ok(())
+    }
+
+    /// What its own flags change in the configuration.
+    fn apply_flags(_cfg: &mut Self::Config, _flags: Self::Flags) {}
+
+    /// Runs the service until `shutdown` resolves.
+    fn serve(
+        cfg: Self::Config,
+        shutdown: Shutdown,
+    ) -> impl std::future::Future<Output = Result<(), Self::Error>>;
+
+    /// Runs one of its tools.
+    fn tool(cfg: Self::Config, tool: Self::Tools) -> Result<(), String>;
+}
+
+/// What a service's loop stops on: Ctrl-C or SIGTERM ([`crate::shutdown_signal`]).
+pub type Shutdown = std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>;
+
+/// No flags beyond the common ones.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct NoFlags {}
+
+#[derive(clap::Parser)]
+struct ServiceCli<F: clap::Args, T: clap::Subcommand> {
+    #[command(flatten)]
+    common: CommonArgs,
+    #[command(flatten)]
+    flags: F,
+    #[command(subcommand)]
+    command: Option<ServiceCommand<T>>,
+}
+
+#[derive(clap::Subcommand)]
+enum ServiceCommand<T: clap::Subcommand> {
+    /// Run the service (the default).
+    Serve,
+    /// Print the configuration in force (defaults, file, environment,
+    /// flags) as TOML.
+    PrintConfig,
+    #[command(flatten)]
+    Tool(T),
+}
+
+/// The `main` of service binary `B`.
+pub fn service_main<B: ServiceBinary>() -> ExitCode {
+    use clap::{CommandFactory, FromArgMatches};
+    crate::init_logging();
+    let command = ServiceCli::<B::Flags, B::Tools>::command()
+        .name(B::NAME)
+        .bin_name(B::NAME)
+        .about(B::ABOUT)
+        .version(env!("CARGO_PKG_VERSION"));
+    let cli = ServiceCli::<B::Flags, B::Tools>::from_arg_matches(&command.get_matches())
+        .unwrap_or_else(|e| e.exit());
+    let mut cfg = match B::load(&cli.common) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    B::apply_flags(&mut cfg, cli.flags);
+    let result = match cli.command.unwrap_or(ServiceCommand::Serve) {
+        ServiceCommand::Serve => crate::serve(|shutdown| B::serve(cfg, shutdown)),
+        ServiceCommand::PrintConfig => config::to_toml(&cfg).map(|t| print!("{t}")),
+        ServiceCommand::Tool(t) => B::tool(cfg, t),
+    };
+    exit(B::NAME, result)
 }

@@ -16,8 +16,9 @@
 //!   tells other services it lives ([`Node::announce`], [`crate::replica`]);
 //! - a clean close ([`Node::close`]).
 //!
-//! It is one place to learn, not a framework: a service still writes its
-//! own `tokio::select!` loop over its subscribers and the heartbeat tick.
+//! It is one place to learn, not a framework: the loop over a service's
+//! subscribers and the heartbeat tick is [`crate::events::run`], which the
+//! service hands its subscribers' queues to.
 //! Rerun telemetry stays outside it, so that the crates that sit on the
 //! bus without logging to Rerun (the recorder's, the fuzz targets) do not
 //! build Rerun; a service that logs adds the telemetry's own counter to

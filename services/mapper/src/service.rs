@@ -9,6 +9,8 @@
 //! service that subscribed late still gets it.
 
 use crate::map::{EnvMapper, MapperConfig};
+use mast_bus::events::{self, Flow, Inputs, Service};
+use mast_bus::feed::LiveChange;
 use mast_bus::replica::routed_to;
 use mast_bus::{BusConfig, BusError, EnvFeed, FeedTopic, Node, Routed};
 use mast_msgs::{decode, encode, MapMsg, Observation, ServiceState, Settings};
@@ -63,9 +65,11 @@ pub async fn run(
     // Subscribed first (to the envs sims may route here), then announced:
     // sims route envs here from now on.
     let feed = EnvFeed::open(&node, Routed::Mapper, &[FeedTopic::observations(INBOX)]).await?;
-    let (obs_rx, changes) = (feed.receiver(0).clone(), feed.changes().clone());
+    let inputs = Inputs::new()
+        .with(feed.receiver(0).clone(), Input::Observation)
+        .with(feed.changes().clone(), Input::Replica);
     node.announce().await?;
-    let mut tick = node.heartbeat();
+    let tick = node.heartbeat();
     tracing::info!(
         "mapping {} into {}x{} maps of {} m cells",
         node.keys().obs_all(),
@@ -82,28 +86,42 @@ pub async fn run(
         last: BTreeMap::new(),
         feed,
     };
-    tokio::pin!(shutdown);
-    loop {
-        tokio::select! {
-            _ = &mut shutdown => break,
-            s = obs_rx.recv_async() => {
-                let Ok(sample) = s else { break };
-                mapper.on_observation(sample).await?;
-            }
-            c = changes.recv_async() => {
-                if let Ok(c) = c {
-                    mapper.feed.on_change(c).await?;
-                }
-            }
-            _ = tick.tick() => mapper.on_tick().await?,
-        }
-        mapper.feed.apply().await?;
-    }
+    events::run(&mut mapper, inputs, tick, shutdown).await?;
     tracing::info!("stopping after {} maps", mapper.node.counter("maps"));
     mapper.telemetry.close();
     drop(mapper.feed);
     mapper.node.close().await;
     Ok(())
+}
+
+/// What the mapper hears.
+enum Input {
+    /// A sim's observation.
+    Observation(zenoh::sample::Sample),
+    /// A replica appearing or going (which envs may be routed here).
+    Replica(LiveChange),
+}
+
+impl Service for Mapper {
+    type Input = Input;
+    type Error = BusError;
+
+    async fn on_inputs(&mut self, inputs: Vec<Input>) -> Result<Flow, BusError> {
+        for input in inputs {
+            match input {
+                Input::Observation(sample) => self.on_observation(sample).await?,
+                Input::Replica(change) => self.feed.on_change(change).await?,
+            }
+        }
+        self.feed.apply().await?;
+        Ok(Flow::Go)
+    }
+
+    async fn on_heartbeat(&mut self) -> Result<Flow, BusError> {
+        self.on_tick().await?;
+        self.feed.apply().await?;
+        Ok(Flow::Go)
+    }
 }
 
 /// The mapper's state between events: one [`EnvMapper`] per env.

@@ -16,6 +16,8 @@
 
 use crate::agent::{AgentKind, Loaded, Policy};
 use crate::runtime::PolicySession;
+use mast_bus::events::{self, Flow, Inputs, Service};
+use mast_bus::feed::LiveChange;
 use mast_bus::replica::routed_to;
 use mast_bus::{BusConfig, BusError, EnvFeed, FeedTopic, Node, Rejects, Routed};
 use mast_model::{export, ModelConfig, ModelSettings, Preset, SeededInit, Variant};
@@ -384,8 +386,6 @@ pub async fn run(
         &[FeedTopic::observations(4096), FeedTopic::maps(4096)],
     )
     .await?;
-    let (obs_sub, map_sub) = (feed.receiver(0).clone(), feed.receiver(1).clone());
-    let changes = feed.changes().clone();
     let weights_sub = node.subscribe(&keys.weights(), 8).await?;
     // Subscribed first, then announced: sims route envs here from now on.
     node.announce().await?;
@@ -396,7 +396,7 @@ pub async fn run(
             "synchronous weights (policy.swap = sync): waiting for the trainer's first model"
         );
     }
-    let mut tick = node.heartbeat();
+    let tick = node.heartbeat();
     tracing::info!(
         "policy ({:?}, weights version {}) on {}",
         p.agent,
@@ -424,57 +424,83 @@ pub async fn run(
         loaded_tx,
         threads: p.threads,
     };
-    tokio::pin!(shutdown);
-    loop {
-        // Wakes the loop when a held env is due to be served anyway.
-        let release = service.lag.next_release();
-        tokio::select! {
-            _ = &mut shutdown => break,
-            _ = tokio::time::sleep_until(release.unwrap_or_else(Instant::now).into()), if release.is_some() => {}
-            s = obs_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                service.on_observation(&s);
-            }
-            s = map_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                service.on_map(&s);
-            }
-            s = weights_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                service.on_weights(&s);
-            }
-            l = loaded_rx.recv_async() => {
-                if let Ok((model, schedule)) = l {
-                    service.on_loaded(model, schedule);
-                }
-            }
-            c = changes.recv_async() => {
-                if let Ok(c) = c {
-                    service.feed.on_change(c).await?;
-                }
-                continue;
-            }
-            _ = tick.tick() => {
-                service.on_heartbeat().await?;
-                continue;
-            }
-        }
-        // Whatever else has arrived joins this batch: a sim publishes its
-        // envs together, and one inference over all of them costs much less
-        // than one per env.
-        while let Ok(s) = obs_sub.try_recv() {
-            service.on_observation(&s);
-        }
-        while let Ok(s) = map_sub.try_recv() {
-            service.on_map(&s);
-        }
-        service.answer_ready().await?;
-        service.feed.apply().await?;
-    }
+    let inputs = Inputs::new()
+        .with(service.feed.receiver(0).clone(), Input::Observation)
+        .with(service.feed.receiver(1).clone(), Input::Map)
+        .with((*weights_sub).clone(), Input::Weights)
+        .with(loaded_rx, Input::Loaded)
+        .with(service.feed.changes().clone(), Input::Replica);
+    events::run(&mut service, inputs, tick, shutdown).await?;
     service.telemetry.close();
-    drop((obs_sub, map_sub, weights_sub, service.feed));
+    drop((weights_sub, service.feed));
     service.node.close().await;
     Ok(())
+}
+
+/// What the policy hears.
+enum Input {
+    /// A sim's observation, to answer.
+    Observation(zenoh::sample::Sample),
+    /// A mapper's map of an observation (map variants wait for it).
+    Map(zenoh::sample::Sample),
+    /// The trainer's new weights, to load off the hot path.
+    Weights(zenoh::sample::Sample),
+    /// A model loaded off the hot path.
+    Loaded(LoadedModel),
+    /// A replica appearing or going (which envs may be routed here).
+    Replica(LiveChange),
+    /// An env held by the lag bound is due to be served anyway.
+    Release,
+}
+
+impl Service for PolicyService {
+    type Input = Input;
+    type Error = BusError;
+
+    /// Files everything that arrived, then answers what is ready: a sim
+    /// publishes its envs together, and one inference over all of them
+    /// costs much less than one per env.
+    async fn on_inputs(&mut self, inputs: Vec<Input>) -> Result<Flow, BusError> {
+        let mut answer = false;
+        for input in inputs {
+            match input {
+                Input::Replica(change) => {
+                    self.feed.on_change(change).await?;
+                    continue;
+                }
+                Input::Observation(s) => self.on_observation(&s),
+                Input::Map(s) => self.on_map(&s),
+                Input::Weights(s) => self.on_weights(&s),
+                Input::Loaded((model, schedule)) => self.on_loaded(model, schedule),
+                Input::Release => {}
+            }
+            answer = true;
+        }
+        if answer {
+            self.answer_ready().await?;
+            self.feed.apply().await?;
+        }
+        Ok(Flow::Go)
+    }
+
+    async fn on_heartbeat(&mut self) -> Result<Flow, BusError> {
+        self.send_status().await?;
+        Ok(Flow::Go)
+    }
+
+    fn own_event(&mut self) -> impl std::future::Future<Output = Input> {
+        // Wakes the loop when a held env is due to be served anyway.
+        let release = self.lag.next_release();
+        async move {
+            match release {
+                Some(at) => {
+                    tokio::time::sleep_until(at.into()).await;
+                    Input::Release
+                }
+                None => std::future::pending().await,
+            }
+        }
+    }
 }
 
 /// A model loaded off the hot path, with the sync schedule it came with.
@@ -637,7 +663,7 @@ impl PolicyService {
     }
 
     /// The status heartbeat, with what the policy serves.
-    async fn on_heartbeat(&mut self) -> Result<(), BusError> {
+    async fn send_status(&mut self) -> Result<(), BusError> {
         let waiting = self.input.check();
         let state = if waiting {
             ServiceState::Waiting

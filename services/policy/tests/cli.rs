@@ -21,7 +21,7 @@ fn init_model_writes_a_seeded_loadable_model() {
             "init-model",
             "--variant",
             "rgbd-occ-att",
-            "--config",
+            "--preset",
             "cpu",
             "--seed",
             seed,

@@ -1,34 +1,17 @@
 //! `mast-sim`: the simulator service and its tools.
 
-use clap::{Parser, Subcommand};
-use mast_bus::{main_support, CommonArgs};
+use clap::Subcommand;
+use mast_bus::main_support::{self, NoFlags, ServiceBinary, Shutdown};
 use mast_scene::split::Split;
 use mast_sim::service::{self, SimServiceConfig};
 use mast_sim::tools;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-const NAME: &str = "mast-sim";
-
-#[derive(Parser)]
-#[command(
-    name = "mast-sim",
-    version,
-    about = "Ray-cast indoor simulator running PointNav episodes over Zenoh"
-)]
-struct Cli {
-    #[command(flatten)]
-    common: CommonArgs,
-    #[command(subcommand)]
-    command: Option<Command>,
-}
+struct Sim;
 
 #[derive(Subcommand)]
-enum Command {
-    /// Run the service (the default).
-    Serve,
-    /// Print the configuration in force (defaults, file, env, flags) as TOML.
-    PrintConfig,
+enum Tool {
     /// Write a house as binary glTF (metres, Y up, one node per object named by class).
     ExportScene {
         #[arg(long, default_value = "val")]
@@ -101,54 +84,60 @@ enum Command {
     },
 }
 
-fn main() -> ExitCode {
-    mast_bus::init_logging();
-    let cli = Cli::parse();
-    let cfg: SimServiceConfig =
-        match main_support::load_config(NAME, &cli.common, |c: &SimServiceConfig| c.sim.validate())
-        {
-            Ok(c) => c,
-            Err(code) => return code,
-        };
-    let result: Result<(), String> = match cli.command.unwrap_or(Command::Serve) {
-        Command::Serve => mast_bus::serve(|shutdown| service::run(cfg, shutdown)),
-        Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
-        Command::ExportScene { split, house, out } => {
-            tools::export_scene(&cfg.sim, split, house, &out).map_err(|e| e.to_string())
-        }
-        Command::Render {
-            split,
-            house,
-            pose,
-            size,
-            out,
-        } => tools::parse_pose(&pose)
-            .and_then(|p| tools::render_view(&cfg.sim, split, house, p, size, &out))
+impl ServiceBinary for Sim {
+    const NAME: &'static str = "mast-sim";
+    const ABOUT: &'static str = "Ray-cast indoor simulator running PointNav episodes over Zenoh";
+    type Config = SimServiceConfig;
+    type Flags = NoFlags;
+    type Tools = Tool;
+    type Error = service::ServiceError;
+
+    fn check(cfg: &SimServiceConfig) -> Result<(), String> {
+        cfg.sim.validate()
+    }
+
+    async fn serve(cfg: SimServiceConfig, shutdown: Shutdown) -> Result<(), Self::Error> {
+        service::run(cfg, shutdown).await
+    }
+
+    fn tool(cfg: SimServiceConfig, tool: Tool) -> Result<(), String> {
+        match tool {
+            Tool::ExportScene { split, house, out } => {
+                tools::export_scene(&cfg.sim, split, house, &out).map_err(|e| e.to_string())
+            }
+            Tool::Render {
+                split,
+                house,
+                pose,
+                size,
+                out,
+            } => tools::parse_pose(&pose)
+                .and_then(|p| tools::render_view(&cfg.sim, split, house, p, size, &out))
+                .map_err(|e| e.to_string()),
+            Tool::Episodes {
+                split,
+                count,
+                format,
+                export_scenes,
+                out,
+            } => tools::list_episodes(
+                &cfg.sim,
+                split,
+                count,
+                format,
+                export_scenes.as_deref(),
+                &out,
+            )
             .map_err(|e| e.to_string()),
-        Command::Episodes {
-            split,
-            count,
-            format,
-            export_scenes,
-            out,
-        } => tools::list_episodes(
-            &cfg.sim,
-            split,
-            count,
-            format,
-            export_scenes.as_deref(),
-            &out,
-        )
-        .map_err(|e| e.to_string()),
-        Command::CheckEpisodes {
-            file,
-            scenes_dir,
-            json,
-        } => {
-            let mut sim = cfg.sim.clone();
-            sim.episodes_file = file.or(sim.episodes_file);
-            sim.scenes_dir = scenes_dir.or(sim.scenes_dir);
-            tools::check_episodes(&sim)
+            Tool::CheckEpisodes {
+                file,
+                scenes_dir,
+                json,
+            } => {
+                let mut sim = cfg.sim.clone();
+                sim.episodes_file = file.or(sim.episodes_file);
+                sim.scenes_dir = scenes_dir.or(sim.scenes_dir);
+                tools::check_episodes(&sim)
                 .map_err(|e| e.to_string())
                 .and_then(|c| {
                     println!(
@@ -167,23 +156,27 @@ fn main() -> ExitCode {
                         None => Ok(()),
                     }
                 })
+            }
+            Tool::Bench {
+                houses,
+                sizes,
+                seconds,
+                only,
+                json,
+            } => tools::bench(&cfg.sim, houses, &sizes, seconds, only.as_deref())
+                .map_err(|e| e.to_string())
+                .and_then(|rows| {
+                    tools::print_bench(&rows);
+                    match json {
+                        Some(p) => std::fs::write(&p, serde_json::to_string_pretty(&rows).unwrap())
+                            .map_err(|e| format!("{}: {e}", p.display())),
+                        None => Ok(()),
+                    }
+                }),
         }
-        Command::Bench {
-            houses,
-            sizes,
-            seconds,
-            only,
-            json,
-        } => tools::bench(&cfg.sim, houses, &sizes, seconds, only.as_deref())
-            .map_err(|e| e.to_string())
-            .and_then(|rows| {
-                tools::print_bench(&rows);
-                match json {
-                    Some(p) => std::fs::write(&p, serde_json::to_string_pretty(&rows).unwrap())
-                        .map_err(|e| format!("{}: {e}", p.display())),
-                    None => Ok(()),
-                }
-            }),
-    };
-    main_support::exit(NAME, result)
+    }
+}
+
+fn main() -> ExitCode {
+    main_support::service_main::<Sim>()
 }

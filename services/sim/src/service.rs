@@ -10,6 +10,7 @@
 
 use crate::routes::Pool;
 use crate::simulator::{SimConfig, SimError, Simulator};
+use mast_bus::events::{self, Flow, Inputs, Service};
 use mast_bus::replica::{claim_envs, live_replicas, route_attachment};
 use mast_bus::{encoding_of, BusConfig, BusError, EnvBlock, Node, Rejects};
 use mast_msgs::{
@@ -18,7 +19,6 @@ use mast_msgs::{
 use mast_telemetry::{entities, Telemetry, TelemetryConfig};
 use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
-use tokio::sync::mpsc;
 
 /// Everything `mast-sim` reads from its configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -61,11 +61,17 @@ pub enum ServiceError {
     Displaced(String),
 }
 
+/// What the sim hears.
 enum Inbound {
+    /// An action for one of its envs: the payload and its key.
     Action(Vec<u8>, String),
+    /// A question to an env's scene queryable.
     Query(zenoh::query::Query),
     /// A replica's liveliness token appeared (`true`) or went (`false`).
     Live(bool, String),
+    /// Time to look for envs whose action is overdue (re-send their
+    /// observation).
+    ResendDue,
 }
 
 /// Incoming messages wait here; a flood beyond this is dropped and counted.
@@ -120,8 +126,8 @@ pub async fn run(
         let sim = tokio::task::spawn_blocking(move || Simulator::new(sim_cfg, &rid))
             .await
             .expect("simulator construction panicked")?;
-        let (tx, rx) = mpsc::channel::<Inbound>(INBOX);
-        let inputs = Inputs::declare(&node, sim.env_ids(), tx).await?;
+        let (tx, rx) = flume::bounded::<Inbound>(INBOX);
+        let inputs = Declared::declare(&node, sim.env_ids(), tx).await?;
         let mut publishers = Vec::new();
         let mut episode_pubs = Vec::new();
         for env in sim.env_ids() {
@@ -129,6 +135,7 @@ pub async fn run(
             episode_pubs.push(node.publisher::<EpisodeEnd>(keys.episode_end(env)).await?);
         }
         let n = sim.num_envs() as usize;
+        let timeout = Duration::from_millis(cfg.sim.action_timeout_ms.max(1));
         let mut service = SimService {
             mappers: Pool::new(sim.env_ids(), node.replica()),
             policies: Pool::new(sim.env_ids(), node.replica()),
@@ -141,7 +148,8 @@ pub async fn run(
             last: vec![Vec::new(); n],
             since: vec![Instant::now(); n],
             stats,
-            timeout: Duration::from_millis(cfg.sim.action_timeout_ms.max(1)),
+            timeout,
+            resend: tokio::time::interval(timeout.min(Duration::from_millis(250))),
             fixed_ids: cfg.sim.first_env.is_some(),
         };
         let result = service.serve(rx, &mut shutdown).await;
@@ -182,8 +190,8 @@ impl SimService {
     /// error ([`ServiceError::Displaced`] among them).
     async fn serve(
         &mut self,
-        mut rx: mpsc::Receiver<Inbound>,
-        shutdown: &mut std::pin::Pin<&mut impl std::future::Future<Output = ()>>,
+        rx: flume::Receiver<Inbound>,
+        shutdown: impl std::future::Future<Output = ()>,
     ) -> Result<(), ServiceError> {
         self.start().await?;
         tracing::info!(
@@ -194,23 +202,39 @@ impl SimService {
             self.node.replica(),
             self.node.host()
         );
-        let mut tick = self.node.heartbeat();
-        let mut resend = tokio::time::interval(self.timeout.min(Duration::from_millis(250)));
-        loop {
-            tokio::select! {
-                _ = &mut *shutdown => return Ok(()),
-                msg = rx.recv() => {
-                    let Some(first) = msg else { return Ok(()) };
-                    // Take everything that has arrived, so ready envs step together.
-                    let mut batch = vec![first];
-                    while let Ok(m) = rx.try_recv() {
-                        batch.push(m);
-                    }
-                    self.on_inbound(batch).await?;
-                }
-                _ = resend.tick() => self.on_resend_tick().await?,
-                _ = tick.tick() => self.on_heartbeat().await?,
-            }
+        let tick = self.node.heartbeat();
+        events::run(self, Inputs::new().with(rx, |m| m), tick, shutdown).await?;
+        Ok(())
+    }
+}
+
+impl Service for SimService {
+    type Input = Inbound;
+    type Error = ServiceError;
+
+    /// Everything that has arrived, so that ready envs step together.
+    async fn on_inputs(&mut self, mut batch: Vec<Inbound>) -> Result<Flow, ServiceError> {
+        let before = batch.len();
+        batch.retain(|m| !matches!(m, Inbound::ResendDue));
+        if batch.len() < before {
+            self.on_resend_tick().await?;
+        }
+        if !batch.is_empty() {
+            self.on_inbound(batch).await?;
+        }
+        Ok(Flow::Go)
+    }
+
+    async fn on_heartbeat(&mut self) -> Result<Flow, ServiceError> {
+        self.send_status().await?;
+        Ok(Flow::Go)
+    }
+
+    fn own_event(&mut self) -> impl std::future::Future<Output = Inbound> {
+        let resend = &mut self.resend;
+        async move {
+            resend.tick().await;
+            Inbound::ResendDue
         }
     }
 }
@@ -219,18 +243,18 @@ impl SimService {
 /// queryable (so that actions and queries for another sim's envs never
 /// reach this one), and the liveliness subscribers that follow the
 /// replicas (with history: those that live now, then every change).
-struct Inputs {
+struct Declared {
     _actions: Vec<zenoh::pubsub::Subscriber<()>>,
     _scenes: Vec<zenoh::query::Queryable<()>>,
     _live: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
-impl Inputs {
+impl Declared {
     async fn declare(
         node: &Node,
         envs: std::ops::Range<u32>,
-        tx: mpsc::Sender<Inbound>,
-    ) -> Result<Inputs, BusError> {
+        tx: flume::Sender<Inbound>,
+    ) -> Result<Declared, BusError> {
         let zerr = |e: zenoh::Error| BusError::Zenoh(e.to_string());
         let keys = node.keys();
         // Each callback forwards into the inbox; a full inbox drops and
@@ -279,7 +303,7 @@ impl Inputs {
                     .map_err(zerr)?,
             );
         }
-        Ok(Inputs {
+        Ok(Declared {
             _actions: actions,
             _scenes: scenes,
             _live: live,
@@ -346,6 +370,8 @@ struct SimService {
     /// How long an env waits for its action before its observation is
     /// published again (`sim.action_timeout_ms`).
     timeout: Duration,
+    /// When to look for envs whose action is overdue.
+    resend: tokio::time::Interval,
 }
 
 impl SimService {
@@ -381,6 +407,8 @@ impl SimService {
         for m in batch {
             match m {
                 Inbound::Live(alive, key) => live.push((alive, key)),
+                // Taken out of the batch by `on_inputs`.
+                Inbound::ResendDue => {}
                 Inbound::Query(q) => answer_query(&self.sim, &keys, q, self.node.rejects()).await,
                 Inbound::Action(bytes, key) => {
                     let Some(a) =
@@ -594,7 +622,7 @@ impl SimService {
     }
 
     /// The status heartbeat.
-    async fn on_heartbeat(&mut self) -> Result<(), ServiceError> {
+    async fn send_status(&mut self) -> Result<(), ServiceError> {
         let steps = self.node.counter("steps");
         let stats = &self.stats;
         let detail = format!(

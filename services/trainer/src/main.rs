@@ -3,43 +3,31 @@
 //! (docs/trainer.md): `mast-trainer --set trainer.preset='"paper"'
 //! print-config` shows the paper's PPO.
 
-use clap::{Parser, Subcommand};
-use mast_bus::{main_support, CommonArgs};
+use clap::{Args, Subcommand};
+use mast_bus::main_support::{self, ServiceBinary, Shutdown};
+use mast_bus::CommonArgs;
 use mast_model::{Preset, Variant};
 use mast_trainer::ppo::PpoConfig;
 use mast_trainer::service::{self, TrainerServiceConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-const NAME: &str = "mast-trainer";
+struct Trainer;
 
-#[derive(Parser)]
-#[command(
-    name = "mast-trainer",
-    version,
-    about = "Recurrent PPO for MaAST over Zenoh"
-)]
-struct Cli {
-    #[command(flatten)]
-    common: CommonArgs,
+#[derive(Args)]
+struct Flags {
     /// Continue from a checkpoint or a run directory (sets `trainer.resume`).
     #[arg(long, global = true)]
     resume: Option<PathBuf>,
-    #[command(subcommand)]
-    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
-enum Command {
-    /// Run the service (the default).
-    Serve,
-    /// Print the configuration in force as TOML.
-    PrintConfig,
+enum Tool {
     /// Time one PPO update on synthetic data per variant and preset.
     Bench {
         #[arg(long, value_delimiter = ',', default_value = "rgbd,rgbd-occ,mast")]
         variants: Vec<Variant>,
-        #[arg(long = "config", value_delimiter = ',', default_value = "cpu")]
+        #[arg(long, value_delimiter = ',', default_value = "cpu")]
         presets: Vec<Preset>,
         /// Envs per rollout (the rollout length comes from `ppo.rollout_length`).
         #[arg(long, default_value_t = 4)]
@@ -60,6 +48,45 @@ enum Command {
     },
 }
 
+impl ServiceBinary for Trainer {
+    const NAME: &'static str = "mast-trainer";
+    const ABOUT: &'static str = "Recurrent PPO for MaAST over Zenoh";
+    type Config = TrainerServiceConfig;
+    type Flags = Flags;
+    type Tools = Tool;
+    type Error = mast_bus::BusError;
+
+    fn load(common: &CommonArgs) -> Result<TrainerServiceConfig, ExitCode> {
+        load_config(common)
+    }
+
+    fn apply_flags(cfg: &mut TrainerServiceConfig, flags: Flags) {
+        if let Some(r) = flags.resume {
+            cfg.trainer.resume = Some(r);
+        }
+    }
+
+    async fn serve(cfg: TrainerServiceConfig, shutdown: Shutdown) -> Result<(), Self::Error> {
+        service::run(cfg, shutdown).await
+    }
+
+    fn tool(cfg: TrainerServiceConfig, tool: Tool) -> Result<(), String> {
+        match tool {
+            Tool::Bench {
+                variants,
+                presets,
+                envs,
+                runs,
+                threads,
+            } => {
+                bench(&cfg, &variants, &presets, envs, runs, threads);
+                Ok(())
+            }
+            Tool::Inspect { checkpoint } => inspect(&cfg, checkpoint.as_deref()),
+        }
+    }
+}
+
 /// The configuration in force, checked: the `[ppo]` defaults are those of
 /// `trainer.preset` ([`PpoConfig::for_preset`]: the paper's PPO for
 /// `paper`), and every key the file, the environment or `--set` gives wins
@@ -67,7 +94,7 @@ enum Command {
 /// exit code.
 fn load_config(common: &CommonArgs) -> Result<TrainerServiceConfig, ExitCode> {
     main_support::load_config_with_defaults(
-        NAME,
+        Trainer::NAME,
         common,
         |first: &TrainerServiceConfig| {
             let ppo = PpoConfig::for_preset(first.trainer.preset);
@@ -83,60 +110,48 @@ fn load_config(common: &CommonArgs) -> Result<TrainerServiceConfig, ExitCode> {
 }
 
 fn main() -> ExitCode {
-    mast_bus::init_logging();
-    let cli = Cli::parse();
-    let mut cfg = match load_config(&cli.common) {
-        Ok(c) => c,
-        Err(code) => return code,
-    };
-    if let Some(r) = cli.resume {
-        cfg.trainer.resume = Some(r);
+    main_support::service_main::<Trainer>()
+}
+
+/// `mast-trainer bench`: one PPO update per variant and preset, against
+/// the core's peak measured in the same run.
+fn bench(
+    cfg: &TrainerServiceConfig,
+    variants: &[Variant],
+    presets: &[Preset],
+    envs: usize,
+    runs: usize,
+    threads: i32,
+) {
+    println!(
+        "PPO update: {} envs × {} steps, {} epochs × {} minibatches, {threads} thread(s)",
+        envs, cfg.ppo.rollout_length, cfg.ppo.epochs, cfg.ppo.minibatches
+    );
+    let rows = mast_trainer::bench::bench(variants, presets, &cfg.ppo, envs, runs, threads);
+    // Measured after the updates, on the same threads: the peak the
+    // update's GFLOP/s is read against.
+    let peak = mast_trainer::bench::matmul_gflops(512, 0.5);
+    println!(
+        "| variant | preset | parameters | s/update | samples/s | ms/minibatch | GFLOP/update | GFLOP/s | of peak |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for r in rows {
+        println!(
+            "| {} | {:?} | {} | {:.3} | {:.0} | {:.1} | {:.1} | {:.2} | {:.0} % |",
+            r.variant,
+            r.preset,
+            r.parameters,
+            r.seconds_per_update,
+            r.samples_per_second,
+            r.seconds_per_minibatch * 1e3,
+            r.flops_per_update / 1e9,
+            r.gflops,
+            100.0 * r.gflops / peak
+        );
     }
-    let result = match cli.command.unwrap_or(Command::Serve) {
-        Command::Serve => mast_bus::serve(|shutdown| service::run(cfg, shutdown)),
-        Command::PrintConfig => mast_bus::config::to_toml(&cfg).map(|t| print!("{t}")),
-        Command::Bench {
-            variants,
-            presets,
-            envs,
-            runs,
-            threads,
-        } => {
-            println!(
-                "PPO update: {} envs × {} steps, {} epochs × {} minibatches, {threads} thread(s)",
-                envs, cfg.ppo.rollout_length, cfg.ppo.epochs, cfg.ppo.minibatches
-            );
-            let rows =
-                mast_trainer::bench::bench(&variants, &presets, &cfg.ppo, envs, runs, threads);
-            // Measured after the updates, on the same threads: the peak
-            // the update's GFLOP/s is read against.
-            let peak = mast_trainer::bench::matmul_gflops(512, 0.5);
-            println!(
-                "| variant | preset | parameters | s/update | samples/s | ms/minibatch | GFLOP/update | GFLOP/s | of peak |"
-            );
-            println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
-            for r in rows {
-                println!(
-                    "| {} | {:?} | {} | {:.3} | {:.0} | {:.1} | {:.1} | {:.2} | {:.0} % |",
-                    r.variant,
-                    r.preset,
-                    r.parameters,
-                    r.seconds_per_update,
-                    r.samples_per_second,
-                    r.seconds_per_minibatch * 1e3,
-                    r.flops_per_update / 1e9,
-                    r.gflops,
-                    100.0 * r.gflops / peak
-                );
-            }
-            println!(
-                "peak: {peak:.2} GFLOP/s fp32 ({threads} thread(s)), a 512 × 512 matrix product through libtorch, best of 3"
-            );
-            Ok(())
-        }
-        Command::Inspect { checkpoint } => inspect(&cfg, checkpoint.as_deref()),
-    };
-    main_support::exit(NAME, result)
+    println!(
+        "peak: {peak:.2} GFLOP/s fp32 ({threads} thread(s)), a 512 × 512 matrix product through libtorch, best of 3"
+    );
 }
 
 /// `mast-trainer inspect`: one line per measure of

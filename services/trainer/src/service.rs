@@ -17,6 +17,7 @@ use crate::collector::{Collector, EpisodeDone, RewardSpec};
 use crate::learner::{LearnerThread, Saving, Updated};
 use crate::network::PolicyNet;
 use crate::ppo::{Learner, PpoConfig};
+use mast_bus::events::{self, Flow, Inputs, Service};
 use mast_bus::{BusConfig, BusError, Node};
 use mast_model::features::Interface;
 use mast_model::{ModelConfig, ModelSettings, Preset, SeededInit, Variant};
@@ -429,7 +430,7 @@ pub async fn run(
         t.total_steps,
         t.out_dir.display()
     );
-    let mut tick = node.heartbeat();
+    let tick = node.heartbeat();
     let mut trainer = TrainerService {
         publishing: Publishing {
             // Sync mode, a fresh run: the first model goes out once every
@@ -475,31 +476,19 @@ pub async fn run(
     if trainer.publishing.first_published {
         trainer.publish_current().await?;
     }
-    let mut result = Ok(());
-    tokio::pin!(shutdown);
-    loop {
-        if let Err(e) = trainer.hand_over_rollout().await {
-            result = Err(e);
-            break;
-        }
-        let flow = tokio::select! {
-            _ = &mut shutdown => break,
-            s = obs_sub.recv_async() => match s { Ok(s) => trainer.on_observation(&s).await, Err(_) => break },
-            s = map_sub.recv_async() => match s { Ok(s) => { trainer.on_map(&s); Ok(Flow::Go) } Err(_) => break },
-            s = act_sub.recv_async() => match s { Ok(s) => { trainer.on_action(&s); Ok(Flow::Go) } Err(_) => break },
-            s = status_sub.recv_async() => match s { Ok(s) => trainer.on_policy_status(&s).await, Err(_) => break },
-            d = trainer.learner.finished() => trainer.on_update(d).await,
-            _ = tick.tick() => trainer.on_heartbeat().await,
-        };
-        match flow {
-            Ok(Flow::Go) => {}
-            Ok(Flow::Stop) => break,
-            Err(e) => {
-                result = Err(e);
-                break;
-            }
-        }
-    }
+    let inputs = Inputs::new()
+        .with((*obs_sub).clone(), Input::Observation)
+        .with((*map_sub).clone(), Input::Map)
+        .with((*act_sub).clone(), Input::Action)
+        .with((*status_sub).clone(), Input::PolicyStatus);
+    // A rollout already complete (a resumed run's) goes to the learner
+    // before the first event.
+    let result = match trainer.hand_over_rollout().await {
+        Ok(()) => events::run(&mut trainer, inputs, tick, shutdown)
+            .await
+            .map(|_| ()),
+        Err(e) => Err(e),
+    };
     let TrainerService {
         node,
         telemetry,
@@ -513,10 +502,61 @@ pub async fn run(
     result
 }
 
-/// Whether the trainer's loop goes on after an event.
-enum Flow {
-    Go,
-    Stop,
+/// What the trainer hears.
+enum Input {
+    /// A sim's observation (the reward and done of the step before it).
+    Observation(zenoh::sample::Sample),
+    /// A mapper's map of an observation.
+    Map(zenoh::sample::Sample),
+    /// A policy's action for an observation.
+    Action(zenoh::sample::Sample),
+    /// A policy's status (which weights it serves).
+    PolicyStatus(zenoh::sample::Sample),
+    /// The learner finished an update (or failed, or stopped).
+    Update(Result<Updated, String>),
+}
+
+impl Service for TrainerService {
+    type Input = Input;
+    type Error = BusError;
+
+    /// Each input in turn; after each, a complete rollout goes to the
+    /// learner if it is free.
+    async fn on_inputs(&mut self, inputs: Vec<Input>) -> Result<Flow, BusError> {
+        for input in inputs {
+            let flow = match input {
+                Input::Observation(s) => self.on_observation(&s).await?,
+                Input::Map(s) => {
+                    self.on_map(&s);
+                    Flow::Go
+                }
+                Input::Action(s) => {
+                    self.on_action(&s);
+                    Flow::Go
+                }
+                Input::PolicyStatus(s) => self.on_policy_status(&s).await?,
+                Input::Update(done) => self.on_update(done).await?,
+            };
+            if flow == Flow::Stop {
+                return Ok(Flow::Stop);
+            }
+            self.hand_over_rollout().await?;
+        }
+        Ok(Flow::Go)
+    }
+
+    async fn on_heartbeat(&mut self) -> Result<Flow, BusError> {
+        let flow = self.send_status().await?;
+        if flow == Flow::Go {
+            self.hand_over_rollout().await?;
+        }
+        Ok(flow)
+    }
+
+    fn own_event(&mut self) -> impl std::future::Future<Output = Input> {
+        let learner = &self.learner;
+        async move { Input::Update(learner.finished().await) }
+    }
 }
 
 /// The trainer's state between events: the rollout being collected, the
@@ -877,7 +917,7 @@ impl TrainerService {
     }
 
     /// The status heartbeat, with the run's counts.
-    async fn on_heartbeat(&mut self) -> Result<Flow, BusError> {
+    async fn send_status(&mut self) -> Result<Flow, BusError> {
         self.collector
             .retire_silent(Instant::now(), Duration::from_millis(self.t.env_silence_ms));
         let (have, need) = self.collector.progress();
