@@ -3,8 +3,8 @@
 
 use clap::{Parser, Subcommand};
 use mast::launcher;
-use mast::oracle::OracleParams;
 use mast_bus::CommonArgs;
+use mast_oracle::OracleParams;
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -181,7 +181,7 @@ fn main() -> ExitCode {
             Command::BenchBus(args) => mast::bench_bus::main(&args).await,
             Command::Oracle { common, episodes } => {
                 let cfg: AgentConfig = mast_bus::config::load(&common)?;
-                mast::agent::run(
+                mast_oracle::run(
                     cfg.bus,
                     &cfg.run_id,
                     cfg.sim.task.params(),

@@ -7,7 +7,7 @@
 mod common;
 
 use common::{free_port, recv, router, Service, Sub};
-use mast::oracle::{OracleGuide, OracleParams};
+use mast_oracle::{OracleGuide, OracleParams};
 
 use mast_msgs::{
     decode, encode, Action, ActionMsg, EpisodeEnd, Header, Keys, Observation, SceneInfo, Status,

@@ -5,7 +5,7 @@
 //! heartbeat (`{ns}/oracle/status`, once a second: what `mast health
 //! oracle` waits for) and says when the observations stop and come back.
 
-use crate::oracle::{OracleGuide, OracleParams};
+use crate::guide::{OracleGuide, OracleParams};
 use mast_bus::events::{self, Flow, Inputs, Service};
 use mast_bus::{BusConfig, BusError, IdleWatch, Node};
 use mast_msgs::{decode, ActionMsg, Header, Keys, Observation, SceneInfo, ServiceState};
