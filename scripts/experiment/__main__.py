@@ -15,6 +15,7 @@ arguments) prints a kind's usage; docs/experiments.md has the whole tool.
 """
 import importlib
 import os
+import signal
 import sys
 
 KINDS = {"sweep": "sweep", "throughput": "throughput", "ablation": "ablation",
@@ -22,6 +23,8 @@ KINDS = {"sweep": "sweep", "throughput": "throughput", "ablation": "ablation",
 
 
 def main() -> None:
+    # Output piped into `head` ends quietly, as a command-line tool's should.
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     here = os.path.dirname(os.path.abspath(__file__))
     sys.path.insert(0, here)
     if len(sys.argv) < 2 or sys.argv[1] not in KINDS:
