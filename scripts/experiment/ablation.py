@@ -62,7 +62,7 @@ import sys
 import time
 from pathlib import Path
 
-from runner import Results, log as log_as, mast_binary, matplotlib, run_logged, train
+from runner import Results, log as log_as, mast_binary, matplotlib, mean_std, run_logged, train
 
 NAME = "ablation"
 # The paper's Table II (SPL %, Success %; Matterport3D, 14 M steps of PPO);
@@ -254,10 +254,7 @@ def steps_tsv(metrics: Path, dst: Path) -> None:
 
 def cell(values: list[float]) -> str:
     """mean ± sample std over training seeds, in %."""
-    m = 100 * statistics.mean(values)
-    if len(values) > 1:
-        return f"{m:.0f} ± {100 * statistics.stdev(values):.0f}"
-    return f"{m:.0f}"
+    return mean_std(values, digits=0, scale=100)
 
 
 def labels_in_order(results: Results, planned: list[str]) -> list[str]:
